@@ -1,0 +1,1 @@
+"""Controllers: PID baseline and MPPI."""

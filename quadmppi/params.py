@@ -1,0 +1,179 @@
+"""Crazyflie 2.x ("CF2X") parameters, loaded from the project's own URDF.
+
+All quantities are SI; motor speeds are in RPM. The body frame is x forward, z along thrust,
+arms at 45° to the body axes; motors in the official Crazyflie order 0 (+,−), 1 (−,−), 2 (−,+),
+3 (+,+) in body x, y.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from quadmppi.errors import ConfigError
+
+URDF_PATH = Path(__file__).parent / "assets" / "cf2x.urdf"
+
+PHYSICS_HZ: int = 240
+"""Physics integration rate (Hz)."""
+CTRL_HZ: int = 48
+"""Control and logging rate (Hz)."""
+SUBSTEPS: int = PHYSICS_HZ // CTRL_HZ
+"""Physics steps per control step (5)."""
+DT_PHYSICS: float = 1.0 / PHYSICS_HZ
+"""Physics time step (s)."""
+DT_CTRL: float = 1.0 / CTRL_HZ
+"""Control time step (s)."""
+
+_PROPERTIES = {
+    "arm": "arm",
+    "kf": "kf",
+    "km": "km",
+    "thrust2weight": "thrust2weight",
+    "gravity": "gravity",
+    "prop_radius": "prop_radius",
+    "k_ge": "gnd_eff_coeff",
+    "drag_xy": "drag_coeff_xy",
+    "drag_z": "drag_coeff_z",
+    "dw_c1": "dw_coeff_1",
+    "dw_c2": "dw_coeff_2",
+    "dw_c3": "dw_coeff_3",
+    "collision_radius": "collision_radius",
+    "collision_height": "collision_height",
+}
+
+
+@dataclass(frozen=True)
+class QuadParams:
+    """Physical parameters of one quadcopter (SI units, RPM for motor speeds)."""
+
+    mass: float
+    """Total mass m (kg)."""
+    inertia: tuple[float, float, float]
+    """Principal moments of inertia (Ixx, Iyy, Izz) about the body axes (kg·m²)."""
+    arm: float
+    """Arm length L, centre to motor (m)."""
+    kf: float
+    """Thrust coefficient: F_i = kf·ω_i² (N/RPM²)."""
+    km: float
+    """Reaction-torque coefficient: M_i = km·ω_i² (N·m/RPM²)."""
+    thrust2weight: float
+    """Maximum total thrust over weight (dimensionless)."""
+    gravity: float
+    """Gravitational acceleration g (m/s²), acting along world −z."""
+    prop_radius: float
+    """Propeller radius r_p (m)."""
+    k_ge: float
+    """Ground-effect coefficient (dimensionless)."""
+    drag_xy: float
+    """Drag coefficient along body x and y (kg/rad)."""
+    drag_z: float
+    """Drag coefficient along body z (kg/rad)."""
+    dw_c1: float
+    """Downwash coefficient c1 (N)."""
+    dw_c2: float
+    """Downwash coefficient c2 (dimensionless)."""
+    dw_c3: float
+    """Downwash coefficient c3 (m)."""
+    collision_radius: float
+    """Radius of the collision cylinder (m)."""
+    collision_height: float
+    """Height of the collision cylinder (m)."""
+    motor_positions: np.ndarray = field(repr=False)
+    """Motor positions in the body frame, shape (4, 3) (m), rows in motor order 0..3."""
+    yaw_signs: tuple[float, float, float, float] = (-1.0, 1.0, -1.0, 1.0)
+    """Sign of each motor's reaction torque about body z: τz = km·Σ s_i·ω_i²."""
+
+    @property
+    def weight(self) -> float:
+        """m·g (N)."""
+        return self.mass * self.gravity
+
+    @property
+    def hover_rpm(self) -> float:
+        """RPM at which four motors carry the weight: √(mg / 4kf) (RPM)."""
+        return math.sqrt(self.weight / (4.0 * self.kf))
+
+    @property
+    def max_rpm(self) -> float:
+        """Maximum motor speed √(t2w·mg / 4kf) (RPM)."""
+        return math.sqrt(self.thrust2weight * self.weight / (4.0 * self.kf))
+
+    @property
+    def max_thrust(self) -> float:
+        """Total thrust at MAX_RPM on all motors, 4·kf·MAX_RPM² (N)."""
+        return 4.0 * self.kf * self.max_rpm**2
+
+    @property
+    def gnd_eff_h_clip(self) -> float:
+        """Height below which the ground effect stops growing (m)."""
+        return 0.25 * self.prop_radius * math.sqrt(
+            15.0 * self.max_rpm**2 * self.kf * self.k_ge / self.max_thrust
+        )
+
+    @property
+    def inertia_matrix(self) -> np.ndarray:
+        """diag(Ixx, Iyy, Izz), shape (3, 3) (kg·m²)."""
+        return np.diag(self.inertia)
+
+
+def _float_attr(elem: ET.Element, name: str, what: str, path: Path) -> float:
+    raw = elem.get(name)
+    if raw is None:
+        raise ConfigError(f"{path}: {what} has no attribute {name!r}; it is required")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ConfigError(f"{path}: {what} attribute {name!r}={raw!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: {what} attribute {name!r}={raw!r} must be finite")
+    return value
+
+
+def load_params(path: str | Path = URDF_PATH) -> QuadParams:
+    """Read a CF2X-style URDF into :class:`QuadParams`; a missing property raises ConfigError."""
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise ConfigError(f"cannot read URDF {path}: {exc}") from exc
+    props = root.find("properties")
+    if props is None:
+        raise ConfigError(f"{path}: no <properties> element; it must hold {sorted(_PROPERTIES.values())}")
+    values = {key: _float_attr(props, attr, "<properties>", path) for key, attr in _PROPERTIES.items()}
+
+    base = root.find("link[@name='base_link']/inertial")
+    if base is None:
+        raise ConfigError(f"{path}: no base_link <inertial> element")
+    mass_el, inertia_el = base.find("mass"), base.find("inertia")
+    if mass_el is None or inertia_el is None:
+        raise ConfigError(f"{path}: base_link <inertial> needs <mass> and <inertia>")
+    mass = _float_attr(mass_el, "value", "base_link <mass>", path)
+    inertia = tuple(_float_attr(inertia_el, k, "base_link <inertia>", path) for k in ("ixx", "iyy", "izz"))
+
+    motors = np.zeros((4, 3))
+    for i in range(4):
+        origin = root.find(f"joint[@name='prop{i}_joint']/origin")
+        if origin is None or origin.get("xyz") is None:
+            raise ConfigError(f"{path}: joint 'prop{i}_joint' with an <origin xyz=...> is required")
+        motors[i] = [float(v) for v in origin.get("xyz").split()]
+    motors.setflags(write=False)
+
+    for key in ("mass", "kf", "km", "thrust2weight", "gravity", "arm", "prop_radius"):
+        v = mass if key == "mass" else values[key]
+        if v <= 0:
+            raise ConfigError(f"{path}: {key}={v} must be > 0")
+    if min(inertia) <= 0:
+        raise ConfigError(f"{path}: inertia={inertia} must be > 0 on every axis")
+    return QuadParams(mass=mass, inertia=inertia, motor_positions=motors, **values)  # type: ignore[arg-type]
+
+
+@lru_cache(maxsize=1)
+def cf2x() -> QuadParams:
+    """The project's Crazyflie 2.x parameters (cached)."""
+    return load_params(URDF_PATH)

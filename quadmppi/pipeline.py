@@ -1,0 +1,151 @@
+"""Run one notebook stage: validate parameters, execute with papermill, render HTML, time it.
+
+Used by the Makefile::
+
+    python -m quadmppi.pipeline NOTEBOOK EXECUTED.ipynb [--html OUT.html] [--stage NAME]
+        [--timings results/timings.csv] [-p name value ...]
+
+Unknown parameter names are an error (papermill itself only warns). The executed notebook and
+the HTML are written under temporary names and renamed only when the run succeeded, so a failed
+stage never leaves an output that looks finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import os
+import sys
+import time
+from pathlib import Path
+
+from quadmppi.errors import ConfigError
+
+
+def notebook_parameters(notebook: str | Path) -> dict[str, object]:
+    """Names and default values of a notebook's cell tagged ``parameters``."""
+    import nbformat
+
+    nb = nbformat.read(str(notebook), as_version=4)
+    for cell in nb.cells:
+        if cell.cell_type == "code" and "parameters" in cell.metadata.get("tags", []):
+            out: dict[str, object] = {}
+            for node in ast.parse(cell.source).body:
+                if isinstance(node, ast.Assign | ast.AnnAssign):
+                    targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                    for t in targets:
+                        if isinstance(t, ast.Name):
+                            out[t.id] = ast.literal_eval(node.value) if node.value is not None else None
+            return out
+    raise ConfigError(f"{notebook} has no code cell tagged 'parameters'")
+
+
+def check_parameters(notebook: str | Path, given: dict[str, object]) -> None:
+    """Raise ConfigError if a given parameter name is not in the notebook's parameters cell."""
+    known = notebook_parameters(notebook)
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        raise ConfigError(f"{notebook}: unknown parameter(s) {unknown}; the parameters cell defines {sorted(known)}")
+
+
+def _coerce(value: str) -> object:
+    """Parse a command-line value like papermill's ``-p`` (numbers, bools, lists) or keep the string."""
+    try:
+        return ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return value
+
+
+def record_timing(path: str | Path, stage: str, wall_s: float) -> None:
+    """Set the wall time of ``stage`` in a ``stage, wall_s`` CSV (atomic rewrite)."""
+    path = Path(path)
+    rows: dict[str, str] = {}
+    if path.exists():
+        with path.open() as f:
+            rows = {r["stage"]: r["wall_s"] for r in csv.DictReader(f)}
+    rows[stage] = f"{wall_s:.2f}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["stage", "wall_s"])
+        w.writerows(rows.items())
+    os.replace(tmp, path)
+
+
+def render_html(executed: str | Path, html: str | Path) -> None:
+    """Render an executed notebook to self-contained HTML with the code cells hidden."""
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    exporter = HTMLExporter()
+    exporter.exclude_input = True
+    exporter.exclude_input_prompt = True
+    exporter.exclude_output_prompt = True
+    body, _ = exporter.from_notebook_node(nbformat.read(str(executed), as_version=4))
+    html = Path(html)
+    html.parent.mkdir(parents=True, exist_ok=True)
+    tmp = html.with_name(html.name + ".tmp")
+    tmp.write_text(body, encoding="utf-8")
+    os.replace(tmp, html)
+
+
+def run_stage(
+    notebook: str | Path,
+    executed: str | Path,
+    parameters: dict[str, object],
+    html: str | Path | None = None,
+    stage: str | None = None,
+    timings: str | Path | None = None,
+) -> float:
+    """Execute ``notebook`` with ``parameters`` into ``executed``; returns the wall time (s)."""
+    import papermill as pm
+
+    check_parameters(notebook, parameters)
+    executed = Path(executed)
+    executed.parent.mkdir(parents=True, exist_ok=True)
+    tmp = executed.with_name(executed.stem + ".tmp.ipynb")
+    t0 = time.perf_counter()
+    try:
+        pm.execute_notebook(str(notebook), str(tmp), parameters=parameters, kernel_name="python3",
+                            progress_bar=False, cwd=str(Path.cwd()))
+    except BaseException:
+        failed = executed.with_name(executed.stem + ".failed.ipynb")
+        if tmp.exists():
+            os.replace(tmp, failed)
+            print(f"stage failed; the partial notebook is at {failed}", file=sys.stderr)
+        raise
+    wall = time.perf_counter() - t0
+    os.replace(tmp, executed)
+    if html is not None:
+        render_html(executed, html)
+    if timings is not None:
+        record_timing(timings, stage or Path(notebook).stem, wall)
+    return wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("notebook")
+    ap.add_argument("executed")
+    ap.add_argument("--html")
+    ap.add_argument("--stage")
+    ap.add_argument("--timings")
+    ap.add_argument("-p", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"))
+    args = ap.parse_args(argv)
+    params = {k: _coerce(v) for k, v in args.p}
+    try:
+        wall = run_stage(args.notebook, args.executed, params, args.html, args.stage, args.timings)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # papermill's PapermillExecutionError carries the cell's traceback
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print(f"{args.stage or Path(args.notebook).stem}: {wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

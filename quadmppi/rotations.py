@@ -1,0 +1,182 @@
+"""Batched rotation helpers for numpy arrays and torch tensors.
+
+Conventions (DESIGN §2): quaternions are (x, y, z, w), body→world. Euler angles are
+(roll, pitch, yaw) with R = Rz(yaw)·Ry(pitch)·Rx(roll) (scipy ``'xyz'`` extrinsic, PyBullet's
+``getEulerFromQuaternion``). Every function accepts any leading batch shape and returns the same
+kind of array it was given (numpy in, numpy out; torch in, torch out).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+Array = Any  # np.ndarray | torch.Tensor
+
+
+def _is_torch(x: Array) -> bool:
+    return isinstance(x, torch.Tensor)
+
+
+def _stack(xs: list[Array], axis: int = -1) -> Array:
+    return torch.stack(xs, dim=axis) if _is_torch(xs[0]) else np.stack(xs, axis=axis)
+
+
+def _atan2(y: Array, x: Array) -> Array:
+    return torch.atan2(y, x) if _is_torch(y) else np.arctan2(y, x)
+
+
+def _clip(x: Array, lo: float, hi: float) -> Array:
+    return torch.clamp(x, lo, hi) if _is_torch(x) else np.clip(x, lo, hi)
+
+
+def _sqrt(x: Array) -> Array:
+    return torch.sqrt(x) if _is_torch(x) else np.sqrt(x)
+
+
+def _sin(x: Array) -> Array:
+    return torch.sin(x) if _is_torch(x) else np.sin(x)
+
+
+def _cos(x: Array) -> Array:
+    return torch.cos(x) if _is_torch(x) else np.cos(x)
+
+
+def _norm(x: Array) -> Array:
+    return torch.linalg.vector_norm(x, dim=-1, keepdim=True) if _is_torch(x) else np.linalg.norm(
+        x, axis=-1, keepdims=True
+    )
+
+
+def wrap_angle(a: Array) -> Array:
+    """Wrap angles to [−π, π) (rad)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def quat_normalize(q: Array) -> Array:
+    """Unit quaternion (x, y, z, w) of the same rotation."""
+    return q / _norm(q)
+
+
+def quat_multiply(a: Array, b: Array) -> Array:
+    """Hamilton product a ⊗ b of (x, y, z, w) quaternions (rotation b first, then a)."""
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return _stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def quat_to_matrix(q: Array) -> Array:
+    """Rotation matrix (…, 3, 3) of unit quaternions (…, 4) (x, y, z, w), body→world."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    rows = [
+        _stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)]),
+        _stack([2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)]),
+        _stack([2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]),
+    ]
+    return _stack(rows, axis=-2)
+
+
+def quat_to_rpy(q: Array) -> Array:
+    """(roll, pitch, yaw) (rad) of quaternions (…, 4); pitch in [−π/2, π/2]."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    roll = _atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = _atan2(_sqrt(_clip(1 + 2 * (w * y - x * z), 0.0, 2.0)), _sqrt(_clip(1 - 2 * (w * y - x * z), 0.0, 2.0)))
+    pitch = 2 * pitch - math.pi / 2
+    yaw = _atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return _stack([roll, pitch, yaw])
+
+
+def rpy_to_quat(rpy: Array) -> Array:
+    """Quaternion (x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll) for rpy (…, 3) (rad)."""
+    hr, hp, hy = rpy[..., 0] / 2, rpy[..., 1] / 2, rpy[..., 2] / 2
+    cr, sr, cp, sp, cy, sy = _cos(hr), _sin(hr), _cos(hp), _sin(hp), _cos(hy), _sin(hy)
+    return _stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def rpy_to_matrix(rpy: Array) -> Array:
+    """Rotation matrix (…, 3, 3) of Euler angles (…, 3) (rad)."""
+    return quat_to_matrix(rpy_to_quat(rpy))
+
+
+def matrix_to_quat(m: Array) -> Array:
+    """Unit quaternion (x, y, z, w), w ≥ 0, of rotation matrices (…, 3, 3).
+
+    Uses the largest-component method, so it is accurate for every rotation.
+    """
+    if _is_torch(m):
+        return torch.from_numpy(matrix_to_quat(m.detach().cpu().double().numpy())).to(m)
+    m = np.asarray(m, dtype=float)
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cands = np.stack(
+        [
+            np.stack([1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] - m[..., 1, 2]], -1),
+            np.stack([m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1], m[..., 0, 2] - m[..., 2, 0]], -1),
+            np.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr, m[..., 1, 0] - m[..., 0, 1]], -1),
+            np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + tr], -1),
+        ],
+        -2,
+    )  # (…, 4, 4): candidate i is 4·q_i·q
+    diag = np.stack([cands[..., i, i] for i in range(4)], -1)
+    best = np.argmax(diag, axis=-1)
+    q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def rotvec_to_quat(v: Array) -> Array:
+    """Quaternion exp(v/2) of rotation vectors (…, 3) (rad); exact near zero."""
+    angle = _norm(v)
+    half = angle / 2
+    # sin(θ/2)/θ with its Taylor series below 1e-4 rad.
+    small = angle < 1e-4
+    if _is_torch(v):
+        k = torch.where(small, 0.5 - angle**2 / 48, torch.sin(half) / torch.where(small, torch.ones_like(angle), angle))
+        return torch.cat([v * k, torch.cos(half)], dim=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(small, 0.5 - angle**2 / 48, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([v * k, np.cos(half)], axis=-1)
+
+
+def integrate_body_rates(q: Array, ang_vel_body: Array, dt: float) -> Array:
+    """Attitude after dt (s) at constant body rates (…, 3) (rad/s): q ⊗ exp(ω·dt), renormalised."""
+    return quat_normalize(quat_multiply(q, rotvec_to_quat(ang_vel_body * dt)))
+
+
+def rotate(q: Array, v: Array) -> Array:
+    """Rotate body vectors v (…, 3) to the world frame by quaternions q (…, 4)."""
+    m = quat_to_matrix(q)
+    return (m @ v[..., None])[..., 0]
+
+
+def rotate_inverse(q: Array, v: Array) -> Array:
+    """Rotate world vectors v (…, 3) into the body frame of quaternions q (…, 4)."""
+    m = quat_to_matrix(q)
+    return (v[..., None, :] @ m)[..., 0, :]
+
+
+def rotation_angle(r_d: Array, r: Array) -> Array:
+    """Angle (rad) of the relative rotation R_dᵀ·R between matrices (…, 3, 3), in [0, π]."""
+    rel = r_d.swapaxes(-1, -2) @ r if not _is_torch(r) else r_d.transpose(-1, -2) @ r
+    tr = rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2]
+    # atan2(‖skew‖, trace−1) is accurate at small and large angles alike.
+    s = _stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]])
+    return _atan2(_norm(s)[..., 0], tr - 1)

@@ -1,0 +1,151 @@
+"""PyBullet backend: one rigid body per drone in a shared world, ``p.DIRECT``, ground plane.
+
+Each physics step reads every base pose, computes the four prop thrusts (plus the switchable
+aerodynamic extras) from that *current* pose, and applies their resultant at the centre of mass
+and their moment about it in ``WORLD_FRAME``. This is the same wrench as four forces at the prop
+positions, without the one-step lag of forces applied in a prop link's ``LINK_FRAME``
+(DESIGN §4, pitfall 1). Drones do not collide with one another, only with the ground.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from quadmppi import aero, rotations
+from quadmppi.errors import ConfigError
+from quadmppi.params import URDF_PATH, QuadParams
+from quadmppi.sim.base import Simulator
+from quadmppi.sim.explicit import motor_wrench
+
+AERO_EFFECTS = ("ground_effect", "drag", "downwash")
+PYBULLET_DEFAULT_DAMPING = 0.04
+"""PyBullet's default linear and angular damping of every body (1/s)."""
+
+
+class PyBulletSim(Simulator):
+    """N Crazyflies in one PyBullet world.
+
+    Args:
+        n_drones: number of drones N ≥ 1.
+        params: quadcopter parameters (default: the project's CF2X).
+        aero: aerodynamic extras to switch on, any of ``AERO_EFFECTS``.
+        damping: PyBullet's linear and angular damping coefficient (1/s); PyBullet's default 0.04
+            slows a 1 s free fall by ~13 %. 0 makes the backend agree with the explicit physics.
+    """
+
+    def __init__(
+        self,
+        n_drones: int,
+        params: QuadParams | None = None,
+        aero: tuple[str, ...] | list[str] = (),
+        damping: float = PYBULLET_DEFAULT_DAMPING,
+    ) -> None:
+        super().__init__(n_drones, params)
+        bad = [a for a in aero if a not in AERO_EFFECTS]
+        if bad:
+            raise ConfigError(f"aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
+        if not np.isfinite(damping) or damping < 0:
+            raise ConfigError(f"damping={damping} must be a finite number ≥ 0 (1/s)")
+        self.aero = tuple(aero)
+        self.damping = float(damping)
+        self._client = p.connect(p.DIRECT)
+        self._ids: list[int] = []
+        self._build_world()
+
+    def _build_world(self) -> None:
+        c = self._client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -self.params.gravity, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c)
+        p.setCollisionFilterGroupMask(plane, -1, 1, 2, physicsClientId=c)
+        self._plane = plane
+        self._ids = []
+        for i in range(self.n_drones):
+            body = p.loadURDF(
+                str(URDF_PATH), [0, 0, 1 + i], flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
+            )
+            for link in range(-1, p.getNumJoints(body, physicsClientId=c)):
+                p.changeDynamics(body, link, linearDamping=self.damping, angularDamping=self.damping, physicsClientId=c)
+                p.setCollisionFilterGroupMask(body, link, 2, 1, physicsClientId=c)
+            self._ids.append(body)
+
+    def reset(self, states):
+        # A fresh world per episode makes reruns bit-identical (no solver warm start carried over).
+        self._build_world()
+        return super().reset(states)
+
+    def close(self) -> None:
+        if self._client is not None and p.isConnected(self._client):
+            p.disconnect(self._client)
+        self._client = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # -- hooks ------------------------------------------------------------------------------
+    def _set_state(self, x: np.ndarray, mask: np.ndarray | None = None) -> None:
+        c = self._client
+        for i, body in enumerate(self._ids):
+            if mask is not None and not mask[i]:
+                continue
+            q = x[i, 3:7]
+            p.resetBasePositionAndOrientation(body, x[i, 0:3].tolist(), q.tolist(), physicsClientId=c)
+            w_world = rotations.rotate(q, x[i, 10:13])
+            p.resetBaseVelocity(body, x[i, 7:10].tolist(), w_world.tolist(), physicsClientId=c)
+
+    def _read(self) -> np.ndarray:
+        """Flat [pos, quat, vel, ang_vel(world)] (N, 13) straight from PyBullet."""
+        c = self._client
+        out = np.empty((self.n_drones, 13))
+        for i, body in enumerate(self._ids):
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
+            lin, ang = p.getBaseVelocity(body, physicsClientId=c)
+            out[i] = (*pos, *orn, *lin, *ang)
+        return out
+
+    def _get_state(self) -> np.ndarray:
+        x = self._read()
+        x[:, 10:13] = rotations.rotate_inverse(x[:, 3:7], x[:, 10:13])
+        return x
+
+    def _physics_step(self, rpm: np.ndarray) -> None:
+        c, prm = self._client, self.params
+        x = self._read()
+        pos, q, vel = x[:, 0:3], x[:, 3:7], x[:, 7:10]
+        rot = rotations.quat_to_matrix(q)
+        thrust, tau = motor_wrench(prm, rpm)
+        force_body = np.zeros((self.n_drones, 3))
+        force_body[:, 2] = thrust
+        if "ground_effect" in self.aero:
+            prop_z = pos[:, None, 2] + np.einsum("nj,ij->ni", rot[:, 2, :], prm.motor_positions)
+            rpy = rotations.quat_to_rpy(q)
+            upright = (np.abs(rpy[:, 0]) < np.pi / 2) & (np.abs(rpy[:, 1]) < np.pi / 2)
+            extra = aero.ground_effect(prm, rpm, prop_z, upright.astype(float))
+            force_body[:, 2] += extra.sum(axis=1)
+            r = prm.motor_positions
+            tau = tau + np.stack([extra @ r[:, 1], -(extra @ r[:, 0]), np.zeros(self.n_drones)], axis=-1)
+        if "drag" in self.aero:
+            vel_body = np.einsum("nji,nj->ni", rot, vel)
+            force_body += aero.drag_body(prm, rpm, vel_body)
+        force = np.einsum("nij,nj->ni", rot, force_body)
+        if "downwash" in self.aero and self.n_drones > 1:
+            force[:, 2] += aero.downwash_z(prm, pos)
+        torque = np.einsum("nij,nj->ni", rot, tau)
+        for i, body in enumerate(self._ids):
+            if self._crashed[i]:
+                continue
+            p.applyExternalForce(body, -1, force[i].tolist(), pos[i].tolist(), p.WORLD_FRAME, physicsClientId=c)
+            p.applyExternalTorque(body, -1, torque[i].tolist(), p.WORLD_FRAME, physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+
+    def _detect_crash(self, x: np.ndarray) -> np.ndarray:
+        crashed = super()._detect_crash(x)
+        for i, body in enumerate(self._ids):
+            if p.getContactPoints(body, self._plane, physicsClientId=self._client):
+                crashed[i] = True
+        return crashed
