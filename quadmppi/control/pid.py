@@ -9,15 +9,21 @@ whose projection on the current body z axis is the collective thrust, converted 
 by the Crazyflie's motor map RPM = 0.2685·PWM + 4070.3. The desired attitude R_d has its z axis
 along F_d and its x axis in the plane spanned by z_d and the heading (cos ψ_d, sin ψ_d, 0).
 
-Inner loop (48 Hz, body frame): with the attitude error e_R = ½·vee(R_dᵀR − RᵀR_d) (≈ the
-rotation vector from R_d to R for small errors) and the body-rate error e_ω = ω − ω_d (ω the
-**body** rates of the state, not finite differences of Euler angles), the torque command in PWM
-units is τ = −P_att·e_R − D_att·e_ω + I_att·∫(−e_R) dt, clipped to ±3200. Motor i gets
-PWM_i = thrust_pwm + mix_i·τ, clipped to [20000, 65535], then mapped to RPM.
+Inner loop (48 Hz, body frame): with the attitude error e_R = vee(R_dᵀR − RᵀR_d) (upstream's
+convention, without the ½ of Lee et al.: e_R ≈ 2× the rotation vector from R_d to R for small
+errors, so upstream's gains and integral clips apply unchanged) and the body-rate error
+e_ω = ω − ω_d (ω the **body** rates of the state, not finite differences of Euler angles), the
+torque command in PWM units is τ = −P_att·e_R − D_att·e_ω + I_att·∫(−e_R) dt, clipped to ±3200.
+Motor i gets PWM_i = thrust_pwm + mix_i·τ, clipped to [20000, 65535], then mapped to RPM and
+clipped to [0, MAX_RPM].
 
-Gains are upstream's except that the attitude P gain is applied to ½·vee(…) and is therefore
-doubled (upstream uses vee(…) without the ½, i.e. ≈ 2θ, with P = 70000/70000/60000); the
-closed loop is the same.
+All gains are upstream's except the rate (D) gains of the attitude loop: upstream's
+20000/20000/12000 make the sampled 48 Hz rate loop linearly unstable (per step the rate error is
+multiplied by 1 − α·D·dt ≈ −3 for roll, α ≈ 0.0099 rad/s² per PWM unit at hover), so it only
+survives as a limit cycle on the ±3200 torque clip (≈ 0.015 rad attitude chatter, 4–12 mm hover
+jitter, 1.7–3 cm mean figure-8 error). 5000/5000/4000 put the closed-loop poles of the sampled
+double integrator at |z| ≈ 0.5–0.6 and remove the chatter. Pass ``PIDGains(d_att=(20000, 20000, 12000))``
+for upstream's numbers.
 """
 
 from __future__ import annotations
@@ -62,12 +68,12 @@ class PIDGains:
     """Position I gain, world frame (N/(m·s))."""
     d_pos: tuple[float, float, float] = (0.2, 0.2, 0.5)
     """Velocity (D) gain, world frame (N·s/m)."""
-    p_att: tuple[float, float, float] = (140000.0, 140000.0, 120000.0)
-    """Attitude P gain on e_R = ½·vee(R_dᵀR − RᵀR_d), body frame (PWM/rad); = 2 × upstream's 70000/70000/60000."""
+    p_att: tuple[float, float, float] = (70000.0, 70000.0, 60000.0)
+    """Attitude P gain on e_R = vee(R_dᵀR − RᵀR_d), body frame (PWM/rad)."""
     i_att: tuple[float, float, float] = (0.0, 0.0, 500.0)
     """Attitude I gain on ∫(−e_R) dt, body frame (PWM/(rad·s))."""
-    d_att: tuple[float, float, float] = (20000.0, 20000.0, 12000.0)
-    """Body-rate (D) gain on e_ω = ω − ω_d, body frame (PWM·s/rad)."""
+    d_att: tuple[float, float, float] = (5000.0, 5000.0, 4000.0)
+    """Body-rate (D) gain on e_ω = ω − ω_d, body frame (PWM·s/rad); upstream's 20000/20000/12000 chatter at 48 Hz."""
     pos_int_clip_xy: float = 2.0
     """Clip of the x and y position-error integral (m·s)."""
     pos_int_clip_z: float = 0.15
@@ -126,7 +132,7 @@ class PIDController:
         self,
         n_drones: int,
         params: QuadParams | None = None,
-        gains: PIDGains = PIDGains(),  # noqa: B008 - frozen, immutable default
+        gains: PIDGains = PIDGains(),  # frozen, so a shared default is safe
         dt: float = DT_CTRL,
     ) -> None:
         if isinstance(n_drones, bool) or not isinstance(n_drones, (int, np.integer)) or n_drones < 1:
@@ -236,7 +242,7 @@ class PIDController:
 
         # Attitude loop: torques in PWM units, body frame.
         rot_t = rot.swapaxes(-1, -2)
-        e_r = 0.5 * _vee_skew_part(rot_d.swapaxes(-1, -2) @ rot - rot_t @ rot_d)
+        e_r = _vee_skew_part(rot_d.swapaxes(-1, -2) @ rot - rot_t @ rot_d)
         e_w = st.ang_vel - w_d
         self._int_att = np.clip(self._int_att - e_r * self.dt, -self._att_clip, self._att_clip)
         torque = -self._p_att * e_r - self._d_att * e_w + self._i_att * self._int_att

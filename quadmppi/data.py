@@ -1,0 +1,318 @@
+"""The bootstrap dataset (the paper's §4.1): PID flights of drone formations, stored as parquet.
+
+One row per drone per 48 Hz sample: episode, drone, t, the state, the RPM applied from t to
+t + Δt, the eq. (2) labels a_t = (q̇_{t+1} − q̇_t)/Δt (linear: world frame; angular: body rates)
+and the task parameters. The last sample of each flight (which has no label) and everything from
+a crash on are dropped. ``data/<physics>.json`` holds the metadata and the split by episode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import quadmppi
+from quadmppi.control.pid import PIDController
+from quadmppi.errors import ConfigError
+from quadmppi.params import DT_CTRL
+from quadmppi.rollout import fly
+from quadmppi.sim import PHYSICS_MODES, make_sim
+from quadmppi.state import DroneState
+from quadmppi.tasks import TaskSpec, sample_tasks
+
+STATE_COLS = ["x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy", "wz"]
+"""Flat state columns [pos, quat (x, y, z, w), vel (world), ang_vel (body)] (SI units)."""
+RPM_COLS = ["rpm0", "rpm1", "rpm2", "rpm3"]
+LABEL_COLS = ["ax", "ay", "az", "dwx", "dwy", "dwz"]
+"""Eq. (2) labels: world linear acceleration (m/s²) and body angular acceleration (rad/s²)."""
+TASK_COLS = ["task", "speed", "height", "scale", "noisy"]
+COLUMNS = ["episode", "drone", "t", *STATE_COLS, "roll", "pitch", "yaw", *RPM_COLS, *LABEL_COLS, *TASK_COLS]
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How a dataset is generated; stored in its metadata."""
+
+    physics: str = "explicit"
+    """Simulator: one of PHYSICS_MODES."""
+    n_episodes: int = 100
+    """Episodes (one task each)."""
+    n_drones: int = 27
+    """Drones per episode, flown in a staggered 3×3×3 formation (27) or its first n_drones slots."""
+    seed: int = 0
+    """Seed of the task draw and the exploration noise."""
+    exploration_noise: float = 0.05
+    """Std of the band-limited RPM noise added to the PID's commands, as a fraction of HOVER_RPM."""
+    noisy_fraction: float = 0.5
+    """Fraction of drones (every other one) whose RPM carry exploration noise; 0 is the paper's setting."""
+    noise_bandwidth_hz: float = 4.0
+    """Corner frequency of the first-order low-pass that shapes the exploration noise (Hz)."""
+    low_altitude_fraction: float = 0.0
+    """Fraction of episodes flown at 5–30 cm (ground effect in the data)."""
+    spacing: float = 0.6
+    """Horizontal spacing of the formation (m); layers are 0.2 m apart (0.08 m at low altitude)."""
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.physics not in PHYSICS_MODES:
+            raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_MODES}")
+        for name in ("n_episodes", "n_drones"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
+        if self.n_drones > 27:
+            raise ConfigError(f"n_drones={self.n_drones} must be ≤ 27 (the 3×3×3 formation)")
+        for name in ("exploration_noise", "noisy_fraction", "low_altitude_fraction", "val_fraction", "test_fraction"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
+                raise ConfigError(f"{name}={v!r} must be a number in [0, 1]")
+        if self.val_fraction + self.test_fraction >= 1.0:
+            raise ConfigError("val_fraction + test_fraction must be < 1")
+        if not self.noise_bandwidth_hz > 0 or not self.spacing > 0:
+            raise ConfigError("noise_bandwidth_hz and spacing must be > 0")
+
+
+def formation_offsets(n: int, spacing: float, layer: float) -> np.ndarray:
+    """Offsets (n, 3) (m) of a 3×3×3 formation; each layer shifted by a third of the spacing so no
+    drone is directly above another."""
+    i, j, k = np.meshgrid(np.arange(3), np.arange(3), np.arange(3), indexing="ij")
+    off = np.stack([(i - 1) * spacing + k * spacing / 3, (j - 1) * spacing + k * spacing / 3, k * layer], -1)
+    return off.reshape(-1, 3)[:n]
+
+
+def _band_limited_noise(rng: np.random.Generator, n_steps: int, n: int, std: float, bandwidth: float) -> np.ndarray:
+    """First-order low-pass filtered white noise (n_steps, n, 4) with stationary std ``std``."""
+    a = np.exp(-2 * np.pi * bandwidth * DT_CTRL)
+    white = rng.normal(size=(n_steps, n, 4)) * std * np.sqrt(1 - a * a)
+    out = np.empty_like(white)
+    out[0] = rng.normal(size=(n, 4)) * std
+    for k in range(1, n_steps):
+        out[k] = a * out[k - 1] + white[k]
+    return out
+
+
+def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> pd.DataFrame:
+    """Fly one episode with the PID and return its rows (see the module docstring)."""
+    rng = np.random.default_rng([cfg.seed, episode])
+    low = task.height < 0.35
+    offsets = formation_offsets(cfg.n_drones, cfg.spacing, 0.08 if low else 0.2)
+    trajs = [task.trajectory(o) for o in offsets]
+    n_steps = int(np.ceil((max(t.duration for t in trajs) + 0.5) / DT_CTRL))
+    times = np.arange(n_steps + 1) * DT_CTRL
+    refs = [t.sample(times) for t in trajs]
+    pos_d = np.stack([r.pos for r in refs], 1)
+    vel_d = np.stack([r.vel for r in refs], 1)
+    acc_d = np.stack([r.acc for r in refs], 1)
+    yaw_d = np.stack([r.yaw for r in refs], 1)
+    noisy = np.arange(cfg.n_drones) % 2 == 1 if cfg.noisy_fraction > 0 else np.zeros(cfg.n_drones, bool)
+    if 0 < cfg.noisy_fraction < 1:
+        noisy = np.zeros(cfg.n_drones, bool)
+        noisy[np.round(np.linspace(1, cfg.n_drones - 1, int(round(cfg.noisy_fraction * cfg.n_drones)))).astype(int)] = True
+    elif cfg.noisy_fraction == 1:
+        noisy[:] = True
+    sim = sim or make_sim(cfg.physics, cfg.n_drones)
+    pid = PIDController(cfg.n_drones, sim.params)
+    noise = _band_limited_noise(rng, n_steps, cfg.n_drones, cfg.exploration_noise * sim.params.hover_rpm,
+                                cfg.noise_bandwidth_hz) * noisy[None, :, None]
+
+    def policy(k, state):
+        rpm = pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
+        return rpm + noise[k]
+
+    flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps)
+    return flight_rows(flight, episode, task, noisy)
+
+
+def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray) -> pd.DataFrame:
+    """Rows of a flight: labelled samples t_0..t_{S−1} of each drone up to (excluding) a crash."""
+    from quadmppi import rotations
+
+    x, rpm = flight.states, flight.rpm
+    s, n = rpm.shape[:2]
+    acc = (x[1:, :, 7:10] - x[:-1, :, 7:10]) / DT_CTRL
+    ang = (x[1:, :, 10:13] - x[:-1, :, 10:13]) / DT_CTRL
+    ok = ~(flight.crashed[1:] | flight.crashed[:-1])
+    ok = np.cumprod(ok, axis=0).astype(bool)  # nothing after the first crash
+    rpy = rotations.quat_to_rpy(x[:-1, :, 3:7])
+    data = {
+        "episode": np.full((s, n), episode, dtype=np.int32),
+        "drone": np.broadcast_to(np.arange(n, dtype=np.int32), (s, n)),
+        "t": np.broadcast_to(flight.t[:-1, None], (s, n)),
+    }
+    for i, c in enumerate(STATE_COLS):
+        data[c] = x[:-1, :, i]
+    for i, c in enumerate(["roll", "pitch", "yaw"]):
+        data[c] = rpy[..., i]
+    for i, c in enumerate(RPM_COLS):
+        data[c] = rpm[..., i]
+    for i, c in enumerate(LABEL_COLS):
+        data[c] = (acc if i < 3 else ang)[..., i % 3]
+    cols = {k: np.ascontiguousarray(np.swapaxes(v, 0, 1))[np.swapaxes(ok, 0, 1)] for k, v in data.items()}
+    df = pd.DataFrame(cols)
+    df["task"] = task.kind
+    df["speed"], df["height"], df["scale"] = task.speed, task.height, task.scale
+    df["noisy"] = np.repeat(noisy, ok.sum(axis=0))
+    return df[COLUMNS]
+
+
+def split_episodes(n_episodes: int, seed: int, val: float, test: float) -> dict[str, list[int]]:
+    """Disjoint train/val/test episode ids (every episode is its own task, so no leakage)."""
+    perm = np.random.default_rng([seed, 7919]).permutation(n_episodes)
+    n_test = max(1, int(round(test * n_episodes))) if n_episodes >= 3 else 0
+    n_val = max(1, int(round(val * n_episodes))) if n_episodes >= 3 else 0
+    return {
+        "test": sorted(perm[:n_test].tolist()),
+        "val": sorted(perm[n_test:n_test + n_val].tolist()),
+        "train": sorted(perm[n_test + n_val:].tolist()),
+    }
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def file_hash(path: str | Path) -> str:
+    """sha256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: Path, writer) -> None:
+    """Call writer(tmp_path) and rename tmp to ``path`` only if it succeeded."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+@dataclass
+class Dataset:
+    """A loaded dataset: rows and metadata."""
+
+    df: pd.DataFrame
+    meta: dict = field(repr=False)
+
+    @property
+    def hash(self) -> str:
+        return self.meta["hash"]
+
+    def split(self, name: str) -> pd.DataFrame:
+        """Rows of the 'train', 'val' or 'test' episodes."""
+        if name not in SPLITS:
+            raise ConfigError(f"split={name!r} unknown; allowed: {SPLITS}")
+        return self.df[self.df["episode"].isin(self.meta["split"][name])]
+
+
+_SIMS: dict = {}
+
+
+def _episode_job(job) -> pd.DataFrame:
+    """One episode in this process, reusing a simulator per (physics, n_drones)."""
+    cfg, task, ep = job
+    key = (cfg.physics, cfg.n_drones)
+    if key not in _SIMS:
+        _SIMS[key] = make_sim(cfg.physics, cfg.n_drones)
+    return fly_episode(cfg, task, ep, _SIMS[key])
+
+
+def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress: bool = True, workers: int = 2) -> Path:
+    """Generate ``out_dir/<physics>.parquet`` and its ``.json`` metadata; returns the parquet path.
+
+    Episodes run in ``workers`` processes; each is seeded by (seed, episode), so the file is the
+    same for any number of workers."""
+    import time
+
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    tasks = sample_tasks(cfg.n_episodes, rng, low_altitude_fraction=cfg.low_altitude_fraction)
+    jobs = [(cfg, task, ep) for ep, task in enumerate(tasks)]
+    bar = tqdm(total=len(jobs), desc=f"dataset {cfg.physics}", disable=not progress)
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+            frames = []
+            for f in pool.map(_episode_job, jobs, chunksize=1):
+                frames.append(f)
+                bar.update()
+    else:
+        frames = []
+        for job in jobs:
+            frames.append(_episode_job(job))
+            bar.update()
+    bar.close()
+    df = pd.concat(frames, ignore_index=True)
+    out = Path(out_dir)
+    path = out / f"{cfg.physics}.parquet"
+    atomic_write_bytes(path, lambda tmp: df.to_parquet(tmp, index=False, compression="zstd"))
+    meta = {
+        "config": asdict(cfg),
+        "quadmppi_version": quadmppi.__version__,
+        "git_commit": _git_commit(),
+        "rows": len(df),
+        "columns": COLUMNS,
+        "hash": file_hash(path),
+        "split": split_episodes(cfg.n_episodes, cfg.seed, cfg.val_fraction, cfg.test_fraction),
+        "tasks": [asdict(t) for t in tasks],
+        "wall_s": round(time.perf_counter() - t0, 2),
+    }
+    atomic_write_bytes(out / f"{cfg.physics}.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
+    return path
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Load and validate a dataset; says exactly what is wrong with a bad or truncated file."""
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    if not path.exists():
+        raise ConfigError(f"dataset {path} does not exist; generate it with notebooks/01_dataset.ipynb")
+    if not meta_path.exists():
+        raise ConfigError(f"dataset metadata {meta_path} is missing; regenerate the dataset")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{meta_path} is not valid JSON ({exc}); regenerate the dataset") from exc
+    for key in ("hash", "rows", "split", "config"):
+        if key not in meta:
+            raise ConfigError(f"{meta_path} lacks the key {key!r}; regenerate the dataset")
+    actual = file_hash(path)
+    if actual != meta["hash"]:
+        raise ConfigError(f"{path} has hash {actual[:12]}… but its metadata says {meta['hash'][:12]}…: "
+                          "the file is truncated or was changed; regenerate it")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:
+        raise ConfigError(f"{path} is not a readable parquet file: {exc}") from exc
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise ConfigError(f"{path} lacks columns {missing}")
+    if len(df) != meta["rows"]:
+        raise ConfigError(f"{path} has {len(df)} rows; its metadata says {meta['rows']}")
+    num = df[STATE_COLS + RPM_COLS + LABEL_COLS].to_numpy()
+    if not np.isfinite(num).all():
+        bad = df.columns[df.columns.isin(STATE_COLS + RPM_COLS + LABEL_COLS)][~np.isfinite(num).all(0)].tolist()
+        raise ConfigError(f"{path} has NaN or inf in columns {bad}")
+    return Dataset(df, meta)

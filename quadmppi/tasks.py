@@ -1,0 +1,89 @@
+"""Random task families shared by the dataset and the evaluation: lines and figure-8s."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadmppi.errors import ConfigError
+from quadmppi.trajectories import Figure8, Line, Trajectory
+
+TASK_KINDS = ("line", "figure8")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Parameters of one random task (what the dataset stores with every row)."""
+
+    kind: str
+    """'line' or 'figure8'."""
+    speed: float
+    """Mean path speed (m/s)."""
+    height: float
+    """Flight height of the task's start point (m)."""
+    scale: float
+    """Figure-8 half-width, or line length (m)."""
+    heading: float
+    """Direction of the line / orientation of the figure-8 in the horizontal plane (rad)."""
+    laps: float = 1.0
+    """Figure-8 laps (figure-8 only)."""
+
+    def trajectory(self, offset=(0.0, 0.0, 0.0), yaw: float = 0.0) -> Trajectory:
+        """The task as a trajectory starting at ``offset`` + (0, 0, height) (m)."""
+        start = np.asarray(offset, dtype=float) + [0.0, 0.0, self.height]
+        if self.kind == "line":
+            goal = start + self.scale * np.array([np.cos(self.heading), np.sin(self.heading), 0.0])
+            return Line(start, goal, self.speed, hold=1.0, yaw=yaw)
+        return _RotatedFigure8(Figure8(tuple(start), self.scale, self.speed, "xy", yaw=yaw, laps=self.laps),
+                               self.heading)
+
+
+@dataclass(frozen=True)
+class _RotatedFigure8:
+    """A horizontal figure-8 rotated by ``heading`` about the vertical through its centre."""
+
+    base: Figure8
+    heading: float
+
+    @property
+    def duration(self) -> float:
+        return self.base.duration
+
+    def sample(self, t):
+        s = self.base.sample(t)
+        c, si = np.cos(self.heading), np.sin(self.heading)
+        rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+        centre = np.asarray(self.base.center)
+        return type(s)((s.pos - centre) @ rot.T + centre, s.vel @ rot.T, s.acc @ rot.T, s.jerk @ rot.T,
+                       s.yaw, s.yaw_rate)
+
+
+def sample_tasks(
+    n: int,
+    rng: np.random.Generator,
+    speed=(0.5, 1.5),
+    height=(0.5, 1.5),
+    low_altitude_fraction: float = 0.0,
+    low_height=(0.05, 0.3),
+) -> list[TaskSpec]:
+    """``n`` random tasks: half lines (1–3 m), half figure-8s (scale 0.5–1.5 m, 1–1.5 laps)."""
+    if n < 1:
+        raise ConfigError(f"n={n} tasks must be ≥ 1")
+    if not 0.0 <= low_altitude_fraction <= 1.0:
+        raise ConfigError(f"low_altitude_fraction={low_altitude_fraction} must be in [0, 1]")
+    for name, (lo, hi) in (("speed", speed), ("height", height), ("low_height", low_height)):
+        if not (0 < lo <= hi):
+            raise ConfigError(f"{name}=({lo}, {hi}) must satisfy 0 < low ≤ high")
+    tasks = []
+    for i in range(n):
+        kind = TASK_KINDS[i % 2]
+        low = rng.uniform() < low_altitude_fraction
+        h = rng.uniform(*(low_height if low else height))
+        v = rng.uniform(*speed)
+        heading = rng.uniform(-np.pi, np.pi)
+        if kind == "line":
+            tasks.append(TaskSpec("line", v, h, rng.uniform(1.0, 3.0), heading))
+        else:
+            tasks.append(TaskSpec("figure8", v, h, rng.uniform(0.5, 1.5), heading, laps=float(rng.choice([1.0, 1.5]))))
+    return tasks
