@@ -21,18 +21,27 @@ def _lib(x: Array):
     return torch if isinstance(x, torch.Tensor) else np
 
 
+def ground_effect_gain(params: QuadParams, prop_height: Array) -> Array:
+    """ΔF_i / F_i = k_ge·(r_p / (4·h_i))² for prop heights h_i (m), clipped below at GND_EFF_H_CLIP.
+
+    Elementwise, any shape."""
+    lib = _lib(prop_height)
+    h = lib.clip(prop_height, params.gnd_eff_h_clip, None) if lib is np else torch.clamp(
+        prop_height, min=params.gnd_eff_h_clip
+    )
+    return params.k_ge * (params.prop_radius / (4.0 * h)) ** 2
+
+
 def ground_effect(params: QuadParams, rpm: Array, prop_height: Array, upright: Array) -> Array:
     """Extra thrust per prop along body z (N), shape (…, 4).
 
     ΔF_i = kf·ω_i²·k_ge·(r_p / (4·h_i))², with h_i (m) clipped below at GND_EFF_H_CLIP;
     zero unless ``upright`` (…,) (|roll|, |pitch| < π/2).
     """
-    lib = _lib(rpm)
-    h = lib.clip(prop_height, params.gnd_eff_h_clip, None) if lib is np else torch.clamp(
-        prop_height, min=params.gnd_eff_h_clip
-    )
-    gain = params.k_ge * (params.prop_radius / (4.0 * h)) ** 2
-    return params.kf * rpm**2 * gain * upright[..., None]
+    return params.kf * rpm**2 * ground_effect_gain(params, prop_height) * upright[..., None]
+
+
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
 def drag_body(params: QuadParams, rpm: Array, vel_body: Array) -> Array:
@@ -41,9 +50,7 @@ def drag_body(params: QuadParams, rpm: Array, vel_body: Array) -> Array:
     F = −diag(kxy, kxy, kz) · Σ_i (2π ω_i / 60) · v_body.
     """
     lib = _lib(rpm)
-    omega_sum = (2.0 * math.pi / 60.0) * rpm.sum(-1, keepdims=True) if lib is np else (
-        (2.0 * math.pi / 60.0) * rpm.sum(-1, keepdim=True)
-    )
+    omega_sum = RPM_TO_RAD_S * (rpm.sum(-1, keepdims=True) if lib is np else rpm.sum(-1, keepdim=True))
     coeff = [params.drag_xy, params.drag_xy, params.drag_z]
     coeff = np.asarray(coeff) if lib is np else torch.tensor(coeff, dtype=rpm.dtype, device=rpm.device)
     return -coeff * omega_sum * vel_body

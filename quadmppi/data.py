@@ -32,8 +32,10 @@ STATE_COLS = ["x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy
 RPM_COLS = ["rpm0", "rpm1", "rpm2", "rpm3"]
 LABEL_COLS = ["ax", "ay", "az", "dwx", "dwy", "dwz"]
 """Eq. (2) labels: world linear acceleration (m/s²) and body angular acceleration (rad/s²)."""
+REF_COLS = ["xd", "yd", "zd"]
+"""The PID's desired position at t (world, m)."""
 TASK_COLS = ["task", "speed", "height", "scale", "noisy"]
-COLUMNS = ["episode", "drone", "t", *STATE_COLS, "roll", "pitch", "yaw", *RPM_COLS, *LABEL_COLS, *TASK_COLS]
+COLUMNS = ["episode", "drone", "t", *STATE_COLS, "roll", "pitch", "yaw", *RPM_COLS, *LABEL_COLS, *REF_COLS, *TASK_COLS]
 SPLITS = ("train", "val", "test")
 
 
@@ -49,7 +51,7 @@ class DatasetConfig:
     """Drones per episode, flown in a staggered 3×3×3 formation (27) or its first n_drones slots."""
     seed: int = 0
     """Seed of the task draw and the exploration noise."""
-    exploration_noise: float = 0.05
+    exploration_noise: float = 0.02
     """Std of the band-limited RPM noise added to the PID's commands, as a fraction of HOVER_RPM."""
     noisy_fraction: float = 0.5
     """Fraction of drones (every other one) whose RPM carry exploration noise; 0 is the paper's setting."""
@@ -100,6 +102,15 @@ def _band_limited_noise(rng: np.random.Generator, n_steps: int, n: int, std: flo
     return out
 
 
+def noisy_drones(n: int, fraction: float) -> np.ndarray:
+    """Which of n drones fly with exploration noise: round(fraction·n) of them, spread evenly."""
+    m = int(round(fraction * n))
+    out = np.zeros(n, dtype=bool)
+    if m:
+        out[np.floor(np.arange(m) * n / m + n / (2 * m)).astype(int)] = True
+    return out
+
+
 def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> pd.DataFrame:
     """Fly one episode with the PID and return its rows (see the module docstring)."""
     rng = np.random.default_rng([cfg.seed, episode])
@@ -113,12 +124,7 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> p
     vel_d = np.stack([r.vel for r in refs], 1)
     acc_d = np.stack([r.acc for r in refs], 1)
     yaw_d = np.stack([r.yaw for r in refs], 1)
-    noisy = np.arange(cfg.n_drones) % 2 == 1 if cfg.noisy_fraction > 0 else np.zeros(cfg.n_drones, bool)
-    if 0 < cfg.noisy_fraction < 1:
-        noisy = np.zeros(cfg.n_drones, bool)
-        noisy[np.round(np.linspace(1, cfg.n_drones - 1, int(round(cfg.noisy_fraction * cfg.n_drones)))).astype(int)] = True
-    elif cfg.noisy_fraction == 1:
-        noisy[:] = True
+    noisy = noisy_drones(cfg.n_drones, cfg.noisy_fraction)
     sim = sim or make_sim(cfg.physics, cfg.n_drones)
     pid = PIDController(cfg.n_drones, sim.params)
     noise = _band_limited_noise(rng, n_steps, cfg.n_drones, cfg.exploration_noise * sim.params.hover_rpm,
@@ -129,10 +135,10 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> p
         return rpm + noise[k]
 
     flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps)
-    return flight_rows(flight, episode, task, noisy)
+    return flight_rows(flight, episode, task, noisy, pos_d)
 
 
-def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray) -> pd.DataFrame:
+def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray, pos_d: np.ndarray) -> pd.DataFrame:
     """Rows of a flight: labelled samples t_0..t_{S−1} of each drone up to (excluding) a crash."""
     from quadmppi import rotations
 
@@ -156,12 +162,23 @@ def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray) -> pd.D
         data[c] = rpm[..., i]
     for i, c in enumerate(LABEL_COLS):
         data[c] = (acc if i < 3 else ang)[..., i % 3]
+    for i, c in enumerate(REF_COLS):
+        data[c] = pos_d[:s, :, i]
     cols = {k: np.ascontiguousarray(np.swapaxes(v, 0, 1))[np.swapaxes(ok, 0, 1)] for k, v in data.items()}
     df = pd.DataFrame(cols)
     df["task"] = task.kind
     df["speed"], df["height"], df["scale"] = task.speed, task.height, task.scale
     df["noisy"] = np.repeat(noisy, ok.sum(axis=0))
     return df[COLUMNS]
+
+
+def pid_tracking_error(df: pd.DataFrame) -> dict[str, float]:
+    """Mean over drones of the time-mean ‖p − p_d‖ (m): all drones, and the noise-free ones."""
+    err = np.linalg.norm(df[["x", "y", "z"]].to_numpy() - df[REF_COLS].to_numpy(), axis=1)
+    per = pd.DataFrame({"e": err, "ep": df["episode"], "dr": df["drone"], "noisy": df["noisy"]})
+    per = per.groupby(["ep", "dr"]).agg(e=("e", "mean"), noisy=("noisy", "first"))
+    return {"all": float(per["e"].mean()), "noise_free": float(per.loc[~per["noisy"], "e"].mean())
+            if (~per["noisy"]).any() else float("nan")}
 
 
 def split_episodes(n_episodes: int, seed: int, val: float, test: float) -> dict[str, list[int]]:
@@ -277,6 +294,7 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
         "hash": file_hash(path),
         "split": split_episodes(cfg.n_episodes, cfg.seed, cfg.val_fraction, cfg.test_fraction),
         "tasks": [asdict(t) for t in tasks],
+        "pid_pos_err_m": pid_tracking_error(df),
         "wall_s": round(time.perf_counter() - t0, 2),
     }
     atomic_write_bytes(out / f"{cfg.physics}.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))

@@ -73,7 +73,7 @@ class TrainConfig:
 
 
 def _tensor(df: pd.DataFrame, cols) -> torch.Tensor:
-    return torch.as_tensor(df[cols].to_numpy(np.float32))
+    return torch.from_numpy(df[cols].to_numpy(np.float32, copy=True))
 
 
 def transitions(df: pd.DataFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -159,21 +159,23 @@ def train_model(
     for epoch in bar:
         model.net.train()
         perm = torch.randperm(n, generator=gen)
-        total = 0.0
-        for i in range(0, n - cfg.batch_size + 1, cfg.batch_size):
-            b = perm[i:i + cfg.batch_size]
+        total, seen = 0.0, 0
+        bs = min(cfg.batch_size, n)
+        for i in range(0, n - bs + 1, bs):
+            b = perm[i:i + bs]
             loss = torch.nn.functional.mse_loss(model.net(feats[b]), targ[b])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             total += loss.item() * len(b)
+            seen += len(b)
             if time.perf_counter() - t0 > cfg.max_seconds:
                 break
         model.net.eval()
         with torch.no_grad():
             val = torch.nn.functional.mse_loss(model.net(vfeats), vtarg).item()
         lr = opt.param_groups[0]["lr"]
-        history.append({"phase": "one-step", "epoch": epoch, "train_loss": total / max(i + len(b), 1),
+        history.append({"phase": "one-step", "epoch": epoch, "train_loss": total / max(seen, 1),
                         "val_loss": val, "lr": lr, "wall_s": time.perf_counter() - t0})
         bar.set_postfix(val=f"{val:.4g}")
         sched.step(val)
@@ -337,3 +339,21 @@ def one_step_mse(model, df: pd.DataFrame) -> dict[str, float]:
     true = torch.cat([(nx[:, 7:10] - x[:, 7:10]), (nx[:, 10:13] - x[:, 10:13])], -1) / DT_CTRL
     err = ((torch.cat([lin, ang], -1) - true) ** 2).mean(0)
     return dict(zip(LABEL_COLS, err.tolist(), strict=True))
+
+
+def get_model(physics: str, name: str, models_dir="models", data_dir="data", device="cpu"):
+    """Any model by name for a physics: analytical, oracle, or a trained checkpoint
+    ``models_dir/<physics>-<name>.pt`` checked against ``data_dir/<physics>.json``'s hash."""
+    import json
+
+    from quadmppi.models.analytical import AnalyticalModel, oracle
+
+    if name == "analytical":
+        return AnalyticalModel(device=device)
+    if name == "oracle":
+        return oracle(device=device)
+    if name not in LEARNED_MODELS:
+        raise ConfigError(f"model={name!r} unknown; allowed: ('analytical', 'oracle', *{LEARNED_MODELS})")
+    meta = Path(data_dir) / f"{physics}.json"
+    expected = json.loads(meta.read_text())["hash"] if meta.exists() else None
+    return load_model(Path(models_dir) / f"{physics}-{name}.pt", dataset_hash=expected, device=device)

@@ -12,7 +12,7 @@ def params():
 
 @pytest.fixture(autouse=True)
 def _threads():
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # make test runs two pytest workers: one thread each
     yield
 
 
