@@ -61,7 +61,13 @@ TIMINGS := --timings $(RESULTS)/timings.csv
 
 PHYSICS := explicit pybullet pybullet-aero
 LEARNED := mlp-paper mlp-residual
-SRC := $(shell find quadmppi -name '*.py' -o -name '*.urdf') pyproject.toml
+# What each stage's artifacts depend on (the runner quadmppi/pipeline.py and the benchmarks are not inputs).
+Q := quadmppi
+SIM_SRC := $(addprefix $(Q)/,__init__.py params.py rotations.py state.py aero.py errors.py tasks.py trajectories.py \
+	rollout.py data.py notebook.py plots.py sim_demo.py assets/cf2x.urdf) $(wildcard $(Q)/sim/*.py) $(Q)/control/pid.py
+MODEL_SRC := $(SIM_SRC) $(wildcard $(Q)/models/*.py) $(Q)/training.py
+EVAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation.py
+REPORT_SRC := $(EVAL_SRC) $(Q)/report.py
 
 # A stage's parameters go into a stamp file whose time changes only when its text does,
 # so changing a parameter reruns exactly the stages that use it.
@@ -94,14 +100,14 @@ bench: $(STAMP)
 
 # ---- 00: simulator ------------------------------------------------------------------------------------
 P00 := -p results_dir $(RESULTS)
-$(BUILD)/00_simulator.ipynb: notebooks/00_simulator.ipynb $(SRC) $(call stamp,00,$(P00)) | $(STAMP)
+$(BUILD)/00_simulator.ipynb: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp,00,$(P00)) | $(STAMP)
 	$(RUN) $< $@ --html $(OUT)/00_simulator.html --stage 00_simulator $(TIMINGS) $(P00)
 
 # ---- 01: datasets -----------------------------------------------------------------------------------
 define DATA_RULE
 P01_$(1) := -p physics $(1) -p n_episodes $(DATA_EPISODES) -p n_drones $(DATA_DRONES) -p data_dir $(DATA) \
 	-p low_altitude_fraction $(if $(filter pybullet-aero,$(1)),0.5,0.0)
-$(DATA)/$(1).parquet: notebooks/01_dataset.ipynb $(SRC) $$(call stamp,01-$(1),$$(P01_$(1))) | $(STAMP)
+$(DATA)/$(1).parquet: notebooks/01_dataset.ipynb $(SIM_SRC) $$(call stamp,01-$(1),$$(P01_$(1))) | $(STAMP)
 	$(RUN) $$< $(BUILD)/01_dataset-$(1).ipynb --html $(OUT)/01_dataset-$(1).html --stage 01_dataset-$(1) \
 		$(TIMINGS) $$(P01_$(1))
 endef
@@ -111,7 +117,7 @@ $(foreach p,$(PHYSICS),$(eval $(call DATA_RULE,$(p))))
 define TRAIN_RULE
 P02_$(1)_$(2) := -p physics $(1) -p model $(2) -p data_dir $(DATA) -p models_dir $(MODELS) \
 	-p results_dir $(RESULTS) -p max_seconds $(TRAIN_SECONDS) -p rollout_iters $(ROLLOUT_ITERS)
-$(MODELS)/$(1)-$(2).pt: notebooks/02_train.ipynb $(DATA)/$(1).parquet $(SRC) $$(call stamp,02-$(1)-$(2),$$(P02_$(1)_$(2))) | $(STAMP)
+$(MODELS)/$(1)-$(2).pt: notebooks/02_train.ipynb $(DATA)/$(1).parquet $(MODEL_SRC) $$(call stamp,02-$(1)-$(2),$$(P02_$(1)_$(2))) | $(STAMP)
 	$(RUN) $$< $(BUILD)/02_train-$(1)-$(2).ipynb --html $(OUT)/02_train-$(1)-$(2).html \
 		--stage 02_train-$(1)-$(2) $(TIMINGS) $$(P02_$(1)_$(2))
 endef
@@ -122,13 +128,13 @@ CHECKPOINTS := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(MODELS)/$(p)-$(m)
 P03 := -p n_episodes $(EVAL_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) \
 	-p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
-$(RESULTS)/table1.csv: notebooks/03_evaluate.ipynb $(CHECKPOINTS) $(SRC) $(call stamp,03,$(P03)) | $(STAMP)
+$(RESULTS)/table1.csv: notebooks/03_evaluate.ipynb $(CHECKPOINTS) $(EVAL_SRC) $(call stamp,03,$(P03)) | $(STAMP)
 	$(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html --stage 03_evaluate $(TIMINGS) $(P03)
 
 # ---- 04: report ---------------------------------------------------------------------------------------
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
-$(OUT)/index.html: notebooks/04_report.ipynb $(RESULTS)/table1.csv $(BUILD)/00_simulator.ipynb $(SRC) \
+$(OUT)/index.html: notebooks/04_report.ipynb $(RESULTS)/table1.csv $(BUILD)/00_simulator.ipynb $(REPORT_SRC) \
 		$(call stamp,04,$(P04)) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $@ --stage 04_report $(TIMINGS) $(P04)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -42,13 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=["sim", "mppi"])
     ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args(argv)
+    args, _ = ap.parse_known_args(argv)
     if args.what == "sim":
         bench_sim(args.repeats)
     else:
         from quadmppi.bench_mppi import main as mppi_main
 
-        return mppi_main()
+        return mppi_main(sys.argv[2:])
     return 0
 
 

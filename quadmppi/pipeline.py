@@ -74,6 +74,14 @@ def record_timing(path: str | Path, stage: str, wall_s: float) -> None:
     os.replace(tmp, path)
 
 
+def strip_remote_scripts(html: str) -> str:
+    """Drop <script src="http..."> tags (nbconvert's require.js and MathJax CDN links): the page is
+    self-contained and must show everything offline."""
+    import re
+
+    return re.sub(r'<script[^>]*src="https?://[^"]*"[^>]*>\s*</script>', "", html)
+
+
 def render_html(executed: str | Path, html: str | Path) -> None:
     """Render an executed notebook to self-contained HTML with the code cells hidden."""
     import nbformat
@@ -84,6 +92,7 @@ def render_html(executed: str | Path, html: str | Path) -> None:
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
     body, _ = exporter.from_notebook_node(nbformat.read(str(executed), as_version=4))
+    body = strip_remote_scripts(body)
     html = Path(html)
     html.parent.mkdir(parents=True, exist_ok=True)
     tmp = html.with_name(html.name + ".tmp")

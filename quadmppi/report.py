@@ -134,3 +134,69 @@ def stage_parameters(build_dir) -> pd.DataFrame:
             continue
         rows.append({"stage": nb.stem, "parameters": ", ".join(f"{k}={v!r}" for k, v in params.items())})
     return pd.DataFrame(rows)
+
+
+def check_html(path) -> list[str]:
+    """Problems with a rendered report page: no table, no images, broken local links or images,
+    or content that needs the network (scripts/styles/images from http(s) URLs)."""
+    import re
+    from html.parser import HTMLParser
+
+    path = Path(path)
+    if not path.exists():
+        return [f"{path} does not exist"]
+    text = path.read_text(encoding="utf-8")
+
+    class P(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.links, self.imgs, self.tables, self.remote = [], [], 0, []
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "table":
+                self.tables += 1
+            if tag == "img":
+                self.imgs.append(a.get("src", ""))
+            if tag == "a" and a.get("href"):
+                self.links.append(a["href"])
+            if tag in ("script", "img", "iframe") and re.match(r"https?://", a.get("src") or ""):
+                self.remote.append(a["src"])
+
+    p = P()
+    p.feed(text)
+    problems = []
+    if p.tables == 0:
+        problems.append("no <table> in the page")
+    if not p.imgs:
+        problems.append("no <img> in the page")
+    for src in p.imgs:
+        if not src.startswith("data:") and not (path.parent / src).exists():
+            problems.append(f"image {src!r} does not exist")
+    for href in p.links:
+        if re.match(r"[a-z]+:", href) or href.startswith("#"):
+            continue
+        if not (path.parent / href.split("#")[0]).exists():
+            problems.append(f"broken local link {href!r}")
+    problems += [f"needs the network: {u}" for u in p.remote]
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m quadmppi.report check PAGE.html``: exit 1 and list the problems of a rendered page."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2 or args[0] != "check":
+        print("usage: python -m quadmppi.report check PAGE.html", file=sys.stderr)
+        return 2
+    problems = check_html(args[1])
+    for p in problems:
+        print(f"{args[1]}: {p}", file=sys.stderr)
+    if not problems:
+        print(f"{args[1]}: ok (table, images, links)")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -98,4 +98,7 @@ def soa_crashed(s: list, collision_half_height: float) -> torch.Tensor:
     """Crash indicator C of a structure-of-arrays state: on/under the ground, flipped, or NaN."""
     qx, qy = s[3], s[4]
     bad = (s[2] < collision_half_height) | (1 - 2 * (qx * qx + qy * qy) < 0)
-    return bad | torch.isnan(s[0] + s[2] + s[3] + s[7] + s[10])
+    total = s[0]
+    for c in s[1:]:
+        total = total + c
+    return bad | ~torch.isfinite(total)

@@ -24,7 +24,7 @@ class MPPIConfig:
     """Horizon in 48 Hz steps (12 = 0.25 s)."""
     lam: float = 1.0
     """Temperature λ of the weights softmax(−S/λ) (cost units); with ``ess`` set it is adapted per
-    step and this is only its lower bound ×1e-6."""
+    step and λ·1e-6 is only its lower bound."""
     ess: float | None = 20.0
     """Target effective sample size 1/Σw²: λ is found by bisection each step (None: fixed λ)."""
     sigma: float | tuple[float, float, float, float] = 0.05
@@ -66,7 +66,7 @@ def ess_temperature(costs: torch.Tensor, target: float, iters: int = 30) -> torc
     ESS grows monotonically with λ, so bisection in log λ converges; rows whose costs are all equal
     get any λ (uniform weights)."""
     spread = costs.amax(-1).clamp(min=1e-12)
-    lo, hi = torch.log(spread * 1e-6), torch.log(spread * 1e3)
+    lo, hi = torch.log(spread * 1e-12), torch.log(spread * 1e3)
     for _ in range(iters):
         mid = (lo + hi) / 2
         w = torch.softmax(-costs / torch.exp(mid)[:, None], -1)
@@ -201,4 +201,4 @@ class MPPI:
         action = self.U[0].T.clone()
         self.U = torch.roll(self.U, -1, dims=0)
         self.U[-1] = self.hover
-        return action.cpu().numpy().astype(np.float64)
+        return np.clip(action.cpu().numpy().astype(np.float64), 0.0, self.u_max)

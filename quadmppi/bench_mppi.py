@@ -1,0 +1,168 @@
+"""MPPI benchmark: quadmppi's MPPI vs pytorch_mppi (``MPPI``, ``MPPI_Batched``), same dynamics and cost.
+
+``python -m quadmppi.bench mppi [--quick] [--device cuda]`` prints ms per control step, ms per
+episode, the ratio peer/ours and the fraction of the 20.8 ms real-time budget at 48 Hz, and writes
+``results/bench_mppi.csv``. Both run float32 under ``torch.inference_mode()`` with
+``torch.set_num_threads(2)``; each figure is the median of ``repeats`` calls after warm-up. The
+peer gets our model's ``step`` on (K, 13) states as its dynamics and our eq. (3) cost as its running
+cost (crash term included) — the same work per sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, state_error
+from quadmppi.control.mppi import MPPI, MPPIConfig
+from quadmppi.data import atomic_write_bytes
+from quadmppi.models import AnalyticalModel
+from quadmppi.models.learned import MLPConfig, build_learned
+from quadmppi.params import DT_CTRL, cf2x
+
+BUDGET_MS = 1000 * DT_CTRL
+MLP_FLOP_PER_SAMPLE_STEP = 2 * (16 * 64 + 64 * 64 + 64 * 6)
+
+
+def make_model(name: str, device):
+    if name == "analytical":
+        return AnalyticalModel(device=device)
+    m = build_learned("mlp-paper", MLPConfig.default("mlp-paper"))
+    return m.eval().to(device)
+
+
+def _time(fn, repeats: int, warmup: int = 3, budget_s: float = 60.0) -> tuple[float, int]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    t_end = time.perf_counter() + budget_s
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+        if time.perf_counter() > t_end and len(times) >= 5:
+            break
+    return 1000 * statistics.median(times), len(times)
+
+
+def matmul_gflops(device, n: int = 1024) -> float:
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    ms, _ = _time(lambda: torch.mm(a, b), 20)
+    return 2 * n**3 / (ms / 1000) / 1e9
+
+
+def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episodes=(1, 8, 32, 100),
+          repeats: int = 20, device: str = "cpu", compile_ours: bool = True, out: str | Path | None = None,
+          max_samples: int = 1 << 17) -> pd.DataFrame:
+    """Run the grid (skipping E·K·T·substep work above ``max_samples``·T for the eager peers)."""
+    from pytorch_mppi import MPPI as PeerMPPI
+    from pytorch_mppi import MPPI_Batched as PeerBatched
+
+    torch.set_num_threads(2)
+    torch.set_flush_denormal(True)
+    dev = torch.device(device)
+    p = cf2x()
+    q = torch.as_tensor(np.diag(Q_PRESETS["controlled"]), dtype=torch.float32, device=dev)
+    ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
+    half_h = 0.5 * p.collision_height
+    rows = []
+    gpu = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
+    for mname in models:
+        model = make_model(mname, dev)
+
+        def dynamics(x, u, model=model):
+            return model.step(x, u)
+
+        def running_cost(x, u):
+            return quadratic_cost(state_error(x, ref12), q) + CRASH_COST * crashed(x, half_h).float()
+
+        for K, T in kt:
+            for E in episodes:
+                x0 = torch.zeros(E, 13, device=dev)
+                x0[:, 2], x0[:, 6] = 1.0, 1.0
+                ref = ref12.expand(E, T, 12).contiguous()
+                cfg = MPPIConfig(K=K, T=T, ess=None, lam=1.0, sigma=0.05)
+                big = E * K > max_samples
+                impls = {"quadmppi": False}
+                if compile_ours:
+                    impls["quadmppi-compiled"] = True
+                for impl, comp in impls.items():
+                    ctrl = MPPI(model, cfg, n_episodes=E, device=dev, compile=comp)
+                    t0 = time.perf_counter()
+                    ctrl.command(x0, ref)
+                    first = time.perf_counter() - t0
+                    if big and not comp:
+                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, first, "skipped: too slow"))
+                        continue
+                    ms, n = _time(lambda c=ctrl: c.command(x0, ref), repeats)
+                    rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
+                    print(_fmt(rows[-1]), flush=True)
+                sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
+                u_min = torch.zeros(4, device=dev)
+                u_max = torch.full((4,), p.max_rpm, device=dev)
+                u_init = torch.full((4,), p.hover_rpm, device=dev)
+                if big:
+                    rows.append(_row("pytorch_mppi", mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
+                    continue
+                with torch.inference_mode():
+                    if E == 1:
+                        peer = PeerMPPI(dynamics, running_cost, 13, sigma, num_samples=K, horizon=T, device=dev,
+                                        lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init,
+                                        terminal_state_cost=lambda s, a: running_cost(s[0, :, -1], None))
+                        fn = lambda peer=peer: peer.command(x0[0])  # noqa: E731
+                    else:
+                        peer = PeerBatched(dynamics, running_cost, 13, sigma, num_envs=E, num_samples=K, horizon=T,
+                                           device=dev, lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init)
+                        fn = lambda peer=peer: peer.command(x0)  # noqa: E731
+                    t0 = time.perf_counter()
+                    fn()
+                    first = time.perf_counter() - t0
+                    ms, n = _time(fn, repeats)
+                rows.append(_row("pytorch_mppi", mname, K, T, E, gpu, ms, n, first))
+                print(_fmt(rows[-1]), flush=True)
+    df = pd.DataFrame(rows)
+    peer = df[df.impl == "pytorch_mppi"].set_index(["model", "K", "T", "episodes"])["ms_per_step"]
+    df["peer_over_ours"] = [peer.get((r.model, r.K, r.T, r.episodes), np.nan) / r.ms_per_step
+                            if r.impl != "pytorch_mppi" else np.nan for r in df.itertuples()]
+    mlp = df.model == "mlp-paper"
+    df["mlp_gflops"] = np.where(mlp, df.K * df.T * df.episodes * MLP_FLOP_PER_SAMPLE_STEP / (df.ms_per_step / 1e3)
+                                / 1e9, np.nan)
+    df["machine_matmul_gflops"] = matmul_gflops(dev)
+    if out is not None:
+        atomic_write_bytes(Path(out), lambda t: df.to_csv(t, index=False))
+    return df
+
+
+def _row(impl, model, K, T, E, device, ms, n, first_s, note=""):
+    return {"impl": impl, "model": model, "K": K, "T": T, "episodes": E, "device": device, "ms_per_step": ms,
+            "ms_per_episode": ms / E, "budget_fraction": ms / BUDGET_MS, "calls": n, "first_call_s": first_s,
+            "note": note}
+
+
+def _fmt(r) -> str:
+    return (f"{r['impl']:18s} {r['model']:10s} K={r['K']:5d} T={r['T']:3d} E={r['episodes']:4d}: "
+            f"{r['ms_per_step']:9.2f} ms/step {r['ms_per_episode']:8.2f} ms/episode "
+            f"({100 * r['budget_fraction']:.0f} % of 20.8 ms; first call {r['first_call_s']:.1f} s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="K=1024/T=30, episodes 1 and 32 only")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--out", default="results/bench_mppi.csv")
+    args, _ = ap.parse_known_args(argv)
+    kw = {"kt": ((1024, 30),), "episodes": (1, 32)} if args.quick else {}
+    df = bench(repeats=args.repeats, device=args.device, out=args.out, **kw)
+    show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
+               "budget_fraction", "mlp_gflops"]]
+    print(show.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print(f"machine matmul rate: {df.machine_matmul_gflops.iloc[0]:.1f} GFLOP/s")
+    return 0

@@ -1,0 +1,367 @@
+"""Tests of MPPI (quadmppi.control.mppi): convergence, seeding, bounds, crash term, batching, a plain
+reference implementation, the ESS temperature, config validation and non-finite costs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from quadmppi import rotations
+from quadmppi.control.cost import CRASH_COST, crashed, quadratic_cost, state_error
+from quadmppi.control.mppi import MPPI, MPPIConfig, ess_temperature
+from quadmppi.errors import ConfigError
+from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.base import DynamicsModel
+from quadmppi.params import cf2x
+
+P = cf2x()
+HOVER, MAX_RPM = P.hover_rpm, P.max_rpm
+HALF_H = 0.5 * P.collision_height  # 0.0125 m
+_TUNED = (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5)  # Q_PRESETS["tuned"], written out
+POINT_Q = (10.0, 10.0, 10.0, 0, 0, 0, 1.0, 1.0, 1.0, 0, 0, 0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return AnalyticalModel(P)
+
+
+def _state(pos=(0.0, 0.0, 1.0), rpy=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), ang_vel=(0.0, 0.0, 0.0)) -> torch.Tensor:
+    q = rotations.rpy_to_quat(np.asarray(rpy, dtype=float))
+    return torch.as_tensor(np.concatenate([pos, q, vel, ang_vel]), dtype=torch.float32)
+
+
+def _ref(T: int, pos=(0.0, 0.0, 1.0), yaw: float = 0.0) -> torch.Tensor:
+    r = torch.zeros(T, 12)
+    r[:, 0:3] = torch.as_tensor(pos, dtype=torch.float32)
+    r[:, 5] = yaw
+    return r
+
+
+class PointMass(DynamicsModel):
+    """A double integrator in the flat 13-vector: a = (rpm[0:3] − hover)/hover · gain per axis."""
+
+    name = "point-mass"
+    dt = 1.0 / 48
+
+    def __init__(self, gain: float = 20.0):
+        super().__init__()
+        self.gain = gain
+
+    def step(self, x, rpm):
+        a = (rpm[..., 0:3] - HOVER) / HOVER * self.gain
+        v = x[..., 7:10] + a * self.dt
+        p = x[..., 0:3] + v * self.dt
+        q = torch.zeros_like(x[..., 3:7])
+        q[..., 3] = 1.0
+        return torch.cat([p, q, v, torch.zeros_like(v)], -1)
+
+
+# -- 1. convergence on a double integrator ------------------------------------------------------
+def test_point_mass_reaches_goal_and_cost_falls():
+    m = PointMass()
+    T = 20
+    ctrl = MPPI(m, MPPIConfig(K=128, T=T, q=POINT_Q, sigma=0.05, seed=1))
+    x = _state()[None]
+    ref = _ref(T, pos=(1.0, 0.0, 1.0))[None]
+    q = torch.as_tensor(POINT_Q, dtype=torch.float32)
+    costs = []
+    for _ in range(150):
+        u = ctrl.command(x, ref)
+        x = m.step(x, torch.as_tensor(u, dtype=torch.float32))
+        costs.append(float(quadratic_cost(state_error(x, ref[:, 0]), q)[0]))
+    assert torch.linalg.norm(x[0, 0:3] - ref[0, 0, 0:3]) < 0.03, x[0, 0:3]
+    assert torch.linalg.norm(x[0, 7:10]) < 0.1
+    assert costs[-1] < 0.01 * costs[0], (costs[0], costs[-1])
+    assert np.mean(costs[-10:]) < np.mean(costs[:10])
+
+
+# -- 2. seeding -----------------------------------------------------------------------------------
+def _run_commands(model, seed, n=4, x=None):
+    cfg = MPPIConfig(K=64, T=6, q="tuned", sigma=0.05, seed=seed)
+    ctrl = MPPI(model, cfg)
+    x = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None] if x is None else x
+    ref = _ref(6)[None]
+    out = []
+    for _ in range(n):
+        u = ctrl.command(x, ref)
+        out.append(u)
+        x = model.step(x, torch.as_tensor(u, dtype=torch.float32))
+    return np.stack(out)
+
+
+def test_same_seed_same_controls_different_seed_different(model):
+    a, b, c = _run_commands(model, 3), _run_commands(model, 3), _run_commands(model, 4)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1.0
+    # reset(seeds) restarts the noise stream: the same controller repeats itself
+    ctrl = MPPI(model, MPPIConfig(K=64, T=6, q="tuned", seed=3))
+    x, ref = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None], _ref(6)[None]
+    first = ctrl.command(x, ref)
+    ctrl.reset([3])
+    np.testing.assert_array_equal(ctrl.command(x, ref), first)
+    np.testing.assert_array_equal(first, a[0])
+
+
+# -- 3. bounds ------------------------------------------------------------------------------------
+F32_ULP = float(np.spacing(np.float32(MAX_RPM)))  # ≈ 0.002 RPM: float32 resolution at MAX_RPM
+
+
+def _huge_sigma_commands(model, ess, smoothing=0.0):
+    T = 6
+    # ess=None with a tiny λ: the action is (nearly) the single best sample, whose RPM sit on the bounds
+    ctrl = MPPI(model, MPPIConfig(K=128, T=T, sigma=2.0, q="tuned", seed=0, ess=ess, lam=1e-3, smoothing=smoothing))
+    x = _state()[None]
+    refs = [_ref(T, pos=(0.0, 0.0, 3.0))[None], _ref(T, pos=(0.0, 0.0, 0.2))[None], _ref(T, pos=(2.0, 0, 1))[None]]
+    out = []
+    for k in range(12):
+        out.append(ctrl.command(x, refs[k % 3]))
+        nom = ctrl.nominal
+        assert (nom >= 0.0).all() and (nom <= MAX_RPM + F32_ULP).all()
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize(("ess", "smoothing"), [(20.0, 0.0), (None, 0.0), (None, 0.8)],
+                         ids=["ess20", "lam-tiny", "lam-tiny-smoothed"])
+def test_rpm_within_bounds_with_huge_sigma(model, ess, smoothing):
+    u = _huge_sigma_commands(model, ess, smoothing)
+    assert np.isfinite(u).all()
+    assert (u >= 0.0).all() and (u <= MAX_RPM + F32_ULP).all(), (u.min(), u.max())
+    if ess is None:  # the bounds were really reached, so the clamp is what kept the RPM inside
+        assert u.max() > MAX_RPM - 1.0 and u.min() < 1.0, (u.min(), u.max())
+
+
+def test_rpm_never_exceeds_max_rpm_exactly(model):
+    u = _huge_sigma_commands(model, None)
+    assert (u >= 0.0).all() and (u <= MAX_RPM).all(), u.max() - MAX_RPM
+
+
+# -- 4. the crash term --------------------------------------------------------------------------
+def test_crash_cost_changes_the_cheaper_sample_per_sample(model):
+    T = 10
+    q = (0, 0, 100.0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    x0 = _state(pos=(0.0, 0.0, 0.05))[None]
+    ref = _ref(T, pos=(0.0, 0.0, -1.0))[None]  # rewards going down
+    v = torch.empty(T, 4, 1, 2)
+    v[..., 0] = 0.0  # motors off: falls through the ground within ~4 steps
+    v[..., 1] = HOVER  # holds 5 cm
+    free = MPPI(model, MPPIConfig(K=2, T=T, q=q, ess=None, crash_cost=0.0))
+    paid = MPPI(model, MPPIConfig(K=2, T=T, q=q, ess=None))
+    s_free = free.rollout_costs(x0, v, ref)[0]
+    s_paid = paid.rollout_costs(x0, v, ref)[0]
+    assert s_free[0] < s_free[1]  # without the crash term the dive looks cheaper
+    assert s_paid[0] > s_paid[1]  # with it the dive is the expensive one
+    assert s_paid[1] == s_free[1]  # the non-crashing sample pays nothing
+    # the dive pays CRASH_COST at every step from its first contact on, plus once more as terminal cost
+    xs = model.rollout(x0[0], v[:, :, 0, 0])[1:]
+    n_dead = int(torch.cumsum((xs[:, 2] < HALF_H).int(), 0).clamp(max=1).sum())
+    assert 0 < n_dead < T
+    torch.testing.assert_close(s_paid[0] - s_free[0], torch.tensor(CRASH_COST * (n_dead + 1)), rtol=1e-5, atol=0.5)
+    # and the chosen control follows: the weights pick the hover sample only when crashes cost
+    assert free.weights(s_free[None])[0, 0] > 0.5
+    assert paid.weights(s_paid[None])[0, 1] > 0.5
+
+
+# -- 5. batching ----------------------------------------------------------------------------------
+def test_batched_equals_separate_runs(model):
+    T, seeds = 6, [5, 6, 7]
+    cfg = MPPIConfig(K=64, T=T, q="tuned")
+    x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), rpy=(0.1, -0.05, 0.5), vel=(0.3, 0, -0.1)),
+                     _state(pos=(-0.2, 0.4, 1.3), rpy=(0.0, 0.1, 3.1), ang_vel=(0.5, 0.0, 0.2))])
+    ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8), yaw=0.3),
+                       _ref(T, pos=(-0.2, 0.4, 1.0), yaw=-3.1)])
+    batched = MPPI(model, cfg, n_episodes=3, seeds=seeds)
+    singles = [MPPI(model, cfg, n_episodes=1, seeds=[s]) for s in seeds]
+    for _ in range(3):
+        ub = batched.command(x, ref)
+        us = np.concatenate([c.command(x[e:e + 1], ref[e:e + 1]) for e, c in enumerate(singles)])
+        np.testing.assert_allclose(ub, us, rtol=1e-5, atol=1e-2)
+        assert np.abs(ub[0] - ub[1]).max() > 1.0  # the episodes really differ
+        x = model.step(x, torch.as_tensor(ub, dtype=torch.float32))
+    for e, c in enumerate(singles):
+        np.testing.assert_allclose(batched.nominal[e].numpy(), c.nominal[0].numpy(), rtol=1e-5, atol=1e-2)
+
+
+# -- 6. fast path vs a plain loop-based MPPI ----------------------------------------------------
+class PlainMPPI:
+    """The textbook algorithm, one sample and one time step at a time (no batching tricks)."""
+
+    def __init__(self, model, q, lam, T, E, crash_cost=CRASH_COST, terminal_weight=1.0, smoothing=0.0):
+        self.model, self.q, self.lam, self.T = model, torch.as_tensor(q, dtype=torch.float32), lam, T
+        self.crash_cost, self.terminal_weight, self.smoothing = crash_cost, terminal_weight, smoothing
+        self.U = torch.full((E, T, 4), HOVER)
+
+    def command(self, x, ref, noise):
+        """x (E, 13), ref (E, T, 12), noise (T, 4, E, K) → RPM (E, 4)."""
+        E, K = x.shape[0], noise.shape[-1]
+        actions = []
+        for e in range(E):
+            S = torch.zeros(K)
+            eps = torch.zeros(K, self.T, 4)
+            for k in range(K):
+                u = torch.clamp(self.U[e] + noise[:, :, e, k], 0.0, MAX_RPM)
+                eps[k] = u - self.U[e]
+                xk, dead, total = x[e], False, 0.0
+                for t in range(self.T):
+                    xk = self.model.step(xk, u[t])
+                    c = quadratic_cost(state_error(xk, ref[e, t]), self.q)
+                    dead = dead or bool(crashed(xk, HALF_H))
+                    total = total + c + self.crash_cost * dead
+                total = total + self.terminal_weight * (c + self.crash_cost * dead)
+                S[k] = total
+            w = torch.softmax(-(S - S.min()) / self.lam, 0)
+            du = (w[:, None, None] * eps).sum(0)
+            for t in range(1, self.T):  # optional exponential smoothing along the horizon
+                du[t] = self.smoothing * du[t - 1] + (1 - self.smoothing) * du[t]
+            new = torch.clamp(self.U[e] + du, 0.0, MAX_RPM)
+            actions.append(new[0].clone())
+            self.U[e] = torch.cat([new[1:], torch.full((1, 4), HOVER)])
+        return torch.stack(actions).numpy()
+
+
+def _coupled_q() -> tuple:
+    q = np.diag(np.asarray(_TUNED, dtype=float))
+    for i in range(3):  # couple position and velocity errors of each axis (stays PSD)
+        q[i, 6 + i] = q[6 + i, i] = 50.0
+    assert np.linalg.eigvalsh(q).min() > 0
+    return tuple(map(tuple, q))
+
+
+def _compare_with_plain(model, monkeypatch, E, q, compile=False, n_cmd=3, sigma=0.05, lam=20.0, smoothing=0.0):
+    T, K = 6, 24
+    cfg = MPPIConfig(K=K, T=T, q=q, ess=None, lam=lam, include_nominal=False, sigma=sigma, smoothing=smoothing)
+    fast = MPPI(model, cfg, n_episodes=E, seeds=list(range(E)), compile=compile)
+    gen = torch.Generator().manual_seed(11)
+    noises = [torch.randn(T, 4, E, K, generator=gen) * sigma * HOVER for _ in range(n_cmd)]
+    it = iter(noises)
+    monkeypatch.setattr(fast, "sample_noise", lambda: next(it))
+    plain = PlainMPPI(model, np.diag(_TUNED) if q == "tuned" else np.asarray(q), lam, T, E, smoothing=smoothing)
+    x = torch.stack([_state(pos=(0.05, -0.02, 0.95), rpy=(0.02, -0.01, 3.1), vel=(0.1, 0.0, 0.0)),
+                     _state(pos=(0.2, -0.1, 0.8), rpy=(0.0, 0.05, 0.2), ang_vel=(0.3, -0.2, 0.1))])[:E]
+    ref = torch.stack([_ref(T, pos=(0.1, 0.0, 1.0), yaw=-3.1), _ref(T, pos=(0.3, 0.0, 0.9), yaw=0.1)])[:E]
+    for noise in noises:
+        uf = fast.command(x, ref)
+        assert (fast.last_ess > 1.5).all() and (fast.last_ess < K - 1).all(), fast.last_ess  # not degenerate
+        up = plain.command(x, ref, noise)
+        np.testing.assert_allclose(uf, up, rtol=1e-5, atol=1e-2)
+        np.testing.assert_allclose(fast.nominal.numpy(), plain.U.numpy(), rtol=1e-5, atol=1e-2)
+        x = model.step(x, torch.as_tensor(uf, dtype=torch.float32))
+    assert np.abs(fast.nominal.numpy()[:, :-1] - HOVER).max() > 10.0  # the nominal really moved
+
+
+@pytest.mark.parametrize("E", [1, 2])
+@pytest.mark.parametrize("q", ["tuned", _coupled_q()], ids=["diagonal-Q", "full-Q"])
+def test_fast_path_matches_plain_reference(model, monkeypatch, E, q):
+    _compare_with_plain(model, monkeypatch, E, q)
+
+
+def test_fast_path_matches_plain_reference_clamped_and_smoothed(model, monkeypatch):
+    """σ = 60 % of hover: many samples hit 0 or MAX_RPM, so ε must be the *clamped* perturbation."""
+    _compare_with_plain(model, monkeypatch, 2, "tuned", sigma=0.6, lam=200.0, smoothing=0.5)
+
+
+@pytest.mark.slow
+def test_compiled_fast_path_matches_plain_reference(model, monkeypatch):
+    """torch.compile of the horizon step (measured here: ~16–20 s cold, < 5 s with PyTorch's disk cache)."""
+    _compare_with_plain(model, monkeypatch, 2, "tuned", compile=True)
+
+
+# -- 7. ESS temperature -------------------------------------------------------------------------
+def _cost_rows(seed: int) -> torch.Tensor:
+    """Random cost rows (4, 256), each shifted to min 0: uniform, exponential and two quadratic (χ²) costs."""
+    gen = torch.Generator().manual_seed(seed)
+    S = torch.cat([torch.rand(1, 256, generator=gen) * 1000.0,
+                   -torch.log(torch.rand(1, 256, generator=gen)) * 3.0,
+                   (torch.randn(2, 256, 24, generator=gen) ** 2).sum(-1) * torch.tensor([[0.01], [500.0]])])
+    return S - S.amin(-1, keepdim=True)
+
+
+@pytest.mark.parametrize("target", [5.0, 20.0, 50.0])
+def test_ess_temperature_hits_target(target):
+    S = _cost_rows(int(target))
+    lam = ess_temperature(S, target)
+    assert lam.shape == (4,) and (lam > 0).all()
+    w = torch.softmax(-S / lam[:, None], -1)
+    torch.testing.assert_close(w.sum(-1), torch.ones(4))
+    ess = 1.0 / (w * w).sum(-1)
+    assert ((ess - target).abs() <= 0.1 * target).all(), ess
+    # MPPI.weights uses it (on unshifted costs: it must shift them itself) and records the ESS
+    ctrl = MPPI(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=4)
+    w2 = ctrl.weights(S + 1e3)
+    torch.testing.assert_close(w2.sum(-1), torch.ones(4))
+    assert ((ctrl.last_ess - target).abs() <= 0.1 * target).all(), ctrl.last_ess
+    # a large common offset (e.g. every sample crashed) must not move the temperature's search range
+    ctrl = MPPI(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=1)
+    ctrl.weights(torch.rand(1, 256, generator=torch.Generator().manual_seed(1)) * 5.0 + 1e6)
+    assert ((ctrl.last_ess - target).abs() <= 0.1 * target).all(), ctrl.last_ess
+
+
+def test_ess_temperature_costs_clustered_at_min():
+    S = (torch.arange(256.0)[None] / 256) ** 6 * 100.0  # many near-ties at the minimum (5th cost ≈ 6e-9)
+    w = torch.softmax(-S / ess_temperature(S, 5.0)[:, None], -1)
+    assert abs(float(1.0 / (w * w).sum()) - 5.0) <= 0.5
+
+
+# -- 8. config validation -----------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"K": 0}, "K="),
+        ({"T": 0}, "T="),
+        ({"lam": 0.0}, "lam="),
+        ({"lam": -1.0}, "lam="),
+        ({"q": "nope"}, "q_preset='nope' unknown"),
+        ({"q": ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))}, r"Q has shape \(3, 3\)"),
+        ({"q": (1.0,) * 11}, r"Q has shape \(11,\)"),
+        ({"q": (1.0,) * 5 + (-1.0,) + (1.0,) * 6}, "positive semi-definite"),
+        ({"smoothing": 1.0}, "smoothing="),
+        ({"K": 32, "ess": 64.0}, "ess="),
+    ],
+    ids=["K0", "T0", "lam0", "lam-1", "q-unknown", "Q3x3", "Q11", "Q-not-psd", "smoothing1", "ess>K"],
+)
+def test_config_validation(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        MPPIConfig(**kw)
+
+
+def test_command_input_validation(model):
+    ctrl = MPPI(model, MPPIConfig(K=32, T=4))
+    with pytest.raises(ConfigError, match="must be"):
+        ctrl.command(torch.zeros(1, 13), torch.zeros(1, 5, 12))
+    x = _state()[None].clone()
+    x[0, 0] = float("nan")
+    with pytest.raises(ConfigError, match="NaN"):
+        ctrl.command(x, torch.zeros(1, 4, 12))
+    with pytest.raises(ConfigError, match="seeds"):
+        ctrl.reset([1, 2])
+
+
+# -- 9. non-finite costs ------------------------------------------------------------------------
+class NaNModel(DynamicsModel):
+    """The analytical model, but NaN wherever motor 0 runs above hover + 2σ."""
+
+    def __init__(self, sigma_rpm: float):
+        super().__init__()
+        self.inner, self.limit = AnalyticalModel(P), HOVER + 2 * sigma_rpm
+
+    def step(self, x, rpm):
+        nxt = self.inner.step(x, rpm)
+        return torch.where((rpm[..., 0:1] > self.limit), torch.full_like(nxt, float("nan")), nxt)
+
+
+def test_nan_samples_do_not_poison_the_command():
+    sigma = 0.05
+    m = NaNModel(sigma * HOVER)
+    K, T = 128, 6
+    ctrl = MPPI(m, MPPIConfig(K=K, T=T, sigma=sigma, q="tuned", seed=2))
+    x, ref = _state(pos=(0, 0, 0.9))[None], _ref(T, pos=(0.0, 0.0, 1.2))[None]
+    # the noise really produces NaN rollouts
+    v = torch.clamp(ctrl.U[..., None] + ctrl.sample_noise(), 0.0, MAX_RPM)
+    assert (v[:, 0] > m.limit).any(0).sum() >= 5
+    ctrl.reset()
+    for _ in range(5):
+        u = ctrl.command(x, ref)
+        assert np.isfinite(u).all() and (u >= 0).all() and (u <= MAX_RPM).all(), u
+        assert torch.isfinite(ctrl.nominal).all()
+        assert np.isfinite(ctrl.last_ess.numpy()).all()
