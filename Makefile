@@ -34,6 +34,7 @@ EVAL_K ?= 64
 EVAL_SECONDS ?= 1.5
 EVAL_COMPILE ?= False
 SWEEP_EPISODES ?= 0
+PRESET_EPISODES ?= 2
 VIDEO_FRAMES ?= 12
 else
 ART ?= .
@@ -43,10 +44,11 @@ DATA_DRONES ?= 27
 TRAIN_SECONDS ?= 60
 ROLLOUT_ITERS ?= 400
 EVAL_EPISODES ?= 100
-EVAL_K ?= 1024
+EVAL_K ?= 512
 EVAL_SECONDS ?= 0.0
 EVAL_COMPILE ?= True
 SWEEP_EPISODES ?= 10
+PRESET_EPISODES ?= 20
 VIDEO_FRAMES ?= 120
 endif
 
@@ -125,7 +127,7 @@ $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(eval $(call TRAIN_RULE,$(p),$(m)
 CHECKPOINTS := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(MODELS)/$(p)-$(m).pt))
 
 # ---- 03: evaluation ---------------------------------------------------------------------------------
-P03 := -p n_episodes $(EVAL_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
+P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) \
 	-p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
 $(RESULTS)/table1.csv: notebooks/03_evaluate.ipynb $(CHECKPOINTS) $(EVAL_SRC) $(call stamp,03,$(P03)) | $(STAMP)

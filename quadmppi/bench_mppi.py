@@ -101,7 +101,7 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
                     if big and not comp:
                         rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, first, "skipped: too slow"))
                         continue
-                    ms, n = _time(lambda c=ctrl: c.command(x0, ref), repeats)
+                    ms, n = _time(lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref), repeats)
                     rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
                     print(_fmt(rows[-1]), flush=True)
                 sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
@@ -115,12 +115,12 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
                     if E == 1:
                         peer = PeerMPPI(dynamics, running_cost, 13, sigma, num_samples=K, horizon=T, device=dev,
                                         lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init,
-                                        terminal_state_cost=lambda s, a: running_cost(s[0, :, -1], None))
-                        fn = lambda peer=peer: peer.command(x0[0])  # noqa: E731
+                                        terminal_state_cost=lambda s, a, rc=running_cost: rc(s[0, :, -1], None))
+                        fn = lambda peer=peer, x0=x0: peer.command(x0[0])  # noqa: E731
                     else:
                         peer = PeerBatched(dynamics, running_cost, 13, sigma, num_envs=E, num_samples=K, horizon=T,
                                            device=dev, lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init)
-                        fn = lambda peer=peer: peer.command(x0)  # noqa: E731
+                        fn = lambda peer=peer, x0=x0: peer.command(x0)  # noqa: E731
                     t0 = time.perf_counter()
                     fn()
                     first = time.perf_counter() - t0

@@ -28,7 +28,8 @@ def sim_demo(flights: dict, step_m) -> object:
         a.plot(h.t, 1e3 * (h.pos[:, 0, 2] - h.pos[0, 0, 2]), ls, label=name)
         s = f["step"]
         for i, c in enumerate("xyz"):
-            b.plot(s.t, s.pos[:, 0, i] - s.pos[0, 0, i], ls, color=f"C{i}", label=f"{c} ({name})" if ls == "-" else None)
+            label = f"{c} ({name})" if ls == "-" else None
+            b.plot(s.t, s.pos[:, 0, i] - s.pos[0, 0, i], ls, color=f"C{i}", label=label)
     for i, v in enumerate(step_m):
         b.axhline(v, color=f"C{i}", lw=0.6, alpha=0.5)
     a.set(title="open-loop hover at HOVER_RPM", xlabel="t (s)", ylabel="z − z0 (mm)")
@@ -46,7 +47,7 @@ def dataset_episodes_3d(df: pd.DataFrame, n: int = 4) -> object:
     for k, e in enumerate(eps):
         ax = fig.add_subplot(1, len(eps), k + 1, projection="3d")
         d = df[df["episode"] == e]
-        for dr, g in d.groupby("drone"):
+        for _, g in d.groupby("drone"):
             ax.plot(g["x"], g["y"], g["z"], lw=0.6, color="C1" if g["noisy"].iloc[0] else "C0")
         ax.set(title=f"episode {e}: {d['task'].iloc[0]}, {d['speed'].iloc[0]:.2f} m/s", xlabel="x", ylabel="y",
                zlabel="z (m)")
@@ -151,7 +152,7 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
     n = len(first["t"])
     idx = np.linspace(0, n - 1, max(2, frames)).astype(int)
     dots, tails = {}, {}
-    for name, tr in traces.items():
+    for name in traces:
         c = COLORS.get(name.split(" ")[0])
         (tails[name],) = ax.plot([], [], color=c, lw=1)
         (dots[name],) = ax.plot([], [], "o", color=c, label=name)

@@ -26,9 +26,9 @@ def hover_and_step(duration_s: float = 4.0, step_m=(0.5, 0.0, 0.3), start=(0.0, 
     for name, (physics, kw) in BACKENDS.items():
         sim = make_sim(physics, 1, **kw)
         hover_rpm = np.full((1, 4), sim.params.hover_rpm)
-        hover = fly(sim, DroneState.hover(start[None]), lambda k, s: hover_rpm, n)
+        hover = fly(sim, DroneState.hover(start[None]), lambda k, s, u=hover_rpm: u, n)
         pid = PIDController(1, sim.params)
-        step = fly(sim, DroneState.hover(start[None]), lambda k, s: pid.compute(s, target), n)
+        step = fly(sim, DroneState.hover(start[None]), lambda k, s, c=pid: c.compute(s, target), n)
         sim.close()
         out[name] = {"hover": hover, "step": step, "step_target": target}
     return out

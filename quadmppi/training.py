@@ -317,7 +317,8 @@ def prediction_error(model, df: pd.DataFrame, horizons=HORIZONS_S, stride_s: flo
     steps = [max(1, round(h / DT_CTRL)) for h in horizons]
     xs, us = windows(df, max(steps), stride=max(1, round(stride_s / DT_CTRL)))
     if len(xs) > max_windows:
-        xs, us = xs[torch.linspace(0, len(xs) - 1, max_windows).long()], us[torch.linspace(0, len(xs) - 1, max_windows).long()]
+        keep = torch.linspace(0, len(xs) - 1, max_windows).long()
+        xs, us = xs[keep], us[keep]
     if len(xs) == 0:
         raise ConfigError("no window long enough for the longest horizon in the given rows")
     pred = model.rollout(xs[:, 0], us)

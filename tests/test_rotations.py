@@ -23,7 +23,8 @@ def test_conversions_match_scipy(quats, lib):
     rpy = rot.as_euler("xyz")
     rpy = rpy if lib == "numpy" else torch.tensor(rpy)
     np.testing.assert_allclose(as_np(r.rpy_to_matrix(rpy)), rot.as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(as_np(r.quat_to_matrix(r.matrix_to_quat(r.quat_to_matrix(q)))), rot.as_matrix(), atol=1e-12)
+    back = r.quat_to_matrix(r.matrix_to_quat(r.quat_to_matrix(q)))
+    np.testing.assert_allclose(as_np(back), rot.as_matrix(), atol=1e-12)
 
 
 def test_batched_shapes():
@@ -67,4 +68,5 @@ def test_rotate_and_inverse_roundtrip(quats):
 
 
 def test_wrap_angle():
-    np.testing.assert_allclose(r.wrap_angle(np.array([3 * math.pi / 2, -3 * math.pi / 2, 0.1])), [-math.pi / 2, math.pi / 2, 0.1])
+    wrapped = r.wrap_angle(np.array([3 * math.pi / 2, -3 * math.pi / 2, 0.1]))
+    np.testing.assert_allclose(wrapped, [-math.pi / 2, math.pi / 2, 0.1])

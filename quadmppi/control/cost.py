@@ -34,7 +34,8 @@ def resolve_q(q) -> np.ndarray:
     if not np.isfinite(arr).all() or not np.allclose(arr, arr.T):
         raise ConfigError("Q must be finite and symmetric")
     if np.linalg.eigvalsh(arr).min() < -1e-9:
-        raise ConfigError(f"Q must be positive semi-definite; its smallest eigenvalue is {np.linalg.eigvalsh(arr).min():.3g}")
+        raise ConfigError(f"Q must be positive semi-definite; its smallest eigenvalue is "
+                          f"{np.linalg.eigvalsh(arr).min():.3g}")
     return arr
 
 

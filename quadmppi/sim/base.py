@@ -80,12 +80,11 @@ class Simulator(ABC):
             raise ConfigError(f"rpm has shape {np.shape(rpm)}; expected ({self.n_drones}, 4) (RPM)")
         if not np.all(np.isfinite(arr)):
             bad = np.argwhere(~np.isfinite(arr))[0]
-            raise ConfigError(
-                f"rpm[{bad[0]}, {bad[1]}]={arr[tuple(bad)]} is not finite; RPM must be in [0, {self.params.max_rpm:.1f}]"
-            )
+            raise ConfigError(f"rpm[{bad[0]}, {bad[1]}]={arr[tuple(bad)]} is not finite; "
+                              f"RPM must be in [0, {self.params.max_rpm:.1f}]")
         return np.clip(arr, 0.0, self.params.max_rpm)
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook, not abstract)
         """Release backend resources (no-op by default)."""
 
     def __enter__(self):
