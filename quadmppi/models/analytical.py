@@ -1,0 +1,159 @@
+"""The explicit physics as a torch dynamics model, and the aero ``oracle`` built on it.
+
+The equations run on a structure-of-arrays state: 13 tensors of shape (N,) (``Components``), so
+every operation is a contiguous vector op; this is the MPPI hot path (DESIGN §5, issue 7). The
+batched (…, 13) interface of :class:`DynamicsModel` converts to and from it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from quadmppi import aero
+from quadmppi.errors import ConfigError
+from quadmppi.models.base import Components, DynamicsModel
+from quadmppi.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
+
+ORACLE_EFFECTS = ("ground_effect", "drag", "damping")
+
+
+class AnalyticalModel(DynamicsModel):
+    """Thrust, gravity, motor torques and ω×Jω integrated like the explicit backend (DESIGN §4).
+
+    Semi-implicit Euler per substep: v and ω first, then p, and the attitude by the quaternion
+    exponential map of the body rates.
+
+    Args:
+        params: quadcopter parameters.
+        substeps: integration steps per 1/48 s control step (5 = the simulator's 240 Hz, exact).
+        effects: extra physics of the PyBullet backend to include; ``ORACLE_EFFECTS`` makes the
+            aero oracle (drag and ground-effect formulas, and PyBullet's damping law
+            a = −d·v·(1 + |v|) on v and ω).
+        damping: the damping coefficient d (1/s) used when 'damping' is in ``effects``.
+    """
+
+    name = "analytical"
+
+    def __init__(
+        self,
+        params: QuadParams | None = None,
+        substeps: int = SUBSTEPS,
+        effects: tuple[str, ...] = (),
+        damping: float = 0.04,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        super().__init__()
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ConfigError(f"substeps={substeps!r} must be an integer ≥ 1")
+        bad = [e for e in effects if e not in ORACLE_EFFECTS]
+        if bad:
+            raise ConfigError(f"effects {bad} unknown; allowed: {ORACLE_EFFECTS}")
+        self.params = params or cf2x()
+        self.substeps = substeps
+        self.effects = tuple(effects)
+        self.damping = float(damping)
+        if self.effects:
+            self.name = "oracle"
+        p = self.params
+        self.motors = [(float(r[0]), float(r[1])) for r in p.motor_positions]
+        self.yaw_signs = [float(s) for s in p.yaw_signs]
+        ix, iy, iz = p.inertia
+        self.inertia = (ix, iy, iz)
+        self.gyro = ((iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz)
+        self.to(device)
+
+    # -- per control step: the motor wrench is constant over the substeps ----------------------
+    def motor_accelerations(self, u: list[torch.Tensor]):
+        """Thrust acceleration along body z (N,) (m/s²) and body angular accelerations 3×(N,) (rad/s²)
+        from the four motor speeds (RPM), each (N,)."""
+        p = self.params
+        w2 = [ui * ui for ui in u]
+        f = [p.kf * w for w in w2]
+        thrust = (f[0] + f[1] + f[2] + f[3]) / p.mass
+        m = self.motors
+        ix, iy, iz = self.inertia
+        tx = (m[0][1] * f[0] + m[1][1] * f[1] + m[2][1] * f[2] + m[3][1] * f[3]) / ix
+        ty = -(m[0][0] * f[0] + m[1][0] * f[1] + m[2][0] * f[2] + m[3][0] * f[3]) / iy
+        s = self.yaw_signs
+        tz = (p.km / iz) * (s[0] * w2[0] + s[1] * w2[1] + s[2] * w2[2] + s[3] * w2[3])
+        return thrust, (tx, ty, tz), w2
+
+    def substep_soa(self, s: Components, thrust, tau, w2, dt: float, extra=None) -> Components:
+        """One substep of length dt (s). ``extra`` = 6 tensors: added world linear and body angular
+        accelerations (the learned residual enters here)."""
+        p = self.params
+        px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
+        # third column of R (body z in world)
+        bx = 2 * (qx * qz + qw * qy)
+        by = 2 * (qy * qz - qw * qx)
+        bz = 1 - 2 * (qx * qx + qy * qy)
+        tx, ty, tz = tau
+        if "ground_effect" in self.effects:
+            # prop heights: pz + R[2, :]·r_i with R[2, :] = (2(xz − wy), 2(yz + wx), bz)
+            r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
+            up = (bz > 0).to(bz.dtype)
+            df = [p.kf * w2[i] * aero.ground_effect_gain(p, pz + r20 * mx + r21 * my) * up
+                  for i, (mx, my) in enumerate(self.motors)]
+            thrust = thrust + (df[0] + df[1] + df[2] + df[3]) / p.mass
+            ix, iy, _ = self.inertia
+            tx = tx + sum(my * d for (mx, my), d in zip(self.motors, df, strict=True)) / ix
+            ty = ty - sum(mx * d for (mx, my), d in zip(self.motors, df, strict=True)) / iy
+        ax, ay, az = bx * thrust, by * thrust, bz * thrust - p.gravity
+        if "drag" in self.effects:
+            r00, r01 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz)
+            r10, r11 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz)
+            r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
+            ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, bx * vx + by * vy + bz * vz
+            om = aero.RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
+            fx, fy, fz = -p.drag_xy * om * ubx, -p.drag_xy * om * uby, -p.drag_z * om * ubz
+            ax = ax + r00 * fx + r01 * fy + bx * fz
+            ay = ay + r10 * fx + r11 * fy + by * fz
+            az = az + r20 * fx + r21 * fy + bz * fz
+        gx, gy, gz = self.gyro
+        dwx, dwy, dwz = tx - gx * wy * wz, ty - gy * wz * wx, tz - gz * wx * wy
+        if "damping" in self.effects:
+            d = self.damping
+            sv = d * (1 + torch.sqrt(vx * vx + vy * vy + vz * vz))
+            sw = d * (1 + torch.sqrt(wx * wx + wy * wy + wz * wz))
+            ax, ay, az = ax - sv * vx, ay - sv * vy, az - sv * vz
+            dwx, dwy, dwz = dwx - sw * wx, dwy - sw * wy, dwz - sw * wz
+        if extra is not None:
+            ax, ay, az = ax + extra[0], ay + extra[1], az + extra[2]
+            dwx, dwy, dwz = dwx + extra[3], dwy + extra[4], dwz + extra[5]
+        vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
+        px, py, pz = px + vx * dt, py + vy * dt, pz + vz * dt
+        wx, wy, wz = wx + dwx * dt, wy + dwy * dt, wz + dwz * dt
+        # q ⊗ exp(ω·dt): half-angle vector h, dq = (h·sin|h|/|h|, cos|h|)
+        h = 0.5 * dt
+        hx, hy, hz = wx * h, wy * h, wz * h
+        n2 = hx * hx + hy * hy + hz * hz
+        n = torch.sqrt(n2)
+        k = torch.where(n < 1e-4, 1 - n2 / 6, torch.sin(n) / torch.clamp(n, min=1e-12))
+        c = torch.cos(n)
+        dx, dy, dz = hx * k, hy * k, hz * k
+        nqx = qw * dx + qx * c + qy * dz - qz * dy
+        nqy = qw * dy - qx * dz + qy * c + qz * dx
+        nqz = qw * dz + qx * dy - qy * dx + qz * c
+        nqw = qw * c - qx * dx - qy * dy - qz * dz
+        inv = torch.rsqrt(nqx * nqx + nqy * nqy + nqz * nqz + nqw * nqw)
+        return [px, py, pz, nqx * inv, nqy * inv, nqz * inv, nqw * inv, vx, vy, vz, wx, wy, wz]
+
+    def step_soa(self, s: Components, u: list[torch.Tensor], extra=None) -> Components:
+        thrust, tau, w2 = self.motor_accelerations(u)
+        dt = DT_CTRL / self.substeps
+        for _ in range(self.substeps):
+            s = self.substep_soa(s, thrust, tau, w2, dt, extra)
+        return s
+
+    def step(self, x: torch.Tensor, rpm: torch.Tensor, extra_acc=None, extra_ang_acc=None) -> torch.Tensor:
+        extra = None
+        if extra_acc is not None or extra_ang_acc is not None:
+            z = torch.zeros_like(x[..., :3])
+            extra = list(torch.cat([z if extra_acc is None else extra_acc,
+                                    z if extra_ang_acc is None else extra_ang_acc], -1).unbind(-1))
+        return torch.stack(self.step_soa(list(x.unbind(-1)), list(rpm.unbind(-1)), extra), -1)
+
+
+def oracle(params: QuadParams | None = None, damping: float = 0.04, **kw) -> AnalyticalModel:
+    """The exact model of the ``pybullet-aero`` physics: analytical + drag + ground effect + damping."""
+    return AnalyticalModel(params, effects=ORACLE_EFFECTS, damping=damping, **kw)

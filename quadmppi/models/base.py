@@ -1,0 +1,61 @@
+"""The one interface every dynamics model implements (torch, batched over any leading axes)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from quadmppi.errors import ConfigError
+from quadmppi.params import DT_CTRL
+
+Components = list
+"""A structure-of-arrays state: 13 tensors of shape (N,) in the order of the flat state."""
+
+MODEL_NAMES = ("analytical", "mlp-paper", "mlp-residual", "oracle")
+"""Model names used in files and tables (DESIGN §6); 'none' marks the PID rows."""
+
+
+def check_inputs(x: torch.Tensor, rpm: torch.Tensor) -> None:
+    """Raise ConfigError for states (…, 13) / RPM (…, 4) of the wrong shape or with NaN/inf."""
+    if x.shape[-1] != 13 or rpm.shape[-1] != 4 or x.shape[:-1] != rpm.shape[:-1]:
+        raise ConfigError(f"states {tuple(x.shape)} and rpm {tuple(rpm.shape)} must be (..., 13) and (..., 4)")
+    if not (torch.isfinite(x).all() and torch.isfinite(rpm).all()):
+        raise ConfigError("states or rpm contain NaN or inf; every input to a dynamics model must be finite")
+
+
+class DynamicsModel(nn.Module):
+    """x_{t+1} = f(x_t, u_t) for one 48 Hz control step.
+
+    States are flat (…, 13) = [pos (world, m), quat (x, y, z, w), vel (world, m/s),
+    ang_vel (body, rad/s)]; controls are motor speeds (…, 4) in RPM. Leading axes are free.
+    """
+
+    name: str = "model"
+    dt: float = DT_CTRL
+
+    def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """Next state (…, 13); no input checks (the MPPI hot path)."""
+        raise NotImplementedError
+
+    def step_soa(self, s: Components, u: list[torch.Tensor]) -> Components:
+        """Next state as 13 tensors (N,) from 13 state and 4 RPM tensors (N,) (MPPI's layout)."""
+        return list(self.step(torch.stack(s, -1), torch.stack(u, -1)).unbind(-1))
+
+    def forward(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """Next state (…, 13) after checking shapes and finiteness."""
+        check_inputs(x, rpm)
+        return self.step(x, rpm)
+
+    def accelerations(self, x: torch.Tensor, rpm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The paper's eq. (2) labels as this model predicts them: (v_{t+1} − v_t)/Δt (world, m/s²) and
+        (ω_{t+1} − ω_t)/Δt (body, rad/s²)."""
+        nxt = self.forward(x, rpm)
+        return (nxt[..., 7:10] - x[..., 7:10]) / self.dt, (nxt[..., 10:13] - x[..., 10:13]) / self.dt
+
+    def rollout(self, x0: torch.Tensor, rpm_seq: torch.Tensor) -> torch.Tensor:
+        """Open-loop states (…, T+1, 13) from x0 (…, 13) under RPM (…, T, 4)."""
+        check_inputs(x0, rpm_seq[..., 0, :])
+        xs = [x0]
+        for k in range(rpm_seq.shape[-2]):
+            xs.append(self.step(xs[-1], rpm_seq[..., k, :]))
+        return torch.stack(xs, dim=-2)

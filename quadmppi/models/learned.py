@@ -1,0 +1,229 @@
+"""Learned dynamics: the paper's MLP ("mlp-paper") and the improved residual MLP ("mlp-residual")."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from quadmppi import rotations
+from quadmppi.errors import ConfigError
+from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.base import DynamicsModel
+from quadmppi.params import QuadParams, cf2x
+
+LEARNED_MODELS = ("mlp-paper", "mlp-residual")
+
+
+@dataclass(frozen=True)
+class MLPConfig:
+    """Architecture of a learned model (saved in its checkpoint; loading checks it)."""
+
+    kind: str = "mlp-paper"
+    """'mlp-paper' (the paper's network, inputs and eq. (1) update) or 'mlp-residual'."""
+    hidden: int = 64
+    """Units per hidden layer."""
+    layers: int = 2
+    """Number of hidden layers."""
+    batch_norm: bool = True
+    """Batch normalisation after each hidden linear layer (the paper: yes)."""
+    substeps: int = 5
+    """Integration steps per control step of the analytical part (mlp-residual only)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in LEARNED_MODELS:
+            raise ConfigError(f"kind={self.kind!r} unknown; allowed: {LEARNED_MODELS}")
+        for name in ("hidden", "layers", "substeps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
+
+    @classmethod
+    def default(cls, kind: str) -> MLPConfig:
+        """The paper's setting for 'mlp-paper'; no batch norm (standardised inputs) for 'mlp-residual'."""
+        return cls(kind=kind, batch_norm=(kind == "mlp-paper"))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class Affine(nn.Module):
+    """y = (x − shift) / scale per channel; fitted on the training split, stored with the weights."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("shift", torch.zeros(dim))
+        self.register_buffer("scale", torch.ones(dim))
+
+    def fit(self, x: torch.Tensor, mode: str) -> Affine:
+        """'minmax' maps the data range to [−1, 1]; 'standard' to zero mean, unit variance."""
+        x = x.reshape(-1, x.shape[-1]).double()
+        if mode == "minmax":
+            lo, hi = x.min(0).values, x.max(0).values
+            shift, scale = (hi + lo) / 2, (hi - lo) / 2
+        elif mode == "standard":
+            shift, scale = x.mean(0), x.std(0)
+        else:
+            raise ConfigError(f"normalisation mode={mode!r} unknown; allowed: ('minmax', 'standard')")
+        self.shift.copy_(shift.float())
+        self.scale.copy_(torch.clamp(scale, min=1e-6).float())
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.shift) / self.scale
+
+    def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        return y * self.scale + self.shift
+
+
+def make_mlp(n_in: int, n_out: int, cfg: MLPConfig) -> nn.Sequential:
+    """Fully connected tanh network; Linear → (BatchNorm) → tanh per hidden layer."""
+    mods: list[nn.Module] = []
+    width = n_in
+    for _ in range(cfg.layers):
+        mods.append(nn.Linear(width, cfg.hidden))
+        if cfg.batch_norm:
+            mods.append(nn.BatchNorm1d(cfg.hidden))
+        mods.append(nn.Tanh())
+        width = cfg.hidden
+    mods.append(nn.Linear(width, n_out))
+    return nn.Sequential(*mods)
+
+
+class LearnedModel(DynamicsModel):
+    """Common machinery: features → normalise → MLP → de-normalise → integrate."""
+
+    n_in: int
+    n_out: int = 6
+    norm_mode: str
+
+    def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.params = params or cf2x()
+        self.name = cfg.kind
+        self.net = make_mlp(self.n_in, self.n_out, cfg)
+        self.in_norm = Affine(self.n_in)
+        self.out_norm = Affine(self.n_out)
+
+    # subclasses define these three
+    def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        """Training labels (…, 6) for transitions x → x_next under rpm."""
+        raise NotImplementedError
+
+    def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def predict(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """De-normalised network output (…, 6)."""
+        f = self.in_norm(self.features(x, rpm))
+        lead = f.shape[:-1]
+        y = self.net(f.reshape(-1, f.shape[-1])).reshape(*lead, self.n_out)
+        return self.out_norm.inverse(y)
+
+    def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        return self.integrate(x, rpm, self.predict(x, rpm))
+
+    def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> None:
+        """Fit input and output normalisation on training transitions."""
+        with torch.no_grad():
+            self.in_norm.fit(self.features(x, rpm), self.norm_mode)
+            self.out_norm.fit(self.targets(x, rpm, x_next), self.norm_mode)
+
+
+class MLPPaper(LearnedModel):
+    """The paper's model: inputs [sin rpy, cos rpy, v_world, ω_world, rpm/MAX_RPM] (16), min–max
+    scaled to [−1, 1]; outputs world linear and angular accelerations, min–max scaled; next state by
+    eq. (1) on [pos, rpy, v, ω_world] (explicit Euler, Euler angles advanced by ω_world·Δt)."""
+
+    n_in = 16
+    norm_mode = "minmax"
+
+    def features(self, x, rpm):
+        q = x[..., 3:7]
+        rpy = rotations.quat_to_rpy(q)
+        w_world = rotations.rotate(q, x[..., 10:13])
+        return torch.cat([torch.sin(rpy), torch.cos(rpy), x[..., 7:10], w_world, rpm / self.params.max_rpm], -1)
+
+    def targets(self, x, rpm, x_next):
+        w0 = rotations.rotate(x[..., 3:7], x[..., 10:13])
+        w1 = rotations.rotate(x_next[..., 3:7], x_next[..., 10:13])
+        return torch.cat([x_next[..., 7:10] - x[..., 7:10], w1 - w0], -1) / self.dt
+
+    def integrate(self, x, rpm, out):
+        dt = self.dt
+        q, v = x[..., 3:7], x[..., 7:10]
+        rpy = rotations.quat_to_rpy(q)
+        w_world = rotations.rotate(q, x[..., 10:13])
+        pos = x[..., 0:3] + v * dt
+        q1 = rotations.rpy_to_quat(rpy + w_world * dt)
+        v1 = v + out[..., 0:3] * dt
+        w1 = rotations.rotate_inverse(q1, w_world + out[..., 3:6] * dt)
+        return torch.cat([pos, q1, v1, w1], -1)
+
+
+class MLPResidual(LearnedModel):
+    """Improved model: acceleration = analytical + learned residual.
+
+    Inputs (14), standardised per channel: body-frame gravity direction Rᵀe_z (continuous attitude,
+    yaw-invariant), body-frame velocity, body rates, rpm/MAX_RPM, and a height feature
+    0.1/(max(z, 0)+0.1) for ground proximity. Outputs: a residual linear acceleration in the body
+    frame at t and a residual body angular acceleration, held over the step and integrated inside
+    the analytical model's substeps (quaternion exponential map).
+    """
+
+    n_in = 14
+    norm_mode = "standard"
+
+    def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
+        super().__init__(cfg, params)
+        self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
+
+    def features(self, x, rpm):
+        rot = rotations.quat_to_matrix(x[..., 3:7])
+        g_body = rot[..., 2, :]
+        v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
+        height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
+        return torch.cat([g_body, v_body, x[..., 10:13], rpm / self.params.max_rpm, height], -1)
+
+    def targets(self, x, rpm, x_next):
+        base_next = self.base.step(x, rpm)
+        rot = rotations.quat_to_matrix(x[..., 3:7])
+        dv_world = (x_next[..., 7:10] - base_next[..., 7:10]) / self.dt
+        dv_body = (dv_world.unsqueeze(-2) @ rot).squeeze(-2)
+        dw = (x_next[..., 10:13] - base_next[..., 10:13]) / self.dt
+        return torch.cat([dv_body, dw], -1)
+
+    def integrate(self, x, rpm, out):
+        rot = rotations.quat_to_matrix(x[..., 3:7])
+        extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
+        return self.base.step(x, rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
+
+    def step_soa(self, s, u):
+        """The MPPI layout: features from the 13 components, residual added inside the substeps."""
+        px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+        ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
+        inv = 1.0 / self.params.max_rpm
+        height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
+        f = torch.stack([r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv, u[2] * inv, u[3] * inv,
+                         height], -1)
+        out = self.out_norm.inverse(self.net(self.in_norm(f).reshape(-1, self.n_in))).reshape(*f.shape[:-1], 6)
+        ox, oy, oz, dx, dy, dz = out.unbind(-1)
+        extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
+                 dx, dy, dz]
+        return self.base.step_soa(s, u, extra)
+
+
+def build_learned(kind: str, cfg: MLPConfig | None = None, params: QuadParams | None = None) -> LearnedModel:
+    """A fresh (untrained) learned model of ``kind``."""
+    cfg = cfg or MLPConfig.default(kind)
+    if cfg.kind != kind:
+        raise ConfigError(f"config kind={cfg.kind!r} does not match model {kind!r}")
+    return (MLPPaper if kind == "mlp-paper" else MLPResidual)(cfg, params)
