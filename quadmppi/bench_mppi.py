@@ -132,7 +132,7 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
     df["peer_over_ours"] = [peer.get((r.model, r.K, r.T, r.episodes), np.nan) / r.ms_per_step
                             if r.impl != "pytorch_mppi" else np.nan for r in df.itertuples()]
     mlp = df.model == "mlp-paper"
-    df["mlp_gflops"] = np.where(mlp, df.K * df.T * df.episodes * MLP_FLOP_PER_SAMPLE_STEP / (df.ms_per_step / 1e3)
+    df["mlp_gflops"] = np.where(mlp, df["K"] * df["T"] * df["episodes"] * MLP_FLOP_PER_SAMPLE_STEP / (df.ms_per_step / 1e3)
                                 / 1e9, np.nan)
     df["machine_matmul_gflops"] = matmul_gflops(dev)
     if out is not None:
