@@ -132,8 +132,8 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
     df["peer_over_ours"] = [peer.get((r.model, r.K, r.T, r.episodes), np.nan) / r.ms_per_step
                             if r.impl != "pytorch_mppi" else np.nan for r in df.itertuples()]
     mlp = df.model == "mlp-paper"
-    df["mlp_gflops"] = np.where(mlp, df["K"] * df["T"] * df["episodes"] * MLP_FLOP_PER_SAMPLE_STEP / (df.ms_per_step / 1e3)
-                                / 1e9, np.nan)
+    flop = df["K"] * df["T"] * df["episodes"] * MLP_FLOP_PER_SAMPLE_STEP
+    df["mlp_gflops"] = np.where(mlp, flop / (df.ms_per_step / 1e3) / 1e9, np.nan)
     df["machine_matmul_gflops"] = matmul_gflops(dev)
     if out is not None:
         atomic_write_bytes(Path(out), lambda t: df.to_csv(t, index=False))
@@ -158,8 +158,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--out", default="results/bench_mppi.csv")
+    ap.add_argument("--kt", default="1024x30,4096x50", help="comma-separated KxT pairs")
+    ap.add_argument("--episodes", default="1,8,32,100", help="comma-separated episode counts")
+    ap.add_argument("--models", default="analytical,mlp-paper")
     args, _ = ap.parse_known_args(argv)
-    kw = {"kt": ((1024, 30),), "episodes": (1, 32)} if args.quick else {}
+    kw = {"kt": tuple(tuple(int(v) for v in p.split("x")) for p in args.kt.split(",")),
+          "episodes": tuple(int(v) for v in args.episodes.split(",")), "models": tuple(args.models.split(","))}
+    if args.quick:
+        kw.update(kt=((1024, 30),), episodes=(1, 32))
     df = bench(repeats=args.repeats, device=args.device, out=args.out, **kw)
     show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
                "budget_fraction", "mlp_gflops"]]
