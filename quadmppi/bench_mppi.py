@@ -161,12 +161,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kt", default="1024x30,4096x50", help="comma-separated KxT pairs")
     ap.add_argument("--episodes", default="1,8,32,100", help="comma-separated episode counts")
     ap.add_argument("--models", default="analytical,mlp-paper")
+    ap.add_argument("--append", action="store_true", help="add the rows to an existing --out file")
     args, _ = ap.parse_known_args(argv)
     kw = {"kt": tuple(tuple(int(v) for v in p.split("x")) for p in args.kt.split(",")),
           "episodes": tuple(int(v) for v in args.episodes.split(",")), "models": tuple(args.models.split(","))}
     if args.quick:
         kw.update(kt=((1024, 30),), episodes=(1, 32))
-    df = bench(repeats=args.repeats, device=args.device, out=args.out, **kw)
+    df = bench(repeats=args.repeats, device=args.device, **kw)
+    if args.append and Path(args.out).exists():
+        df = pd.concat([pd.read_csv(args.out), df], ignore_index=True)
+    atomic_write_bytes(Path(args.out), lambda t: df.to_csv(t, index=False))
     show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
                "budget_fraction", "mlp_gflops"]]
     print(show.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
