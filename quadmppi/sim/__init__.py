@@ -1,11 +1,8 @@
 """Crazyflie simulators: the paper's explicit physics and a PyBullet rigid-body world."""
 
 from quadmppi.errors import ConfigError
-from quadmppi.sim.base import PHYSICS_MODES, Simulator
+from quadmppi.sim.base import AERO_EFFECTS, PHYSICS_MODES, Simulator
 from quadmppi.sim.explicit import ExplicitSim
-
-AERO_EFFECTS = ("ground_effect", "drag", "downwash")
-"""Aerodynamic extras the PyBullet backend can switch on."""
 
 
 def make_sim(physics: str, n_drones: int, **kwargs) -> Simulator:

@@ -12,6 +12,8 @@ from quadmppi.state import DroneState
 
 PHYSICS_MODES = ("explicit", "pybullet", "pybullet-aero")
 """Physics names used in every file name and table (DESIGN §6)."""
+AERO_EFFECTS = ("ground_effect", "drag", "downwash")
+"""Aerodynamic extras the PyBullet backend can switch on."""
 
 
 class Simulator(ABC):

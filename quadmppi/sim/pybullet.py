@@ -15,10 +15,9 @@ import pybullet as p
 from quadmppi import aero, rotations
 from quadmppi.errors import ConfigError
 from quadmppi.params import URDF_PATH, QuadParams
-from quadmppi.sim.base import Simulator
+from quadmppi.sim.base import AERO_EFFECTS, Simulator
 from quadmppi.sim.explicit import motor_wrench
 
-AERO_EFFECTS = ("ground_effect", "drag", "downwash")
 PYBULLET_DEFAULT_DAMPING = 0.04
 """PyBullet's default linear and angular damping of every body (1/s)."""
 
