@@ -75,7 +75,7 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
     rows = []
     gpu = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
     for mname in models:
-        model = make_model(mname, dev)
+        model = make_model(mname, dev).for_inference()  # the peer rolls out the same folded network
 
         def dynamics(x, u, model=model):
             return model.step(x, u)

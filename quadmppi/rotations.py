@@ -75,41 +75,47 @@ def quat_multiply(a: Array, b: Array) -> Array:
     )
 
 
-def quat_to_matrix(q: Array) -> Array:
-    """Rotation matrix (…, 3, 3) of unit quaternions (…, 4) (x, y, z, w), body→world."""
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+def quat_to_matrix_parts(x, y, z, w) -> list:
+    """The nine entries [r00, r01, r02, r10, …, r22] of the rotation matrix of unit quaternion
+    components (x, y, z, w) (any equal shapes); body→world. The structure-of-arrays form."""
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    rows = [
-        _stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)]),
-        _stack([2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)]),
-        _stack([2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]),
-    ]
-    return _stack(rows, axis=-2)
+    return [1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+            2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+            2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]
 
 
-def quat_to_rpy(q: Array) -> Array:
-    """(roll, pitch, yaw) (rad) of quaternions (…, 4); pitch in [−π/2, π/2]."""
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+def quat_to_matrix(q: Array) -> Array:
+    """Rotation matrix (…, 3, 3) of unit quaternions (…, 4) (x, y, z, w), body→world."""
+    r = quat_to_matrix_parts(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
+    return _stack([_stack(r[0:3]), _stack(r[3:6]), _stack(r[6:9])], axis=-2)
+
+
+def quat_to_rpy_parts(x, y, z, w) -> list:
+    """[roll, pitch, yaw] (rad) of quaternion components; pitch in [−π/2, π/2]."""
     roll = _atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = _atan2(_sqrt(_clip(1 + 2 * (w * y - x * z), 0.0, 2.0)), _sqrt(_clip(1 - 2 * (w * y - x * z), 0.0, 2.0)))
     pitch = 2 * pitch - math.pi / 2
     yaw = _atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return _stack([roll, pitch, yaw])
+    return [roll, pitch, yaw]
+
+
+def quat_to_rpy(q: Array) -> Array:
+    """(roll, pitch, yaw) (rad) of quaternions (…, 4); pitch in [−π/2, π/2]."""
+    return _stack(quat_to_rpy_parts(q[..., 0], q[..., 1], q[..., 2], q[..., 3]))
+
+
+def rpy_to_quat_parts(roll, pitch, yaw) -> list:
+    """Quaternion components [x, y, z, w] of R = Rz(yaw)·Ry(pitch)·Rx(roll) (rad)."""
+    hr, hp, hy = roll / 2, pitch / 2, yaw / 2
+    cr, sr, cp, sp, cy, sy = _cos(hr), _sin(hr), _cos(hp), _sin(hp), _cos(hy), _sin(hy)
+    return [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
 
 
 def rpy_to_quat(rpy: Array) -> Array:
     """Quaternion (x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll) for rpy (…, 3) (rad)."""
-    hr, hp, hy = rpy[..., 0] / 2, rpy[..., 1] / 2, rpy[..., 2] / 2
-    cr, sr, cp, sp, cy, sy = _cos(hr), _sin(hr), _cos(hp), _sin(hp), _cos(hy), _sin(hy)
-    return _stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ]
-    )
+    return _stack(rpy_to_quat_parts(rpy[..., 0], rpy[..., 1], rpy[..., 2]))
 
 
 def rpy_to_matrix(rpy: Array) -> Array:

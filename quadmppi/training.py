@@ -262,6 +262,8 @@ def save_model(path: str | Path, model: LearnedModel, dataset: Dataset, train_cf
                history: pd.DataFrame | None = None) -> Path:
     """Write weights + normalisation + configs + the dataset's hash atomically."""
     path = Path(path)
+    if getattr(model, "frozen", False):
+        raise ConfigError("cannot save a frozen inference copy (for_inference()); save the original model")
     payload = {
         "kind": model.cfg.kind,
         "model_config": model.cfg.as_dict(),

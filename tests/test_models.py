@@ -11,7 +11,7 @@ import torch
 from quadmppi.data import DatasetConfig, generate_dataset, load_dataset
 from quadmppi.errors import ConfigError
 from quadmppi.models import AnalyticalModel, oracle
-from quadmppi.models.learned import Affine, MLPConfig, build_learned
+from quadmppi.models.learned import Affine, FoldedMLP, MLPConfig, build_learned
 from quadmppi.sim import make_sim
 from quadmppi.state import DroneState
 from quadmppi.training import (
@@ -346,3 +346,68 @@ def test_analytical_one_step_mse_on_explicit_data(explicit_ds):
     mse = one_step_mse(AnalyticalModel(), explicit_ds.df)
     assert set(mse) == {"ax", "ay", "az", "dwx", "dwy", "dwz"}
     assert max(mse.values()) < 1e-6  # measured ≤ 3e-10 (float32 rounding)
+
+
+# -- the MPPI fast path ----------------------------------------------------------------------------
+
+
+def _scrambled(name: str) -> torch.nn.Module:
+    """A learned model whose batch-norm statistics and normalisers are far from identity."""
+    model = _model(name)
+    g = torch.Generator().manual_seed(1)
+    for mod in model.net:
+        if isinstance(mod, torch.nn.BatchNorm1d):
+            mod.running_mean.copy_(torch.randn(mod.num_features, generator=g))
+            mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+            mod.weight.data.copy_(torch.randn(mod.num_features, generator=g))
+            mod.bias.data.copy_(torch.randn(mod.num_features, generator=g))
+    for norm in (model.in_norm, model.out_norm):
+        norm.shift.copy_(torch.randn(norm.shift.shape, generator=g))
+        norm.scale.copy_(torch.rand(norm.scale.shape, generator=g) * 3 + 0.1)
+    return model.eval()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_step_soa_matches_step(name, params):
+    model = _scrambled(name) if name.startswith("mlp") else _model(name)
+    x, rpm = _random_inputs((64,), params)
+    with torch.no_grad():
+        soa = torch.stack(model.step_soa(list(x.T), list(rpm.T)), -1)
+        torch.testing.assert_close(soa, model.step(x, rpm), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["mlp-paper", "mlp-residual"])
+def test_for_inference_is_the_same_function_without_batch_norm(name, params, tmp_path):
+    model = _scrambled(name)
+    fast = model.for_inference()
+    assert isinstance(fast.net, FoldedMLP) and not list(fast.net.parameters())
+    x, rpm = _random_inputs((256,), params)
+    with torch.no_grad():
+        ref = model.predict(x, rpm)
+        torch.testing.assert_close(fast.predict(x, rpm), ref, rtol=1e-4, atol=1e-4 * ref.abs().max().item())
+        torch.testing.assert_close(fast.step(x, rpm), model.step(x, rpm), rtol=1e-4, atol=1e-4)
+    with pytest.raises(ConfigError, match="frozen"):
+        fast.train()
+    with pytest.raises(ConfigError, match="frozen"):
+        save_model(tmp_path / "m.pt", fast, None, None)
+    assert model.net.training is False and any(isinstance(m, torch.nn.BatchNorm1d) for m in model.net) == (
+        name == "mlp-paper")  # the original is untouched
+
+
+def test_fold_flushes_subnormal_weights():
+    model = _model("mlp-residual")
+    with torch.no_grad():
+        model.net[2].weight[0, :5] = 1e-40  # float32 subnormals, as dead units leave them
+    fast = model.for_inference()
+    assert (fast.net.w1[:5, 0] == 0).all()  # stored transposed (in, out)
+    assert not ((fast.net.w1.abs() < 1e-30) & (fast.net.w1 != 0)).any()
+
+
+def test_folded_mlp_compiled_matches_eager(params):
+    fast = _scrambled("mlp-paper").for_inference()
+    x = torch.randn(512, 16) * 3
+    x[:4] = 40.0  # saturated units
+    with torch.no_grad():
+        eager = fast.net(x)
+        compiled = torch.compile(fast.net, dynamic=False)(x)
+    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5 * eager.abs().max().item())

@@ -86,8 +86,9 @@ class MPPI:
 
     The rollout keeps the state as 13 tensors of shape (E, K) (structure of arrays) and the noise
     time-major (T, 4, E, K), so every operation is a contiguous vector op over all samples of all
-    episodes; with ``compile=True`` one horizon step (model + cost) is fused by ``torch.compile``
-    (static shapes; compiled once per controller, cached on disk by PyTorch).
+    episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost) is fused by
+    ``torch.compile`` (static shapes; compiled once per controller and chunk length, cached on disk
+    by PyTorch), which also spreads the per-call overhead over ``chunk`` steps.
     """
 
     def __init__(
@@ -99,10 +100,11 @@ class MPPI:
         device: str | torch.device = "cpu",
         seeds: list[int] | None = None,
         compile: bool = False,
+        chunk: int = 6,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
-        self.model, self.cfg, self.E = model, cfg, int(n_episodes)
+        self.model, self.cfg, self.E = model.for_inference(), cfg, int(n_episodes)
         self.params = params or cf2x()
         self.device = torch.device(device)
         self.dtype = torch.float32
@@ -115,7 +117,8 @@ class MPPI:
         self.u_max = mx
         self.hover = hover
         self._half_h = 0.5 * self.params.collision_height
-        self._step = torch.compile(self._horizon_step, dynamic=False) if compile else self._horizon_step
+        self.chunk = min(cfg.T, chunk)
+        self._steps = torch.compile(self._horizon_steps, dynamic=False) if compile else self._horizon_steps
         self.reset(seeds)
 
     def reset(self, seeds: list[int] | None = None) -> None:
@@ -153,16 +156,26 @@ class MPPI:
         dead = dead | soa_crashed(s, self._half_h)
         return s, c + self.cfg.crash_cost * dead.to(c.dtype), dead, c
 
+    def _horizon_steps(self, x: torch.Tensor, v: torch.Tensor, refs: torch.Tensor, dead: torch.Tensor,
+                       S: torch.Tensor):
+        """``len(v)`` consecutive horizon steps (the unit ``torch.compile`` fuses) from states x
+        (13, E, K) under v (n, 4, E, K) with refs (n, 12, E, 1); few, stacked arguments keep the
+        per-call guard cost small. Returns the states, crash flags, accumulated cost and the last q(x)."""
+        s, c = list(x.unbind(0)), S
+        for t in range(v.shape[0]):
+            s, step_cost, dead, c = self._horizon_step(s, list(v[t].unbind(0)), list(refs[t].unbind(0)), dead)
+            S = S + step_cost
+        return torch.stack(s, 0), dead, S, c
+
     def rollout_costs(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Total cost S (E, K) of controls v (T, 4, E, K) from states x0 (E, 13), refs (E, T, 12)."""
         T, _, E, K = v.shape
-        s = [x0[:, i, None].expand(E, K).contiguous() for i in range(13)]
+        s = x0.T[:, :, None].expand(13, E, K).contiguous()
         refs = ref.permute(1, 2, 0).unsqueeze(-1).contiguous()  # (T, 12, E, 1)
         dead = torch.zeros(E, K, dtype=torch.bool, device=self.device)
         S = torch.zeros(E, K, dtype=self.dtype, device=self.device)
-        for t in range(T):
-            s, step_cost, dead, c = self._step(s, list(v[t]), list(refs[t]), dead)
-            S = S + step_cost
+        for t in range(0, T, self.chunk):
+            s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S)
         if self.cfg.terminal_weight:
             S = S + self.cfg.terminal_weight * (c + self.cfg.crash_cost * dead.to(c.dtype))
         return torch.where(torch.isfinite(S), S, torch.full_like(S, 1e30))

@@ -41,6 +41,10 @@ class DynamicsModel(nn.Module):
         """Next state as 13 tensors (N,) from 13 state and 4 RPM tensors (N,) (MPPI's layout)."""
         return list(self.step(torch.stack(s, -1), torch.stack(u, -1)).unbind(-1))
 
+    def for_inference(self) -> DynamicsModel:
+        """The model MPPI rolls out: itself, or a faster frozen equivalent (learned models)."""
+        return self
+
     def forward(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13) after checking shapes and finiteness."""
         check_inputs(x, rpm)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 
 import torch
@@ -91,6 +92,62 @@ def make_mlp(n_in: int, n_out: int, cfg: MLPConfig) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+class FoldedMLP(nn.Module):
+    """Linear → tanh layers from (W (out, in), b (out,)) pairs; the inference form of a trained net.
+
+    On CPU under ``torch.compile`` tanh is computed as sign(x)·(1 − e)/(1 + e) with e = exp(−2|x|)
+    (within 1e-7 of tanh), which Inductor vectorises about 3× faster than its own tanh.
+    """
+
+    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+        super().__init__()
+        self.n = len(layers)
+        for i, (W, b) in enumerate(layers):
+            self.register_buffer(f"w{i}", W.T.contiguous())
+            self.register_buffer(f"b{i}", b.contiguous())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        fused = x.device.type == "cpu" and torch.compiler.is_compiling()
+        for i in range(self.n):
+            w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
+            x = torch.addmm(b, x, w)
+            if i < self.n - 1:
+                if fused:
+                    e = torch.exp(-2.0 * x.abs())
+                    x = torch.sign(x) * (1.0 - e) / (1.0 + e)
+                else:
+                    x = torch.tanh(x)
+        return x
+
+
+@torch.no_grad()
+def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine) -> FoldedMLP:
+    """The same function as out_norm⁻¹ ∘ net ∘ in_norm (net in eval mode) as Linear → tanh layers only:
+    each batch norm's running statistics and affine factors go into the linear layer before it, the
+    input normalisation into the first layer and the output de-normalisation into the last. Weights
+    below 1e-30 in magnitude become 0: float32 subnormals (left by units that died in training) slow
+    CPU matrix products by an order of magnitude."""
+    layers: list[list[torch.Tensor]] = []  # [W (out, in), b (out,)] per Linear
+    for mod in net:
+        if isinstance(mod, nn.Linear):
+            layers.append([mod.weight.detach().double().clone(), mod.bias.detach().double().clone()])
+        elif isinstance(mod, nn.BatchNorm1d):
+            g = mod.weight.double() / torch.sqrt(mod.running_var.double() + mod.eps)
+            W, b = layers[-1]
+            layers[-1] = [W * g[:, None], (b - mod.running_mean.double()) * g + mod.bias.double()]
+        elif not isinstance(mod, nn.Tanh):
+            raise ConfigError(f"cannot fold a {type(mod).__name__} layer; only Linear, BatchNorm1d, Tanh")
+    W, b = layers[0]
+    shift, scale = in_norm.shift.double(), in_norm.scale.double()
+    layers[0] = [W / scale, b - (W / scale) @ shift]
+    W, b = layers[-1]
+    layers[-1] = [W * out_norm.scale.double()[:, None], b * out_norm.scale.double() + out_norm.shift.double()]
+    def clean(t: torch.Tensor) -> torch.Tensor:
+        return torch.where(t.abs() < 1e-30, 0.0, t).float().to(net[0].weight.device)
+
+    return FoldedMLP([(clean(W), clean(b)) for W, b in layers]).eval()
+
+
 class LearnedModel(DynamicsModel):
     """Common machinery: features → normalise → MLP → de-normalise → integrate."""
 
@@ -128,6 +185,22 @@ class LearnedModel(DynamicsModel):
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         return self.integrate(x, rpm, self.predict(x, rpm))
 
+    def for_inference(self) -> LearnedModel:
+        """A frozen copy for control: batch norm and normalisers folded into the linear layers
+        (``fold_mlp``; the same predictions to float32 rounding, several times faster on CPU).
+        It cannot be trained or saved; train and save the original."""
+        fast = copy.deepcopy(self).eval()
+        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm)
+        fast.in_norm, fast.out_norm = Affine(self.n_in).to(self.in_norm.shift.device), \
+            Affine(self.n_out).to(self.out_norm.shift.device)
+        fast.frozen = True
+        return fast.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> LearnedModel:
+        if mode and getattr(self, "frozen", False):
+            raise ConfigError("this is a frozen inference copy (for_inference()); train the original model")
+        return super().train(mode)
+
     def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> None:
         """Fit input and output normalisation on training transitions."""
         with torch.no_grad():
@@ -164,6 +237,26 @@ class MLPPaper(LearnedModel):
         v1 = v + out[..., 0:3] * dt
         w1 = rotations.rotate_inverse(q1, w_world + out[..., 3:6] * dt)
         return torch.cat([pos, q1, v1, w1], -1)
+
+    def step_soa(self, s, u):
+        """``step`` on 13 component tensors (MPPI's layout): the same features, network and eq. (1)."""
+        px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
+        r = rotations.quat_to_matrix_parts(qx, qy, qz, qw)
+        rpy = rotations.quat_to_rpy_parts(qx, qy, qz, qw)
+        ww = [r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz,
+              r[6] * wx + r[7] * wy + r[8] * wz]
+        inv = 1.0 / self.params.max_rpm
+        f = torch.stack([*[torch.sin(a) for a in rpy], *[torch.cos(a) for a in rpy], vx, vy, vz, *ww,
+                         *[ui * inv for ui in u]], -1)
+        out = self.out_norm.inverse(self.net(self.in_norm(f).reshape(-1, self.n_in))).reshape(*f.shape[:-1], 6)
+        ax, ay, az, bx, by, bz = out.unbind(-1)
+        dt = self.dt
+        q1 = rotations.rpy_to_quat_parts(*[a + w * dt for a, w in zip(rpy, ww, strict=True)])
+        r1 = rotations.quat_to_matrix_parts(*q1)
+        w1 = [ww[0] + bx * dt, ww[1] + by * dt, ww[2] + bz * dt]
+        return [px + vx * dt, py + vy * dt, pz + vz * dt, *q1, vx + ax * dt, vy + ay * dt, vz + az * dt,
+                r1[0] * w1[0] + r1[3] * w1[1] + r1[6] * w1[2], r1[1] * w1[0] + r1[4] * w1[1] + r1[7] * w1[2],
+                r1[2] * w1[0] + r1[5] * w1[1] + r1[8] * w1[2]]
 
 
 class MLPResidual(LearnedModel):
@@ -206,9 +299,7 @@ class MLPResidual(LearnedModel):
     def step_soa(self, s, u):
         """The MPPI layout: features from the 13 components, residual added inside the substeps."""
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
-        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotations.quat_to_matrix_parts(qx, qy, qz, qw)
         ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
         inv = 1.0 / self.params.max_rpm
         height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
