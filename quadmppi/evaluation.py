@@ -73,7 +73,11 @@ def evaluate(
     """Fly every trajectory once (one drone each, all in one batch) from hover at its start.
 
     controller: 'pid' or 'mppi' (with ``model``). Each episode's metrics cover t ∈ [0, duration + tail_s],
-    cut at ``max_duration_s`` when given. ``compile`` fuses MPPI's horizon step with torch.compile.
+    cut at ``max_duration_s`` when given; MPPI drops an episode from its batch when its window ends
+    (the drone hovers on at HOVER_RPM outside the metrics), so the work is the sum of the episodes'
+    lengths, not the longest times E. ``ms_per_step`` is the median wall time of an MPPI call over
+    all E episodes, divided by E (batch-amortised ms per episode and control step). ``compile``
+    fuses MPPI's horizon step with torch.compile.
     A crash freezes that drone (its error keeps counting) and never stops the others.
     """
     if controller not in ("pid", "mppi"):
@@ -108,11 +112,25 @@ def evaluate(
     else:
         mppi = MPPI(model, cfg, n_episodes=E, params=sim.params, device=device, compile=compile)
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
+        hover = np.full((E, 4), sim.params.hover_rpm)
+        active = np.arange(E)  # the episodes MPPI still controls, in batch order
 
         def policy(k, state):
-            t0 = time.perf_counter()
-            rpm = mppi.command(torch.as_tensor(state.as_array(), dtype=torch.float32), ref_t[:, k + 1:k + 1 + horizon])
-            step_ms.append((time.perf_counter() - t0) * 1e3)
+            nonlocal active
+            # step k moves the state to t_{k+1}; an episode whose window ended before that hovers on
+            # outside the metrics, and MPPI drops it from its batch
+            keep = durations[active] >= (k + 1) * DT_CTRL - 1e-9
+            if not keep.all():
+                active = active[keep]
+                if len(active):
+                    mppi.keep(np.flatnonzero(keep))
+            rpm = hover.copy()
+            if len(active):
+                t0 = time.perf_counter()
+                x = torch.as_tensor(state.as_array()[active], dtype=torch.float32)
+                rpm[active] = mppi.command(x, ref_t[torch.as_tensor(active), k + 1:k + 1 + horizon])
+                if len(active) == E:
+                    step_ms.append((time.perf_counter() - t0) * 1e3)
             return rpm
 
     t0 = time.perf_counter()
@@ -124,7 +142,7 @@ def evaluate(
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
     m = tracking_metrics(flight.pos, rot, ref, mask)
-    crashed = flight.crashed[-1]
+    crashed = (flight.crashed & mask).any(0)
     df = pd.DataFrame({"episode": np.arange(E), **m, "crashed": crashed, "duration_s": durations})
     df["ms_per_step"] = float(np.median(step_ms)) / E if step_ms else np.nan
     return EvalResult(df, flight, ref, wall)
@@ -196,7 +214,7 @@ def run_table(
 
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
-    ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref).
+    ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
     """
     from dataclasses import asdict, replace
     from pathlib import Path
@@ -220,7 +238,8 @@ def run_table(
             path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(path.stem + ".tmp.npz")
-            np.savez_compressed(tmp, t=res.flight.t, states=res.flight.states[:, i], rpm=res.flight.rpm[:, i],
-                                ref=res.ref[:, i], duration=trajs[i].duration)
+            n = int(np.sum(res.flight.t <= res.episodes.duration_s[i] + 1e-9))  # the metrics window
+            np.savez_compressed(tmp, t=res.flight.t[:n], states=res.flight.states[:n, i], rpm=res.flight.rpm[:n - 1, i],
+                                ref=res.ref[:n, i], duration=trajs[i].duration)
             tmp.replace(path)
     return pd.concat(frames, ignore_index=True), pd.DataFrame(times)

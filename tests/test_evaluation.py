@@ -164,6 +164,22 @@ def test_crash_in_mid_flight_keeps_counting_error():
     assert df.pos_err[1] > 0.5  # the frozen drone stays far from the reference at −2 m
 
 
+def test_mppi_retires_finished_episodes_without_changing_the_others():
+    """Episode 0 ends after 0.5 s and leaves MPPI's batch: episode 1 flies exactly as when episode 0
+    lasts the whole time, and episode 0's window is unchanged up to its end."""
+    kw = {"model": AnalyticalModel(), "mppi_cfg": TINY_MPPI, "progress": False, "tail_s": 0.0}
+    b = Line((0.0, 0.0, 1.0), (0.5, 0.0, 1.0), 1.0)
+    short = evaluate("explicit", "mppi", [Hover((0.0, 0.0, 1.0), 0.5), b], **kw)
+    long = evaluate("explicit", "mppi", [Hover((0.0, 0.0, 1.0), 1.0), b], **kw)
+    np.testing.assert_array_equal(short.flight.states[:, 1], long.flight.states[:, 1])
+    n = int(round(0.5 / DT_CTRL)) + 1
+    np.testing.assert_array_equal(short.flight.states[:n, 0], long.flight.states[:n, 0])
+    np.testing.assert_allclose(short.flight.rpm[n - 1:, 0], AnalyticalModel().params.hover_rpm)  # hovers on
+    assert not np.allclose(long.flight.rpm[n - 1:, 0], AnalyticalModel().params.hover_rpm)
+    assert short.episodes.pos_err[0] == pytest.approx(
+        np.linalg.norm(long.flight.pos[:n, 0] - long.ref[:n, 0, 0:3], axis=-1).mean(), rel=1e-12)
+
+
 # -- 4. summarize -------------------------------------------------------------------------------
 def test_summarize_columns_and_aggregation():
     rows = []

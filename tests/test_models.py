@@ -381,6 +381,7 @@ def test_for_inference_is_the_same_function_without_batch_norm(name, params, tmp
     model = _scrambled(name)
     fast = model.for_inference()
     assert isinstance(fast.net, FoldedMLP) and not list(fast.net.parameters())
+    assert fast.for_inference() is fast
     x, rpm = _random_inputs((256,), params)
     with torch.no_grad():
         ref = model.predict(x, rpm)

@@ -183,6 +183,27 @@ def test_batched_equals_separate_runs(model):
         np.testing.assert_allclose(batched.nominal[e].numpy(), c.nominal[0].numpy(), rtol=1e-5, atol=1e-2)
 
 
+def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
+    T, seeds = 5, [3, 4, 5]
+    cfg = MPPIConfig(K=48, T=T, q="tuned")
+    x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
+    ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8)), _ref(T, pos=(-0.2, 0.4, 1.0))])
+    batched = MPPI(model, cfg, n_episodes=3, seeds=seeds)
+    singles = [MPPI(model, cfg, n_episodes=1, seeds=[s]) for s in seeds]
+    for step in range(4):
+        if step == 2:
+            batched.keep([0, 2])
+            x, ref, singles = x[[0, 2]], ref[[0, 2]], [singles[0], singles[2]]
+        ub = batched.command(x, ref)
+        us = np.concatenate([c.command(x[e:e + 1], ref[e:e + 1]) for e, c in enumerate(singles)])
+        np.testing.assert_allclose(ub, us, rtol=1e-5, atol=1e-2)
+        x = model.step(x, torch.as_tensor(ub, dtype=torch.float32))
+    assert batched.E == 2 and batched.nominal.shape == (2, T, 4)
+    for bad in ([], [0, 0], [2], [-1]):
+        with pytest.raises(ConfigError, match="keep"):
+            batched.keep(bad)
+
+
 # -- 6. fast path vs a plain loop-based MPPI ----------------------------------------------------
 class PlainMPPI:
     """The textbook algorithm, one sample and one time step at a time (no batching tricks)."""

@@ -20,8 +20,8 @@ class MPPIConfig:
 
     K: int = 512
     """Sampled control sequences per episode and step."""
-    T: int = 12
-    """Horizon in 48 Hz steps (12 = 0.25 s)."""
+    T: int = 16
+    """Horizon in 48 Hz steps (16 = 0.33 s; chosen by the tuning runs of notebook 03)."""
     lam: float = 1.0
     """Temperature λ of the weights softmax(−S/λ) (cost units); with ``ess`` set it is adapted per
     step and λ·1e-6 is only its lower bound."""
@@ -87,8 +87,9 @@ class MPPI:
     The rollout keeps the state as 13 tensors of shape (E, K) (structure of arrays) and the noise
     time-major (T, 4, E, K), so every operation is a contiguous vector op over all samples of all
     episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost) is fused by
-    ``torch.compile`` (static shapes; compiled once per controller and chunk length, cached on disk
-    by PyTorch), which also spreads the per-call overhead over ``chunk`` steps.
+    ``torch.compile`` (static shapes until ``keep`` changes E, then once more with a symbolic E;
+    cached on disk by PyTorch); a longer chunk spreads the per-call overhead over more steps but
+    compiles proportionally longer.
     """
 
     def __init__(
@@ -100,7 +101,7 @@ class MPPI:
         device: str | torch.device = "cpu",
         seeds: list[int] | None = None,
         compile: bool = False,
-        chunk: int = 6,
+        chunk: int = 1,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
@@ -118,7 +119,16 @@ class MPPI:
         self.hover = hover
         self._half_h = 0.5 * self.params.collision_height
         self.chunk = min(cfg.T, chunk)
-        self._steps = torch.compile(self._horizon_steps, dynamic=False) if compile else self._horizon_steps
+        # dynamic=None: static shapes first; after keep() changes E PyTorch recompiles once with a
+        # symbolic batch size and reuses that for every later size.
+        self._steps = self._horizon_steps
+        if compile:
+            # every controller instance and batch size adds a guarded entry for the same code; PyTorch's
+            # default limit (8) would silently fall back to eager in a long evaluation
+            dcfg = torch._dynamo.config
+            dcfg.recompile_limit = max(dcfg.recompile_limit, 256)
+            dcfg.accumulated_recompile_limit = max(dcfg.accumulated_recompile_limit, 4096)
+            self._steps = torch.compile(self._horizon_steps, dynamic=None)
         self.reset(seeds)
 
     def reset(self, seeds: list[int] | None = None) -> None:
@@ -129,6 +139,18 @@ class MPPI:
         self.gens = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         self.U = torch.full((self.cfg.T, 4, self.E), self.hover, dtype=self.dtype, device=self.device)
         self.last_ess = torch.zeros(self.E)
+
+    def keep(self, idx) -> None:
+        """Go on with the episodes ``idx`` (indices into the current batch) only: their nominal
+        sequences and noise generators carry on, so each continues exactly as if run alone."""
+        idx = [int(i) for i in np.asarray(idx).reshape(-1)]
+        if not idx or any(not 0 <= i < self.E for i in idx) or len(set(idx)) != len(idx):
+            raise ConfigError(f"keep({idx}) needs distinct indices in [0, {self.E})")
+        sel = torch.as_tensor(idx, device=self.device)
+        self.U = self.U[:, :, sel].contiguous()
+        self.gens = [self.gens[i] for i in idx]
+        self.last_ess = self.last_ess[sel.cpu()]
+        self.E = len(idx)
 
     @property
     def nominal(self) -> torch.Tensor:

@@ -188,7 +188,9 @@ class LearnedModel(DynamicsModel):
     def for_inference(self) -> LearnedModel:
         """A frozen copy for control: batch norm and normalisers folded into the linear layers
         (``fold_mlp``; the same predictions to float32 rounding, several times faster on CPU).
-        It cannot be trained or saved; train and save the original."""
+        It cannot be trained or saved; train and save the original. A frozen copy returns itself."""
+        if getattr(self, "frozen", False):
+            return self
         fast = copy.deepcopy(self).eval()
         fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm)
         fast.in_norm, fast.out_norm = Affine(self.n_in).to(self.in_norm.shift.device), \
