@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from quadmppi import rotations
-from quadmppi.control.cost import CRASH_COST, crashed, quadratic_cost, state_error
+from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, soa_cost, state_error
 from quadmppi.control.mppi import MPPI, MPPIConfig, ess_temperature
 from quadmppi.errors import ConfigError
 from quadmppi.models.analytical import AnalyticalModel
@@ -386,3 +386,16 @@ def test_nan_samples_do_not_poison_the_command():
         assert np.isfinite(u).all() and (u >= 0).all() and (u <= MAX_RPM).all(), u
         assert torch.isfinite(ctrl.nominal).all()
         assert np.isfinite(ctrl.last_ess.numpy()).all()
+
+
+def test_soa_cost_float_and_tensor_weights_agree_with_the_matrix_form():
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(50, 13, generator=g)
+    x[:, 3:7] = x[:, 3:7] / x[:, 3:7].norm(dim=-1, keepdim=True)
+    ref = torch.randn(50, 12, generator=g)
+    for name in ("controlled", "aggressive", "tuned"):
+        q = [float(v) for v in Q_PRESETS[name]]
+        s, r = list(x.T), list(ref.T)
+        want = quadratic_cost(state_error(x, ref), torch.tensor(q))
+        torch.testing.assert_close(soa_cost(s, r, q), want, rtol=1e-5, atol=1e-4)
+        torch.testing.assert_close(soa_cost(s, r, torch.tensor(q)), want, rtol=1e-5, atol=1e-4)
