@@ -91,8 +91,9 @@ def gif_html(gif: bytes, caption: str) -> str:
 def git_commit(short: bool = False) -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True).stdout.strip()
+        # the rendered report/ is this run's own output, not a change to what it was built from
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!report"],
+                               capture_output=True, text=True).stdout.strip()
         return (out[:10] if short else out) + (" (with uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
