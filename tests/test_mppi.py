@@ -388,7 +388,7 @@ def test_nan_samples_do_not_poison_the_command():
         assert np.isfinite(ctrl.last_ess.numpy()).all()
 
 
-def test_soa_cost_float_and_tensor_weights_agree_with_the_matrix_form():
+def test_soa_cost_agrees_with_the_matrix_form():
     g = torch.Generator().manual_seed(3)
     x = torch.randn(50, 13, generator=g)
     x[:, 3:7] = x[:, 3:7] / x[:, 3:7].norm(dim=-1, keepdim=True)
@@ -397,5 +397,4 @@ def test_soa_cost_float_and_tensor_weights_agree_with_the_matrix_form():
         q = [float(v) for v in Q_PRESETS[name]]
         s, r = list(x.T), list(ref.T)
         want = quadratic_cost(state_error(x, ref), torch.tensor(q))
-        torch.testing.assert_close(soa_cost(s, r, q), want, rtol=1e-5, atol=1e-4)
         torch.testing.assert_close(soa_cost(s, r, torch.tensor(q)), want, rtol=1e-5, atol=1e-4)

@@ -83,22 +83,13 @@ def soa_error(s: list, ref: list, need: list[bool]) -> list:
     return out
 
 
-def soa_cost(s: list, ref: list, q_diag) -> torch.Tensor:
-    """Σ_i Q_ii·e_i² for a diagonal Q: 12 floats (zero weights skipped), or a (12,) tensor (all 12
-    terms, so one compiled graph serves every Q)."""
-    if isinstance(q_diag, torch.Tensor):
-        err = soa_error(s, ref, [True] * 12)
-        total = q_diag[0] * err[0] * err[0]
-        for i in range(1, 12):
-            total = total + q_diag[i] * err[i] * err[i]
-        return total
-    err = soa_error(s, ref, [w != 0 for w in q_diag])
-    terms = [w * e * e for w, e in zip(q_diag, err, strict=True) if w != 0]
-    if not terms:
-        return torch.zeros_like(s[0])
-    total = terms[0]
-    for t in terms[1:]:
-        total = total + t
+def soa_cost(s: list, ref: list, q_diag: torch.Tensor) -> torch.Tensor:
+    """Σ_i Q_ii·e_i² for a diagonal Q given as a (12,) tensor (an input of the compiled MPPI step,
+    so one graph serves every Q)."""
+    err = soa_error(s, ref, [True] * 12)
+    total = q_diag[0] * err[0] * err[0]
+    for i in range(1, 12):
+        total = total + q_diag[i] * err[i] * err[i]
     return total
 
 

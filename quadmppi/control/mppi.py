@@ -110,9 +110,10 @@ class MPPI:
         self.device = torch.device(device)
         self.dtype = torch.float32
         q = resolve_q(cfg.q if isinstance(cfg.q, str) else list(cfg.q))
-        self.q_diag = [float(v) for v in np.diag(q)] if np.allclose(q, np.diag(np.diag(q))) else None
         self.q_full = torch.as_tensor(q.copy(), dtype=self.dtype, device=self.device)
-        self.q_vec = torch.as_tensor(np.diag(q).copy(), dtype=self.dtype, device=self.device)  # a graph input
+        # a diagonal Q as its (12,) diagonal, a graph input of the compiled step; else None
+        self.q_diag = torch.as_tensor(np.diag(q).copy(), dtype=self.dtype, device=self.device) \
+            if np.allclose(q, np.diag(np.diag(q))) else None
         hover, mx = self.params.hover_rpm, self.params.max_rpm
         self.sigma = torch.as_tensor(np.broadcast_to(np.asarray(cfg.sigma, float), (4,)).copy() * hover,
                                      dtype=self.dtype, device=self.device)
@@ -172,7 +173,7 @@ class MPPI:
         """One step of all rollouts: next state, running cost q(x) + crash term, crash flags, q(x)."""
         s = self.model.step_soa(s, u)
         if self.q_diag is not None:
-            c = soa_cost(s, ref, self.q_vec)
+            c = soa_cost(s, ref, self.q_diag)
         else:
             err = soa_error(s, ref, [True] * 12)
             c = quadratic_cost(torch.stack(err, -1), self.q_full)

@@ -92,6 +92,16 @@ def make_mlp(n_in: int, n_out: int, cfg: MLPConfig) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+class IdentityNorm(nn.Module):
+    """The normaliser of a folded model: y = x both ways (its factors live in the folded layers)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x
+
+    def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        return y
+
+
 class FoldedMLP(nn.Module):
     """Linear → tanh layers from (W (out, in), b (out,)) pairs; the inference form of a trained net.
 
@@ -142,6 +152,7 @@ def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine) -> FoldedMLP
     layers[0] = [W / scale, b - (W / scale) @ shift]
     W, b = layers[-1]
     layers[-1] = [W * out_norm.scale.double()[:, None], b * out_norm.scale.double() + out_norm.shift.double()]
+
     def clean(t: torch.Tensor) -> torch.Tensor:
         return torch.where(t.abs() < 1e-30, 0.0, t).float().to(net[0].weight.device)
 
@@ -193,8 +204,7 @@ class LearnedModel(DynamicsModel):
             return self
         fast = copy.deepcopy(self).eval()
         fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm)
-        fast.in_norm, fast.out_norm = Affine(self.n_in).to(self.in_norm.shift.device), \
-            Affine(self.n_out).to(self.out_norm.shift.device)
+        fast.in_norm, fast.out_norm = IdentityNorm(), IdentityNorm()
         fast.frozen = True
         return fast.requires_grad_(False)
 
