@@ -398,3 +398,18 @@ def test_soa_cost_agrees_with_the_matrix_form():
         s, r = list(x.T), list(ref.T)
         want = quadratic_cost(state_error(x, ref), torch.tensor(q))
         torch.testing.assert_close(soa_cost(s, r, torch.tensor(q)), want, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("chunk", [0, -2, 1.5, True])
+def test_bad_chunk_is_rejected(model, chunk):
+    with pytest.raises(ConfigError, match="chunk"):
+        MPPI(model, MPPIConfig(K=8, T=4), chunk=chunk)
+
+
+def test_chunked_rollout_gives_the_same_costs(model):
+    cfg = MPPIConfig(K=32, T=7, include_nominal=False)
+    x = _state()[None]
+    ref = _ref(7, pos=(0.1, 0.0, 1.0))[None]
+    a, b = MPPI(model, cfg, chunk=1), MPPI(model, cfg, chunk=3)
+    v = a.U[..., None] + a.sample_noise()
+    torch.testing.assert_close(a.rollout_costs(x, v, ref), b.rollout_costs(x, v, ref))

@@ -105,6 +105,8 @@ class MPPI:
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
+        if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+            raise ConfigError(f"chunk={chunk!r} must be an integer ≥ 1 (horizon steps per compiled call)")
         self.model, self.cfg, self.E = model.for_inference(), cfg, int(n_episodes)
         self.params = params or cf2x()
         self.device = torch.device(device)
