@@ -403,7 +403,7 @@ def test_soa_cost_agrees_with_the_matrix_form():
 @pytest.mark.parametrize("chunk", [0, -2, 1.5, True])
 def test_bad_chunk_is_rejected(model, chunk):
     with pytest.raises(ConfigError, match="chunk"):
-        MPPI(model, MPPIConfig(K=8, T=4), chunk=chunk)
+        MPPI(model, MPPIConfig(K=32, T=4), chunk=chunk)
 
 
 def test_chunked_rollout_gives_the_same_costs(model):
