@@ -65,11 +65,11 @@ PHYSICS := explicit pybullet pybullet-aero
 LEARNED := mlp-paper mlp-residual
 # What each stage's artifacts depend on (the runner quadmppi/pipeline.py and the benchmarks are not inputs).
 Q := quadmppi
-SIM_SRC := $(addprefix $(Q)/,__init__.py params.py rotations.py state.py aero.py errors.py tasks.py trajectories.py \
-	rollout.py data.py notebook.py plots.py sim_demo.py assets/cf2x.urdf) $(wildcard $(Q)/sim/*.py) $(Q)/control/pid.py
-MODEL_SRC := $(SIM_SRC) $(wildcard $(Q)/models/*.py) $(Q)/training.py
-EVAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation.py
-REPORT_SRC := $(EVAL_SRC) $(Q)/report.py
+SIM_SRC := $(Q)/__init__.py $(Q)/assets/cf2x.urdf $(foreach d,core sim tasks data,$(wildcard $(Q)/$(d)/*.py)) \
+	$(Q)/control/pid.py $(Q)/pipeline/params.py $(Q)/report/figures.py $(Q)/evaluation/demo.py
+MODEL_SRC := $(SIM_SRC) $(wildcard $(Q)/models/*.py $(Q)/learning/*.py)
+EVAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/control/*.py $(Q)/evaluation/*.py)
+REPORT_SRC := $(EVAL_SRC) $(wildcard $(Q)/report/*.py)
 
 # A stage's parameters go into a stamp file whose time changes only when its text does,
 # so changing a parameter reruns exactly the stages that use it.

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from quadmppi.params import cf2x
+from quadmppi.core.params import cf2x
 
 
 @pytest.fixture(scope="session")

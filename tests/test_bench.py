@@ -1,6 +1,7 @@
 """The benchmark scripts run and write their documented columns (no assertion on timings)."""
 
-from quadmppi import bench, bench_mppi
+from quadmppi.bench import mppi as bench_mppi
+from quadmppi.bench import sim as bench
 
 
 def test_mppi_benchmark_writes_the_design_columns(tmp_path):

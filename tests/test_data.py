@@ -8,8 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from quadmppi import rotations
-from quadmppi.data import (
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.core.state import DroneState
+from quadmppi.data.dataset import (
     COLUMNS,
     LABEL_COLS,
     RPM_COLS,
@@ -22,11 +25,8 @@ from quadmppi.data import (
     load_dataset,
     split_episodes,
 )
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
 from quadmppi.sim import make_sim
-from quadmppi.state import DroneState
-from quadmppi.tasks import TaskSpec
+from quadmppi.tasks.families import TaskSpec
 
 CFG = DatasetConfig(n_episodes=4, n_drones=4, seed=0)
 """Tiny dataset: 4 episodes (split 2/1/1) of 4 drones (drones 1 and 3 noisy)."""

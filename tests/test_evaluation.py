@@ -1,4 +1,4 @@
-"""Tests of the closed-loop evaluation (quadmppi.evaluation): metrics, PID and MPPI flights, crash
+"""Tests of the closed-loop evaluation (quadmppi.evaluation.runner): metrics, PID and MPPI flights, crash
 isolation, Table 1 aggregation, the evaluation task draw, the setup list and bad inputs."""
 
 from __future__ import annotations
@@ -7,10 +7,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from quadmppi import rotations
 from quadmppi.control.mppi import MPPIConfig
-from quadmppi.errors import ConfigError
-from quadmppi.evaluation import (
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.evaluation.runner import (
     EVAL_SEED,
     eval_tasks,
     evaluate,
@@ -21,9 +22,8 @@ from quadmppi.evaluation import (
     tracking_metrics,
 )
 from quadmppi.models.analytical import AnalyticalModel
-from quadmppi.params import DT_CTRL
-from quadmppi.tasks import sample_tasks
-from quadmppi.trajectories import Hover, Line, Trajectory, TrajectorySample, reference
+from quadmppi.tasks.families import sample_tasks
+from quadmppi.tasks.trajectories import Hover, Line, Trajectory, TrajectorySample, reference
 
 TABLE1_COLUMNS = ["physics", "model", "controller", "q_preset", "n_episodes", "pos_err_mean", "pos_err_std",
                   "rot_err_mean", "rot_err_std", "crash_rate", "ms_per_step"]

@@ -8,13 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from quadmppi.data import DatasetConfig, generate_dataset, load_dataset
-from quadmppi.errors import ConfigError
-from quadmppi.models import AnalyticalModel, oracle
-from quadmppi.models.learned import Affine, FoldedMLP, MLPConfig, build_learned
-from quadmppi.sim import make_sim
-from quadmppi.state import DroneState
-from quadmppi.training import (
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.state import DroneState
+from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
+from quadmppi.learning.training import (
     HORIZONS_S,
     TrainConfig,
     load_model,
@@ -25,6 +22,9 @@ from quadmppi.training import (
     transitions,
     windows,
 )
+from quadmppi.models import AnalyticalModel, oracle
+from quadmppi.models.learned import Affine, FoldedMLP, MLPConfig, build_learned
+from quadmppi.sim import make_sim
 
 KINDS = ("mlp-paper", "mlp-residual")
 

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from quadmppi import rotations
 from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, soa_cost, state_error
 from quadmppi.control.mppi import MPPI, MPPIConfig, ess_temperature
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import cf2x
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
-from quadmppi.params import cf2x
 
 P = cf2x()
 HOVER, MAX_RPM = P.hover_rpm, P.max_rpm

@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from quadmppi.errors import ConfigError
-from quadmppi.params import URDF_PATH, load_params
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import URDF_PATH, load_params
 
 
 def test_facts_and_derived_constants(params):

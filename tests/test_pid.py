@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadmppi import rotations
 from quadmppi.control.pid import PIDController, PIDGains, mixer_matrix
-from quadmppi.errors import ConfigError
-from quadmppi.params import CTRL_HZ, DT_CTRL, cf2x
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import CTRL_HZ, DT_CTRL, cf2x
+from quadmppi.core.state import DroneState
 from quadmppi.sim import make_sim
-from quadmppi.state import DroneState
 
 BACKENDS = [
     pytest.param("explicit", {}, id="explicit"),

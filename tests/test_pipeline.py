@@ -9,8 +9,9 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from quadmppi import pipeline, report
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
+from quadmppi.pipeline import runner as pipeline
+from quadmppi.report import tables as report
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))

@@ -5,7 +5,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from quadmppi import rotations as r
+from quadmppi.core import rotations as r
 
 
 @pytest.fixture(scope="module")

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from quadmppi import aero, rotations
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
+from quadmppi.core import aero, rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.core.state import DroneState
 from quadmppi.sim import make_sim
 from quadmppi.sim.env import HoverEnv
 from quadmppi.sim.pybullet import PyBulletSim
-from quadmppi.state import DroneState
 
 BACKENDS = ["explicit", "pybullet"]
 

@@ -1,4 +1,4 @@
-"""Trajectories and differential flatness (quadmppi.trajectories)."""
+"""Trajectories and differential flatness (quadmppi.tasks.trajectories)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from quadmppi import rotations
-from quadmppi.errors import ConfigError
-from quadmppi.params import cf2x
-from quadmppi.trajectories import (
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import cf2x
+from quadmppi.tasks.trajectories import (
     GRAVITY,
     Figure8,
     Hover,

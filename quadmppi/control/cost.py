@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from quadmppi import rotations
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
 
 Q_PRESETS: dict[str, tuple[float, ...]] = {
     "controlled": (125, 125, 1000, 50, 50, 50, 5, 5, 5, 0, 0, 0),

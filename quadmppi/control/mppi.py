@@ -9,9 +9,9 @@ import numpy as np
 import torch
 
 from quadmppi.control.cost import CRASH_COST, quadratic_cost, resolve_q, soa_cost, soa_crashed, soa_error
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.models.base import DynamicsModel
-from quadmppi.params import QuadParams, cf2x
 
 
 @dataclass(frozen=True)

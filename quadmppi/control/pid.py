@@ -33,9 +33,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL, QuadParams, cf2x
-from quadmppi.state import DroneState
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
+from quadmppi.core.state import DroneState
 
 PWM2RPM_SCALE: float = 0.2685
 """Slope of the Crazyflie motor map RPM = PWM2RPM_SCALE·PWM + PWM2RPM_CONST (RPM/PWM)."""

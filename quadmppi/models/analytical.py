@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import torch
 
-from quadmppi import aero
-from quadmppi.errors import ConfigError
+from quadmppi.core import aero
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
 from quadmppi.models.base import Components, DynamicsModel
-from quadmppi.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
 
 ORACLE_EFFECTS = ("ground_effect", "drag", "damping")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
 
 Components = list
 """A structure-of-arrays state: 13 tensors of shape (N,) in the order of the flat state."""

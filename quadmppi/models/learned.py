@@ -8,11 +8,11 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from quadmppi import rotations
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
-from quadmppi.params import QuadParams, cf2x
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
 

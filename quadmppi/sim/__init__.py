@@ -1,6 +1,6 @@
 """Crazyflie simulators: the paper's explicit physics and a PyBullet rigid-body world."""
 
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
 from quadmppi.sim.base import AERO_EFFECTS, PHYSICS_MODES, Simulator
 from quadmppi.sim.explicit import ExplicitSim
 

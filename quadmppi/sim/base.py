@@ -6,9 +6,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from quadmppi.errors import ConfigError
-from quadmppi.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
-from quadmppi.state import DroneState
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
+from quadmppi.core.state import DroneState
 
 PHYSICS_MODES = ("explicit", "pybullet", "pybullet-aero")
 """Physics names used in every file name and table (DESIGN §6)."""

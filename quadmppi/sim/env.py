@@ -5,8 +5,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from quadmppi.errors import ConfigError
-from quadmppi.state import DroneState
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.state import DroneState
 
 
 class HoverEnv(gym.Env):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadmppi import rotations
-from quadmppi.params import QuadParams
+from quadmppi.core import rotations
+from quadmppi.core.params import QuadParams
 from quadmppi.sim.base import Simulator
 
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from quadmppi import aero, rotations
-from quadmppi.errors import ConfigError
-from quadmppi.params import URDF_PATH, QuadParams
+from quadmppi.core import aero, rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import URDF_PATH, QuadParams
 from quadmppi.sim.base import AERO_EFFECTS, Simulator
 from quadmppi.sim.explicit import motor_wrench
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from quadmppi import rotations
+from quadmppi.core import rotations
 
 COLORS = {"pid": "0.5", "analytical": "C0", "mlp-paper": "C3", "mlp-residual": "C2", "oracle": "C1", "none": "0.5"}
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from quadmppi.control.pid import PIDController
-from quadmppi.params import CTRL_HZ
-from quadmppi.rollout import fly
+from quadmppi.core.params import CTRL_HZ
+from quadmppi.core.state import DroneState
 from quadmppi.sim import make_sim
-from quadmppi.state import DroneState
+from quadmppi.sim.rollout import fly
 
 BACKENDS = {
     "explicit": ("explicit", {}),

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.core.state import DroneState
 from quadmppi.sim.base import Simulator
-from quadmppi.state import DroneState
 
 Policy = Callable[[int, DroneState], np.ndarray]
 """policy(step, state) -> RPM (N, 4) to apply from time step·DT_CTRL to (step+1)·DT_CTRL."""

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadmppi import rotations
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
 
 STATE_DIM = 13
 """Length of the flat state vector [pos(3), quat(4), vel(3), ang_vel(3)]."""

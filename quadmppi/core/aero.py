@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from quadmppi.params import QuadParams
+from quadmppi.core.params import QuadParams
 
 Array = Any
 

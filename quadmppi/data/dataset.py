@@ -20,12 +20,12 @@ import pandas as pd
 
 import quadmppi
 from quadmppi.control.pid import PIDController
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
-from quadmppi.rollout import fly
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.core.state import DroneState
 from quadmppi.sim import PHYSICS_MODES, make_sim
-from quadmppi.state import DroneState
-from quadmppi.tasks import TaskSpec, sample_tasks
+from quadmppi.sim.rollout import fly
+from quadmppi.tasks.families import TaskSpec, sample_tasks
 
 STATE_COLS = ["x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy", "wz"]
 """Flat state columns [pos, quat (x, y, z, w), vel (world), ang_vel (body)] (SI units)."""
@@ -140,7 +140,7 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> p
 
 def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray, pos_d: np.ndarray) -> pd.DataFrame:
     """Rows of a flight: labelled samples t_0..t_{S−1} of each drone up to (excluding) a crash."""
-    from quadmppi import rotations
+    from quadmppi.core import rotations
 
     x, rpm = flight.states, flight.rpm
     s, n = rpm.shape[:2]

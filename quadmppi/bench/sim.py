@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from quadmppi.state import DroneState
+from quadmppi.core.state import DroneState
 
 
 def bench_sim(repeats: int = 5, control_steps: int = 24) -> list[dict]:
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "sim":
         bench_sim(args.repeats)
     else:
-        from quadmppi.bench_mppi import main as mppi_main
+        from quadmppi.bench.mppi import main as mppi_main
 
         return mppi_main(sys.argv[2:])
     return 0

@@ -18,8 +18,8 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from quadmppi import rotations
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
 
 GRAVITY: float = 9.8
 """Default gravitational acceleration g (m/s²), the same as ``cf2x().gravity``."""

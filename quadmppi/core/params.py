@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
 
-URDF_PATH = Path(__file__).parent / "assets" / "cf2x.urdf"
+URDF_PATH = Path(__file__).parents[1] / "assets" / "cf2x.urdf"
 
 PHYSICS_HZ: int = 240
 """Physics integration rate (Hz)."""

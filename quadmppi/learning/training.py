@@ -12,11 +12,11 @@ import pandas as pd
 import torch
 
 import quadmppi
-from quadmppi import rotations
-from quadmppi.data import LABEL_COLS, RPM_COLS, STATE_COLS, Dataset, atomic_write_bytes
-from quadmppi.errors import ConfigError
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.data.dataset import LABEL_COLS, RPM_COLS, STATE_COLS, Dataset, atomic_write_bytes
 from quadmppi.models.learned import LEARNED_MODELS, LearnedModel, MLPConfig, build_learned
-from quadmppi.params import DT_CTRL
 
 
 @dataclass(frozen=True)

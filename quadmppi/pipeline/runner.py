@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
 
 
 def notebook_parameters(notebook: str | Path) -> dict[str, object]:

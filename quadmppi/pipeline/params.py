@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from quadmppi.errors import ConfigError
+from quadmppi.core.errors import ConfigError
 
 _RULES = {
     "positive": (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0,

@@ -21,10 +21,10 @@ import torch
 
 from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, state_error
 from quadmppi.control.mppi import MPPI, MPPIConfig
-from quadmppi.data import atomic_write_bytes
+from quadmppi.core.params import DT_CTRL, cf2x
+from quadmppi.data.dataset import atomic_write_bytes
 from quadmppi.models import AnalyticalModel
 from quadmppi.models.learned import MLPConfig, build_learned
-from quadmppi.params import DT_CTRL, cf2x
 
 BUDGET_MS = 1000 * DT_CTRL
 MLP_FLOP_PER_SAMPLE_STEP = 2 * (16 * 64 + 64 * 64 + 64 * 6)

@@ -9,16 +9,16 @@ import numpy as np
 import pandas as pd
 import torch
 
-from quadmppi import rotations
 from quadmppi.control.mppi import MPPI, MPPIConfig
 from quadmppi.control.pid import PIDController
-from quadmppi.errors import ConfigError
-from quadmppi.params import DT_CTRL
-from quadmppi.rollout import Flight, fly
+from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL
+from quadmppi.core.state import DroneState
 from quadmppi.sim import make_sim
-from quadmppi.state import DroneState
-from quadmppi.tasks import TaskSpec, sample_tasks
-from quadmppi.trajectories import Trajectory, reference
+from quadmppi.sim.rollout import Flight, fly
+from quadmppi.tasks.families import TaskSpec, sample_tasks
+from quadmppi.tasks.trajectories import Trajectory, reference
 
 EVAL_SEED = 12345
 """Seed of the evaluation task draw (the dataset uses 0)."""

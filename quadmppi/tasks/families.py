@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadmppi.errors import ConfigError
-from quadmppi.trajectories import Figure8, Line, Trajectory
+from quadmppi.core.errors import ConfigError
+from quadmppi.tasks.trajectories import Figure8, Line, Trajectory
 
 TASK_KINDS = ("line", "figure8")
 

@@ -1,0 +1,1 @@
+"""Benchmarks (scripts that print figures, never tests): simulator and MPPI speed."""

@@ -1,0 +1,1 @@
+"""The bootstrap dataset: generation by PID flights, schema, storage and validation."""

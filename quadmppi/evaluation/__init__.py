@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: metrics, the Table 1 runner, the tuning sweep, the simulator demo."""

@@ -1,0 +1,1 @@
+"""Learning the dynamics: training, checkpoints, open-loop prediction error."""

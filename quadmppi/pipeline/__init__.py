@@ -1,0 +1,1 @@
+"""Running the notebooks: the papermill stage runner, parameter checks, timings."""
