@@ -3,6 +3,7 @@
 #   make report          dataset -> training -> evaluation -> report/index.html (only what is out of date)
 #   make report FORCE=1  rerun every stage
 #   make smoke           the same pipeline with tiny parameters into smoke/ (never touches report/)
+#   make verify          run the smoke stages up to table1 twice from scratch; fail if their artifacts differ
 #   make test            the test suite          make lint    ruff
 #   make lock            recompile environment.lock from requirements.in (pip-tools)
 #   make clean           remove artifacts of the full pipeline (data, models, results, build)
@@ -27,7 +28,7 @@ ART ?= smoke
 OUT ?= smoke/report
 DATA_EPISODES ?= 3
 DATA_DRONES ?= 4
-TRAIN_SECONDS ?= 4
+TRAIN_EPOCHS ?= 2
 ROLLOUT_ITERS ?= 20
 EVAL_EPISODES ?= 2
 EVAL_K ?= 64
@@ -41,7 +42,9 @@ ART ?= .
 OUT ?= report
 DATA_EPISODES ?= 100
 DATA_DRONES ?= 27
-TRAIN_SECONDS ?= 60
+# one-step epochs per training, 0: each model's default (TrainConfig.default: mlp-paper 12, mlp-residual 30,
+# what each got on an idle machine); training is bounded by epochs and iterations, never by the clock
+TRAIN_EPOCHS ?= 0
 ROLLOUT_ITERS ?= 400
 EVAL_EPISODES ?= 100
 EVAL_K ?= 512
@@ -58,11 +61,19 @@ RESULTS := $(ART)/results
 BUILD := $(ART)/build
 RUN = $(ENVVARS) $(PY) -m quadmppi.pipeline
 # glibc malloc settings for steady timings (DESIGN §7): no mmap/trim churn on the large tensors.
-ENVVARS := MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=17179869184 MALLOC_TOP_PAD_=268435456
+# OMP_WAIT_POLICY=PASSIVE: OpenMP's idle threads sleep instead of spinning, so a stage does not slow
+# down ~40x when another process holds one of its cores. QUADMPPI_THREADS (make QUADMPPI_THREADS=1)
+# sets torch's thread count; unset, it is the number of cores this process may use (core/threads.py).
+OMP_WAIT_POLICY ?= PASSIVE
+ENVVARS := MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=17179869184 MALLOC_TOP_PAD_=268435456 \
+	OMP_WAIT_POLICY=$(OMP_WAIT_POLICY) $(if $(QUADMPPI_THREADS),QUADMPPI_THREADS=$(QUADMPPI_THREADS))
 TIMINGS := --timings $(RESULTS)/timings.csv
 
-PHYSICS := explicit pybullet pybullet-aero
-LEARNED := mlp-paper mlp-residual
+# The physics and learned-model names come from the registries (quadmppi/sim/physics.py, models/learned.py),
+# read as text so that no environment is needed to parse this file; `make names` prints them (a test
+# checks them against the Python registries).
+PHYSICS := $(shell grep -oE '^ +Physics."[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
+LEARNED := $(shell grep -oE '^LEARNED_MODELS = .*' quadmppi/models/learned.py | grep -oE '"[a-z0-9-]+"' | tr -d '"')
 # What each stage's artifacts depend on (the runner quadmppi/pipeline.py and the benchmarks are not inputs).
 Q := quadmppi
 SIM_SRC := $(Q)/__init__.py $(Q)/assets/cf2x.urdf $(foreach d,core sim tasks data,$(wildcard $(Q)/$(d)/*.py)) \
@@ -70,6 +81,20 @@ SIM_SRC := $(Q)/__init__.py $(Q)/assets/cf2x.urdf $(foreach d,core sim tasks dat
 MODEL_SRC := $(SIM_SRC) $(wildcard $(Q)/models/*.py $(Q)/learning/*.py)
 EVAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/control/*.py $(Q)/evaluation/*.py)
 REPORT_SRC := $(EVAL_SRC) $(wildcard $(Q)/report/*.py)
+
+# A stage's Make target is its completion stamp $(BUILD)/<stage>.done, which the runner (--done)
+# removes when the stage starts and writes as its very last step (after the notebook ran to the end
+# and its HTML was rendered), holding the stage, its parameters and the sha256 of its outputs
+# (quadmppi/pipeline/stamps.py). A notebook writes its outputs part-way through, so a stage killed
+# anywhere leaves no stamp and reruns; downstream stages depend on the upstream stamps. The
+# --artifact files must exist for the stamp to be written, and a stage whose output was deleted
+# reruns ($(call need,FILES) adds the phony .FORCE when one of FILES is missing).
+need = $(if $(strip $(foreach f,$(1),$(if $(wildcard $(f)),,x))),.FORCE)
+artifacts = $(foreach f,$(1),--artifact $(f))
+comma := ,
+space := $(subst ,, )
+.PHONY: .FORCE
+.FORCE:
 
 # A stage's parameters go into a stamp file whose time changes only when its text does,
 # so changing a parameter reruns exactly the stages that use it.
@@ -80,11 +105,18 @@ endef
 # ---- environment ----------------------------------------------------------------------------------
 $(STAMP): environment.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet -r environment.lock
+	$(VENV)/bin/pip install --quiet -r environment.lock || { printf '%s\n' \
+		"pip install -r environment.lock failed. If torch 2.13.0+cpu was not found: that wheel comes from" \
+		"the PyTorch CPU index, not PyPI. Install it from there, then rerun make (README: 'The torch wheel'):" \
+		"  $(VENV)/bin/pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" >&2; exit 1; }
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
-.PHONY: venv test lint report smoke clean lock bench
+.PHONY: venv test lint report smoke verify clean lock bench names
+names:
+	@echo "physics: $(PHYSICS)"
+	@echo "learned: $(LEARNED)"
+
 venv: $(STAMP)
 
 test: $(STAMP)
@@ -97,55 +129,77 @@ lock: $(STAMP)
 	$(VENV)/bin/pip-compile --strip-extras --no-emit-index-url --no-emit-find-links -q -o environment.lock requirements.in
 
 bench: $(STAMP)
-	$(PY) -m quadmppi.bench sim
-	$(PY) -m quadmppi.bench mppi
+	$(ENVVARS) $(PY) -m quadmppi.bench sim
+	$(ENVVARS) $(PY) -m quadmppi.bench mppi --out docs/measurements/bench_mppi.csv
 
 # ---- 00: simulator ------------------------------------------------------------------------------------
 P00 := -p results_dir $(RESULTS)
-$(BUILD)/00_simulator.ipynb: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp,00,$(P00)) | $(STAMP)
-	$(RUN) $< $@ --html $(OUT)/00_simulator.html --stage 00_simulator $(TIMINGS) $(P00)
+$(BUILD)/00_simulator.done: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp,00,$(P00)) \
+		$(call need,$(BUILD)/00_simulator.ipynb $(OUT)/00_simulator.html) | $(STAMP)
+	$(RUN) $< $(BUILD)/00_simulator.ipynb --html $(OUT)/00_simulator.html --stage 00_simulator $(TIMINGS) \
+		--done $@ $(P00)
 
 # ---- 01: datasets -----------------------------------------------------------------------------------
 define DATA_RULE
-P01_$(1) := -p physics $(1) -p n_episodes $(DATA_EPISODES) -p n_drones $(DATA_DRONES) -p data_dir $(DATA) \
-	-p low_altitude_fraction $(if $(filter pybullet-aero,$(1)),0.5,0.0)
-$(DATA)/$(1).parquet: notebooks/01_dataset.ipynb $(SIM_SRC) $$(call stamp,01-$(1),$$(P01_$(1))) | $(STAMP)
+P01_$(1) := -p physics $(1) -p n_episodes $(DATA_EPISODES) -p n_drones $(DATA_DRONES) -p data_dir $(DATA)
+A01_$(1) := $(DATA)/$(1).parquet $(DATA)/$(1).json
+$(BUILD)/01_dataset-$(1).done: notebooks/01_dataset.ipynb $(SIM_SRC) $$(call stamp,01-$(1),$$(P01_$(1))) \
+		$$(call need,$$(A01_$(1)) $(OUT)/01_dataset-$(1).html) | $(STAMP)
 	$(RUN) $$< $(BUILD)/01_dataset-$(1).ipynb --html $(OUT)/01_dataset-$(1).html --stage 01_dataset-$(1) \
-		$(TIMINGS) $$(P01_$(1))
+		$(TIMINGS) --done $$@ $$(call artifacts,$$(A01_$(1))) $$(P01_$(1))
 endef
 $(foreach p,$(PHYSICS),$(eval $(call DATA_RULE,$(p))))
 
 # ---- 02: training -----------------------------------------------------------------------------------
 define TRAIN_RULE
 P02_$(1)_$(2) := -p physics $(1) -p model $(2) -p data_dir $(DATA) -p models_dir $(MODELS) \
-	-p results_dir $(RESULTS) -p max_seconds $(TRAIN_SECONDS) -p rollout_iters $(ROLLOUT_ITERS)
-$(MODELS)/$(1)-$(2).pt: notebooks/02_train.ipynb $(DATA)/$(1).parquet $(MODEL_SRC) $$(call stamp,02-$(1)-$(2),$$(P02_$(1)_$(2))) | $(STAMP)
+	-p results_dir $(RESULTS) -p epochs $(TRAIN_EPOCHS) -p rollout_iters $(ROLLOUT_ITERS)
+A02_$(1)_$(2) := $(MODELS)/$(1)-$(2).pt $(RESULTS)/prediction/$(1)-$(2).csv $(RESULTS)/prediction/$(1)-$(2)-mse.csv
+$(BUILD)/02_train-$(1)-$(2).done: notebooks/02_train.ipynb $(BUILD)/01_dataset-$(1).done $(MODEL_SRC) \
+		$$(call stamp,02-$(1)-$(2),$$(P02_$(1)_$(2))) $$(call need,$$(A02_$(1)_$(2)) $(OUT)/02_train-$(1)-$(2).html) \
+		| $(STAMP)
 	$(RUN) $$< $(BUILD)/02_train-$(1)-$(2).ipynb --html $(OUT)/02_train-$(1)-$(2).html \
-		--stage 02_train-$(1)-$(2) $(TIMINGS) $$(P02_$(1)_$(2))
+		--stage 02_train-$(1)-$(2) $(TIMINGS) --done $$@ $$(call artifacts,$$(A02_$(1)_$(2))) $$(P02_$(1)_$(2))
 endef
 $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(eval $(call TRAIN_RULE,$(p),$(m)))))
 CHECKPOINTS := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(MODELS)/$(p)-$(m).pt))
+TRAINED := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(BUILD)/02_train-$(p)-$(m).done))
 
 # ---- 03: evaluation ---------------------------------------------------------------------------------
 P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) \
 	-p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
-$(RESULTS)/table1.csv: notebooks/03_evaluate.ipynb $(CHECKPOINTS) $(EVAL_SRC) $(call stamp,03,$(P03)) | $(STAMP)
-	$(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html --stage 03_evaluate $(TIMINGS) $(P03)
+# `make PHYSICS="explicit"` restricts every stage to those physics (make verify does); the evaluation
+# is then told the list (by default it evaluates every registered physics).
+ifeq ($(origin PHYSICS),command line)
+P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
+endif
+A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
+	$(RESULTS)/sweep.csv
+$(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(call stamp,03,$(P03)) \
+		$(call need,$(A03) $(OUT)/03_evaluate.html) | $(STAMP)
+	$(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html --stage 03_evaluate $(TIMINGS) \
+		--done $@ $(call artifacts,$(A03)) $(P03)
 
 # ---- 04: report ---------------------------------------------------------------------------------------
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
-$(OUT)/index.html: notebooks/04_report.ipynb $(RESULTS)/table1.csv $(BUILD)/00_simulator.ipynb $(REPORT_SRC) \
-		$(call stamp,04,$(P04)) | $(STAMP)
-	$(RUN) $< $(BUILD)/04_report.ipynb --html $@ --stage 04_report $(TIMINGS) $(P04)
+$(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) \
+		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
+	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
-report: $(OUT)/index.html
+report: $(BUILD)/04_report.done
 	@echo "report written to $(OUT)/index.html"
 
 smoke: $(STAMP)
 	@rm -rf smoke
 	$(MAKE) --no-print-directory PROFILE=smoke report
+
+# Two from-scratch runs of the smoke stages up to table1 (one physics) into temporary folders; exits 1
+# and prints the first difference when the dataset, a checkpoint or table1.csv differ.
+VERIFY_PHYSICS ?= explicit
+verify: $(STAMP)
+	$(PY) -m quadmppi.pipeline.verify --physics "$(VERIFY_PHYSICS)"
 
 clean:
 	rm -rf data models results build smoke

@@ -21,3 +21,11 @@ def test_sim_benchmark_reports_both_backends():
     rows = bench.bench_sim(repeats=1, control_steps=2)
     assert {r["backend"] for r in rows} == {"explicit", "pybullet"}
     assert all(r["drone_steps_per_s"] > 0 for r in rows)
+
+
+def test_bench_main_passes_its_argv_to_the_mppi_benchmark(monkeypatch):
+    got = []
+    monkeypatch.setattr(bench_mppi, "main", lambda argv: got.append(argv) or 0)
+    monkeypatch.setattr("sys.argv", ["python", "sim", "--ignored"])
+    assert bench.main(["mppi", "--repeats", "3", "--quick"]) == 0
+    assert got == [["--repeats", "3", "--quick"]]

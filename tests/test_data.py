@@ -307,3 +307,27 @@ def test_low_altitude_fraction_one_flies_every_task_low(tmp_path):
     layer = (start["z"] - start["height"]).round(9)
     assert set(layer) <= {0.0, 0.08, 0.16}  # the low-altitude layer spacing
     assert df.groupby("episode")["height"].nunique().eq(1).all()
+
+
+def test_serial_generation_closes_its_simulators_and_workers_never_share_them(tmp_path):
+    import os
+
+    from quadmppi.data import dataset
+
+    cfg = DatasetConfig(physics="pybullet", n_episodes=1, n_drones=1, seed=3)
+    generate_dataset(cfg, tmp_path, progress=False, workers=1)
+    assert not dataset._SIMS  # closed and forgotten, not left open for a forked worker to inherit
+    dataset._episode_job((cfg, dataset.sample_tasks(1, np.random.default_rng(0))[0], 0))
+    (key,) = dataset._SIMS
+    assert key[0] == os.getpid()  # a child process (another pid) builds its own
+    dataset._close_sims()
+    assert not dataset._SIMS
+
+
+def test_library_and_notebook_default_exploration_noise_agree():
+    from pathlib import Path
+
+    from quadmppi.pipeline.runner import notebook_parameters
+
+    nb = Path(__file__).resolve().parents[1] / "notebooks" / "01_dataset.ipynb"
+    assert notebook_parameters(nb)["exploration_noise"] == DatasetConfig().exploration_noise

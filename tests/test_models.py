@@ -11,17 +11,9 @@ import torch
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.state import DroneState
 from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
-from quadmppi.learning.training import (
-    HORIZONS_S,
-    TrainConfig,
-    load_model,
-    one_step_mse,
-    prediction_error,
-    save_model,
-    train_model,
-    transitions,
-    windows,
-)
+from quadmppi.learning.checkpoints import load_model, save_model
+from quadmppi.learning.prediction import HORIZONS_S, one_step_mse, prediction_error
+from quadmppi.learning.training import TrainConfig, train_model, transitions, windows
 from quadmppi.models import AnalyticalModel, oracle
 from quadmppi.models.learned import Affine, FoldedMLP, MLPConfig, build_learned
 from quadmppi.sim import make_sim
@@ -40,8 +32,7 @@ def _threads():
 
 
 def _tiny(kind: str) -> TrainConfig:
-    return dataclasses.replace(TrainConfig.default(kind), epochs=6, max_seconds=10.0, rollout_iters=10,
-                               rollout_seconds=3.0)
+    return dataclasses.replace(TrainConfig.default(kind), epochs=6, rollout_iters=10)
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,18 @@ import numpy as np
 import pytest
 import torch
 
-from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, soa_cost, state_error
+from quadmppi.control import quad_mppi
+from quadmppi.control.cost import (
+    CRASH_COST,
+    Q_PRESETS,
+    RolloutCost,
+    TrackingCost,
+    TrackingCostConfig,
+    crashed,
+    quadratic_cost,
+    soa_cost,
+    state_error,
+)
 from quadmppi.control.mppi import MPPI, MPPIConfig, ess_temperature
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
@@ -62,7 +73,7 @@ class PointMass(DynamicsModel):
 def test_point_mass_reaches_goal_and_cost_falls():
     m = PointMass()
     T = 20
-    ctrl = MPPI(m, MPPIConfig(K=128, T=T, q=POINT_Q, sigma=0.05, seed=1))
+    ctrl = quad_mppi(m, MPPIConfig(K=128, T=T, sigma=0.05, seed=1), q=POINT_Q)
     x = _state()[None]
     ref = _ref(T, pos=(1.0, 0.0, 1.0))[None]
     q = torch.as_tensor(POINT_Q, dtype=torch.float32)
@@ -79,8 +90,8 @@ def test_point_mass_reaches_goal_and_cost_falls():
 
 # -- 2. seeding -----------------------------------------------------------------------------------
 def _run_commands(model, seed, n=4, x=None):
-    cfg = MPPIConfig(K=64, T=6, q="tuned", sigma=0.05, seed=seed)
-    ctrl = MPPI(model, cfg)
+    cfg = MPPIConfig(K=64, T=6, sigma=0.05, seed=seed)
+    ctrl = quad_mppi(model, cfg, q="tuned")
     x = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None] if x is None else x
     ref = _ref(6)[None]
     out = []
@@ -96,7 +107,7 @@ def test_same_seed_same_controls_different_seed_different(model):
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1.0
     # reset(seeds) restarts the noise stream: the same controller repeats itself
-    ctrl = MPPI(model, MPPIConfig(K=64, T=6, q="tuned", seed=3))
+    ctrl = quad_mppi(model, MPPIConfig(K=64, T=6, seed=3), q="tuned")
     x, ref = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None], _ref(6)[None]
     first = ctrl.command(x, ref)
     ctrl.reset([3])
@@ -111,7 +122,8 @@ F32_ULP = float(np.spacing(np.float32(MAX_RPM)))  # ≈ 0.002 RPM: float32 resol
 def _huge_sigma_commands(model, ess, smoothing=0.0):
     T = 6
     # ess=None with a tiny λ: the action is (nearly) the single best sample, whose RPM sit on the bounds
-    ctrl = MPPI(model, MPPIConfig(K=128, T=T, sigma=2.0, q="tuned", seed=0, ess=ess, lam=1e-3, smoothing=smoothing))
+    cfg = MPPIConfig(K=128, T=T, sigma=2.0, seed=0, ess=ess, lam=1e-3, smoothing=smoothing)
+    ctrl = quad_mppi(model, cfg, q="tuned")
     x = _state()[None]
     refs = [_ref(T, pos=(0.0, 0.0, 3.0))[None], _ref(T, pos=(0.0, 0.0, 0.2))[None], _ref(T, pos=(2.0, 0, 1))[None]]
     out = []
@@ -146,8 +158,8 @@ def test_crash_cost_changes_the_cheaper_sample_per_sample(model):
     v = torch.empty(T, 4, 1, 2)
     v[..., 0] = 0.0  # motors off: falls through the ground within ~4 steps
     v[..., 1] = HOVER  # holds 5 cm
-    free = MPPI(model, MPPIConfig(K=2, T=T, q=q, ess=None, crash_cost=0.0))
-    paid = MPPI(model, MPPIConfig(K=2, T=T, q=q, ess=None))
+    free = quad_mppi(model, MPPIConfig(K=2, T=T, ess=None), q=q, crash_cost=0.0)
+    paid = quad_mppi(model, MPPIConfig(K=2, T=T, ess=None), q=q)
     s_free = free.rollout_costs(x0, v, ref)[0]
     s_paid = paid.rollout_costs(x0, v, ref)[0]
     assert s_free[0] < s_free[1]  # without the crash term the dive looks cheaper
@@ -166,13 +178,13 @@ def test_crash_cost_changes_the_cheaper_sample_per_sample(model):
 # -- 5. batching ----------------------------------------------------------------------------------
 def test_batched_equals_separate_runs(model):
     T, seeds = 6, [5, 6, 7]
-    cfg = MPPIConfig(K=64, T=T, q="tuned")
+    cfg = MPPIConfig(K=64, T=T)
     x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), rpy=(0.1, -0.05, 0.5), vel=(0.3, 0, -0.1)),
                      _state(pos=(-0.2, 0.4, 1.3), rpy=(0.0, 0.1, 3.1), ang_vel=(0.5, 0.0, 0.2))])
     ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8), yaw=0.3),
                        _ref(T, pos=(-0.2, 0.4, 1.0), yaw=-3.1)])
-    batched = MPPI(model, cfg, n_episodes=3, seeds=seeds)
-    singles = [MPPI(model, cfg, n_episodes=1, seeds=[s]) for s in seeds]
+    batched = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
+    singles = [quad_mppi(model, cfg, q="tuned", n_episodes=1, seeds=[s]) for s in seeds]
     for _ in range(3):
         ub = batched.command(x, ref)
         us = np.concatenate([c.command(x[e:e + 1], ref[e:e + 1]) for e, c in enumerate(singles)])
@@ -185,11 +197,11 @@ def test_batched_equals_separate_runs(model):
 
 def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
     T, seeds = 5, [3, 4, 5]
-    cfg = MPPIConfig(K=48, T=T, q="tuned")
+    cfg = MPPIConfig(K=48, T=T)
     x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
     ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8)), _ref(T, pos=(-0.2, 0.4, 1.0))])
-    batched = MPPI(model, cfg, n_episodes=3, seeds=seeds)
-    singles = [MPPI(model, cfg, n_episodes=1, seeds=[s]) for s in seeds]
+    batched = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
+    singles = [quad_mppi(model, cfg, q="tuned", n_episodes=1, seeds=[s]) for s in seeds]
     for step in range(4):
         if step == 2:
             batched.keep([0, 2])
@@ -251,8 +263,8 @@ def _coupled_q() -> tuple:
 
 def _compare_with_plain(model, monkeypatch, E, q, compile=False, n_cmd=3, sigma=0.05, lam=20.0, smoothing=0.0):
     T, K = 6, 24
-    cfg = MPPIConfig(K=K, T=T, q=q, ess=None, lam=lam, include_nominal=False, sigma=sigma, smoothing=smoothing)
-    fast = MPPI(model, cfg, n_episodes=E, seeds=list(range(E)), compile=compile)
+    cfg = MPPIConfig(K=K, T=T, ess=None, lam=lam, include_nominal=False, sigma=sigma, smoothing=smoothing)
+    fast = quad_mppi(model, cfg, q=q, n_episodes=E, seeds=list(range(E)), compile=compile)
     gen = torch.Generator().manual_seed(11)
     noises = [torch.randn(T, 4, E, K, generator=gen) * sigma * HOVER for _ in range(n_cmd)]
     it = iter(noises)
@@ -308,12 +320,12 @@ def test_ess_temperature_hits_target(target):
     ess = 1.0 / (w * w).sum(-1)
     assert ((ess - target).abs() <= 0.1 * target).all(), ess
     # MPPI.weights uses it (on unshifted costs: it must shift them itself) and records the ESS
-    ctrl = MPPI(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=4)
+    ctrl = quad_mppi(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=4)
     w2 = ctrl.weights(S + 1e3)
     torch.testing.assert_close(w2.sum(-1), torch.ones(4))
     assert ((ctrl.last_ess - target).abs() <= 0.1 * target).all(), ctrl.last_ess
     # a large common offset (e.g. every sample crashed) must not move the temperature's search range
-    ctrl = MPPI(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=1)
+    ctrl = quad_mppi(AnalyticalModel(P), MPPIConfig(K=256, T=2, ess=target), n_episodes=1)
     ctrl.weights(torch.rand(1, 256, generator=torch.Generator().manual_seed(1)) * 5.0 + 1e6)
     assert ((ctrl.last_ess - target).abs() <= 0.1 * target).all(), ctrl.last_ess
 
@@ -326,28 +338,42 @@ def test_ess_temperature_costs_clustered_at_min():
 
 # -- 8. config validation -----------------------------------------------------------------------
 @pytest.mark.parametrize(
-    ("kw", "match"),
+    ("cls", "kw", "match"),
     [
-        ({"K": 0}, "K="),
-        ({"T": 0}, "T="),
-        ({"lam": 0.0}, "lam="),
-        ({"lam": -1.0}, "lam="),
-        ({"q": "nope"}, "q_preset='nope' unknown"),
-        ({"q": ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))}, r"Q has shape \(3, 3\)"),
-        ({"q": (1.0,) * 11}, r"Q has shape \(11,\)"),
-        ({"q": (1.0,) * 5 + (-1.0,) + (1.0,) * 6}, "positive semi-definite"),
-        ({"smoothing": 1.0}, "smoothing="),
-        ({"K": 32, "ess": 64.0}, "ess="),
+        (MPPIConfig, {"K": 0}, "K="),
+        (MPPIConfig, {"T": 0}, "T="),
+        (MPPIConfig, {"lam": 0.0}, "lam="),
+        (MPPIConfig, {"lam": -1.0}, "lam="),
+        (TrackingCostConfig, {"q": "nope"}, "q_preset='nope' unknown"),
+        (TrackingCostConfig, {"q": ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))}, r"Q has shape \(3, 3\)"),
+        (TrackingCostConfig, {"q": (1.0,) * 11}, r"Q has shape \(11,\)"),
+        (TrackingCostConfig, {"q": (1.0,) * 5 + (-1.0,) + (1.0,) * 6}, "positive semi-definite"),
+        (TrackingCostConfig, {"crash_cost": -1.0}, "crash_cost="),
+        (TrackingCostConfig, {"terminal_weight": -0.5}, "terminal_weight="),
+        (MPPIConfig, {"smoothing": 1.0}, "smoothing="),
+        (MPPIConfig, {"K": 32, "ess": 64.0}, "ess="),
+        (MPPIConfig, {"sigma": ((0.1, 0.1),)}, "sigma="),
     ],
-    ids=["K0", "T0", "lam0", "lam-1", "q-unknown", "Q3x3", "Q11", "Q-not-psd", "smoothing1", "ess>K"],
+    ids=["K0", "T0", "lam0", "lam-1", "q-unknown", "Q3x3", "Q11", "Q-not-psd", "crash<0", "terminal<0", "smoothing1",
+         "ess>K", "sigma-2d"],
 )
-def test_config_validation(kw, match):
+def test_config_validation(cls, kw, match):
     with pytest.raises(ConfigError, match=match):
-        MPPIConfig(**kw)
+        cls(**kw)
+
+
+def test_q_moved_to_the_cost():
+    """MPPIConfig holds the sampler's knobs only; Q, the crash cost and the terminal weight are the cost's."""
+    for name in ("q", "crash_cost", "terminal_weight"):
+        with pytest.raises(TypeError):
+            MPPIConfig(**{name: 1.0})
+    cfg = TrackingCostConfig(q=np.asarray(_TUNED))  # an array is kept as a (hashable) tuple
+    assert cfg.q == tuple(float(v) for v in _TUNED) and hash(cfg)
+    assert TrackingCostConfig(q=_coupled_q()).q == _coupled_q()
 
 
 def test_command_input_validation(model):
-    ctrl = MPPI(model, MPPIConfig(K=32, T=4))
+    ctrl = quad_mppi(model, MPPIConfig(K=32, T=4))
     with pytest.raises(ConfigError, match="must be"):
         ctrl.command(torch.zeros(1, 13), torch.zeros(1, 5, 12))
     x = _state()[None].clone()
@@ -375,17 +401,36 @@ def test_nan_samples_do_not_poison_the_command():
     sigma = 0.05
     m = NaNModel(sigma * HOVER)
     K, T = 128, 6
-    ctrl = MPPI(m, MPPIConfig(K=K, T=T, sigma=sigma, q="tuned", seed=2))
+    ctrl = quad_mppi(m, MPPIConfig(K=K, T=T, sigma=sigma, seed=2), q="tuned")
     x, ref = _state(pos=(0, 0, 0.9))[None], _ref(T, pos=(0.0, 0.0, 1.2))[None]
     # the noise really produces NaN rollouts
     v = torch.clamp(ctrl.U[..., None] + ctrl.sample_noise(), 0.0, MAX_RPM)
     assert (v[:, 0] > m.limit).any(0).sum() >= 5
     ctrl.reset()
+    assert ctrl.nonfinite.tolist() == [0]
     for _ in range(5):
         u = ctrl.command(x, ref)
         assert np.isfinite(u).all() and (u >= 0).all() and (u <= MAX_RPM).all(), u
         assert torch.isfinite(ctrl.nominal).all()
         assert np.isfinite(ctrl.last_ess.numpy()).all()
+    # ... and they are counted, not hidden (every sample above the limit on its first step is NaN)
+    assert ctrl.nonfinite.item() >= 5
+    ctrl.reset()
+    assert ctrl.nonfinite.item() == 0
+
+
+def test_evaluation_reports_nan_rollout_samples_per_episode():
+    from quadmppi.evaluation.runner import evaluate, summarize
+    from quadmppi.tasks.trajectories import Hover
+
+    m = NaNModel(0.02 * HOVER)
+    trajs = [Hover((0.0, 0.0, 1.0), 0.3), Hover((1.0, 0.0, 1.0), 0.5)]
+    res = evaluate("explicit", "mppi", trajs, model=m, mppi_cfg=MPPIConfig(K=64, T=4, seed=1), progress=False,
+                   tail_s=0.0)
+    counts = res.episodes.nonfinite_samples.to_numpy()
+    assert (counts > 0).all()  # both episodes, including the one that left the batch early
+    assert summarize(res.episodes.assign(physics="explicit", model="nan", controller="mppi",
+                                         q_preset="controlled")).nonfinite_samples[0] == counts.sum()
 
 
 def test_soa_cost_agrees_with_the_matrix_form():
@@ -403,13 +448,146 @@ def test_soa_cost_agrees_with_the_matrix_form():
 @pytest.mark.parametrize("chunk", [0, -2, 1.5, True])
 def test_bad_chunk_is_rejected(model, chunk):
     with pytest.raises(ConfigError, match="chunk"):
-        MPPI(model, MPPIConfig(K=32, T=4), chunk=chunk)
+        quad_mppi(model, MPPIConfig(K=32, T=4), chunk=chunk)
 
 
 def test_chunked_rollout_gives_the_same_costs(model):
     cfg = MPPIConfig(K=32, T=7, include_nominal=False)
     x = _state()[None]
     ref = _ref(7, pos=(0.1, 0.0, 1.0))[None]
-    a, b = MPPI(model, cfg, chunk=1), MPPI(model, cfg, chunk=3)
+    a, b = quad_mppi(model, cfg, chunk=1), quad_mppi(model, cfg, chunk=3)
     v = a.U[..., None] + a.sample_noise()
     torch.testing.assert_close(a.rollout_costs(x, v, ref), b.rollout_costs(x, v, ref))
+
+
+# -- 10. the sampler knows no quadcopter ---------------------------------------------------------
+class DoubleIntegrator:
+    """A 1-D double integrator [p, v] under an acceleration u (no quadcopter, no DynamicsModel)."""
+
+    dt = 0.05
+
+    def step_soa(self, s, u):
+        v = s[1] + u[0] * self.dt
+        return [s[0] + v * self.dt, v]
+
+
+class PositionCost:
+    """(p − p_ref)² + 0.1·v² per step, the same once more at the end; no crash flags."""
+
+    def step(self, s, ref, dead):
+        c = (s[0] - ref[0]) ** 2 + 0.1 * s[1] ** 2
+        return c, dead, c
+
+    def terminal(self, last, dead):
+        return last
+
+
+def test_mppi_controls_a_system_it_knows_nothing_about():
+    cost = PositionCost()
+    assert isinstance(cost, RolloutCost)
+    T = 15
+    ctrl = MPPI(DoubleIntegrator(), cost, MPPIConfig(K=256, T=T, sigma=0.5, ess=10.0), u_min=-2.0, u_max=2.0,
+                u_init=[0.0], noise_scale=1.0)
+    assert ctrl.nu == 1 and ctrl.nominal.shape == (1, T, 1)
+    x, ref = torch.zeros(1, 2), torch.ones(1, T, 1)
+    for _ in range(120):
+        u = ctrl.command(x, ref)
+        assert u.shape == (1, 1) and -2.0 <= u[0, 0] <= 2.0
+        x = torch.stack(DoubleIntegrator().step_soa(list(x.T), list(torch.as_tensor(u, dtype=torch.float32).T)), -1)
+    assert abs(float(x[0, 0]) - 1.0) < 0.05 and abs(float(x[0, 1])) < 0.2, x
+    # u_init = 0 and no noise_scale: no noise at all (σ is a fraction of |u_init|)
+    quiet = MPPI(DoubleIntegrator(), cost, MPPIConfig(K=8, T=T, ess=None), -2.0, 2.0, [0.0])
+    assert (quiet.sample_noise() == 0).all()
+
+
+def test_quad_mppi_supplies_the_quadcopter_facts(model):
+    ctrl = quad_mppi(model, MPPIConfig(K=16, T=4, sigma=0.05, ess=None), q="tuned", crash_cost=7.0, terminal_weight=0.5)
+    assert ctrl.nu == 4
+    torch.testing.assert_close(ctrl.u_min, torch.zeros(4))
+    torch.testing.assert_close(ctrl.u_max, torch.full((4,), MAX_RPM))
+    torch.testing.assert_close(ctrl.u_init, torch.full((4,), HOVER))
+    torch.testing.assert_close(ctrl.sigma, torch.full((4,), 0.05 * HOVER))  # σ = 5 % of hover
+    torch.testing.assert_close(ctrl.nominal, torch.full((1, 4, 4), HOVER))
+    cost = ctrl.cost
+    assert isinstance(cost, TrackingCost) and isinstance(cost, RolloutCost)
+    assert (cost.crash_cost, cost.terminal_weight, cost.collision_half_height) == (7.0, 0.5, HALF_H)
+    # a diagonal Q is a (12,) tensor (an input of the compiled step, one graph for every preset)
+    assert cost.q_diag is not None and cost.q_diag.shape == (12,)
+    torch.testing.assert_close(cost.q_diag, torch.tensor(_TUNED, dtype=torch.float32))
+    full = TrackingCost(_coupled_q())
+    assert full.q_diag is None and full.q_full.shape == (12, 12)
+    assert TrackingCost(terminal_weight=0.0).terminal(torch.ones(1, 2), torch.zeros(1, 2, dtype=torch.bool)) is None
+
+
+def test_terminal_weight_scales_the_terminal_cost(model):
+    T = 5
+    x0 = _state(pos=(0.1, 0.0, 0.9))[None]
+    ref = _ref(T)[None]
+    v = torch.full((T, 4, 1, 3), HOVER)
+    v[:, 0, 0, 1] += 300.0
+    v[:, 2, 0, 2] -= 200.0
+    S = [quad_mppi(model, MPPIConfig(K=3, T=T, ess=None), q="tuned", terminal_weight=w).rollout_costs(x0, v, ref)
+         for w in (0.0, 1.0, 2.5)]
+    torch.testing.assert_close(S[2] - S[0], 2.5 * (S[1] - S[0]), rtol=1e-5, atol=1e-3)
+    assert (S[1] > S[0]).all()
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"u_min": 5.0, "u_max": 1.0}, "u_min"),
+        ({"u_init": [3.0]}, "u_init"),
+        ({"u_init": [float("nan")]}, "u_init"),
+        ({"u_min": float("nan")}, "u_min"),
+        ({"u_init": 0.0}, "control dimension"),
+        ({"u_min": [0.0, 0.0]}, "control dimension"),
+        ({"noise_scale": [-1.0]}, "noise_scale"),
+        ({"cost": object()}, "RolloutCost"),
+        ({"cfg": "K=5"}, "MPPIConfig"),
+    ],
+    ids=["min>max", "init-outside", "init-nan", "min-nan", "no-dimension", "dimensions-differ", "scale<0",
+         "not-a-cost", "not-a-config"],
+)
+def test_bad_sampler_arguments_are_rejected(kw, match):
+    args = {"model": DoubleIntegrator(), "cost": PositionCost(), "cfg": MPPIConfig(K=8, T=3, ess=None), "u_min": -1.0,
+            "u_max": 1.0, "u_init": [0.0], **kw}
+    with pytest.raises(ConfigError, match=match):
+        MPPI(**args)
+
+
+# -- 11. callers ------------------------------------------------------------------------------------
+def test_run_table_gives_each_setup_its_q_preset(monkeypatch):
+    """The evaluation passes a setup's Q preset to the quadcopter MPPI (the sampler config stays one)."""
+    from quadmppi.evaluation import runner
+
+    seen = []
+
+    def spy(model, cfg, q="controlled", **kw):
+        seen.append((q, cfg))
+        return quad_mppi(model, cfg, q=q, **kw)
+
+    monkeypatch.setattr(runner, "quad_mppi", spy)
+    cfg = MPPIConfig(K=8, T=2, ess=None)
+    setups = [runner.Setup("explicit", "analytical", "mppi", q) for q in ("aggressive", "tuned")]
+    eps, _ = runner.run_table(setups, lambda ph, name: AnalyticalModel(), n_episodes=1, mppi_cfg=cfg,
+                              progress=False, max_duration_s=2 / 48)
+    assert seen == [("aggressive", cfg), ("tuned", cfg)] and list(eps.q_preset) == ["aggressive", "tuned"]
+
+
+def test_command_flushes_subnormals_and_restores_the_setting(model):
+    from quadmppi.control.mppi import flush_denormal
+
+    def flushing():
+        return torch.tensor([1e-37]).mul_(0.01).item() == 0.0
+
+    torch.set_flush_denormal(False)
+    assert not flushing()
+    with flush_denormal():
+        assert flushing()
+    assert not flushing()
+    seen = []
+    ctrl = quad_mppi(model, MPPIConfig(K=32, T=3))
+    orig = ctrl.rollout_costs
+    ctrl.rollout_costs = lambda *a: (seen.append(flushing()), orig(*a))[1]
+    ctrl.command(_state()[None], _ref(3)[None])
+    assert seen == [True] and not flushing()

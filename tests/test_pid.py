@@ -228,3 +228,13 @@ def test_reset_clears_integrals_and_rpm_in_range():
     np.testing.assert_array_equal(pid.compute(state, [1.0, 1.0, 1.2]), first)
     far = pid.compute(_tilted([1.0, -1.0, 2.0]), [50.0, -50.0, 30.0], acc_d=[0.0, 0.0, -30.0])
     assert np.all((far >= 0.0) & (far <= cf2x().max_rpm))
+
+
+def test_simulator_demo_step_reaches_its_target_in_every_backend():
+    """Notebook 00's PID move (0.58 m in 3 s) ends within 5 mm of the target without a crash."""
+    from quadmppi.evaluation.demo import hover_and_step
+
+    for name, f in hover_and_step(3.0).items():
+        step = f["step"]
+        assert not step.crashed.any(), name
+        assert np.linalg.norm(step.pos[-1, 0] - f["step_target"]) < 5e-3, name

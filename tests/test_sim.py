@@ -1,5 +1,6 @@
 """Physics claims about both simulator backends, each checked against a hand formula."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -88,6 +89,57 @@ def test_roll_torque_magnitude(params):
     alpha = 2 * dF * params.arm / math.sqrt(2) / params.inertia[0]
     w = sim.step(rpm).ang_vel[0, 0]
     assert w == pytest.approx(alpha * DT_CTRL, rel=1e-3)
+
+
+@pytest.fixture
+def heavy(params):
+    """A drone with twice the CF2X's mass and 1.5 times its inertia."""
+    return dataclasses.replace(params, mass=2 * params.mass, inertia=tuple(1.5 * i for i in params.inertia))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_uses_the_given_mass(backend, heavy):
+    """At its own hover RPM a 2x-mass drone hovers in both backends (PyBullet once read the URDF's mass
+    and climbed 4.9 m in 1 s)."""
+    sim = sim_for(backend, params=heavy)
+    sim.reset(DroneState.hover([[0.0, 0.0, 1.0]]))
+    for _ in range(48):
+        s = sim.step(np.full((1, 4), heavy.hover_rpm))
+    assert abs(s.pos[0, 2] - 1.0) < 0.01
+    sim.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_uses_the_given_inertia(backend, heavy):
+    """A roll-torque step gives τx / Ixx with the changed Ixx (and τz / Izz for a yaw step)."""
+    sim = sim_for(backend, params=heavy)
+    for motors, axis in (((2, 3), 0), ((1, 3), 2)):
+        sim.reset(DroneState.hover([[0.0, 0.0, 1.0]]))
+        rpm = np.full((1, 4), heavy.hover_rpm)
+        rpm[0, list(motors)] *= 1.01
+        w2 = rpm[0] ** 2
+        if axis == 0:
+            tau = heavy.kf * (w2 @ heavy.motor_positions[:, 1])
+        else:
+            tau = heavy.km * (w2 @ np.asarray(heavy.yaw_signs))
+        w = sim.step(rpm).ang_vel[0, axis]
+        assert w == pytest.approx(tau / heavy.inertia[axis] * DT_CTRL, rel=1e-3)
+    sim.close()
+
+
+def test_pybullet_collision_cylinder_comes_from_params(params):
+    """The PyBullet body's collision cylinder (so its ground contact) has the params' radius and height."""
+    import pybullet as p
+
+    prm = dataclasses.replace(params, collision_radius=0.1, collision_height=0.05)
+    sim = PyBulletSim(1, params=prm, damping=0.0)
+    sim.reset(DroneState.hover([[0.0, 0.0, 1.0]]))
+    lo, hi = np.array(p.getAABB(sim._ids[0], -1, physicsClientId=sim._client))
+    margin = 0.002  # Bullet's collision margin around a convex shape
+    np.testing.assert_allclose(hi - lo, [0.2 + 2 * margin, 0.2 + 2 * margin, 0.05 + 2 * margin], atol=1e-6)
+    mass, _, inertia = p.getDynamicsInfo(sim._ids[0], -1, physicsClientId=sim._client)[:3]
+    assert mass == prm.mass and tuple(inertia) == pytest.approx(prm.inertia, rel=1e-12)
+    sim.close()
 
 
 def _random_rpm(params, n_steps, n=1, seed=0):

@@ -3,9 +3,13 @@
 ``python -m quadmppi.bench mppi [--quick] [--device cuda]`` prints ms per control step, ms per
 episode, the ratio peer/ours and the fraction of the 20.8 ms real-time budget at 48 Hz, and writes
 ``results/bench_mppi.csv``. Both run float32 under ``torch.inference_mode()`` with
-``torch.set_num_threads(2)``; each figure is the median of ``repeats`` calls after warm-up. The
+the threads of ``configure_threads(reproducible=False)`` (the available cores, or ``QUADMPPI_THREADS``;
+recorded in the ``threads`` column); each figure is the median of ``repeats`` calls after warm-up. The
 peer gets our model's ``step`` on (K, 13) states as its dynamics and our eq. (3) cost as its running
-cost (crash term included) — the same work per sample.
+cost (crash term included) plus the same terminal cost φ = TERMINAL_WEIGHT·q(x_T), added at the last
+horizon step through pytorch_mppi's step-dependent cost (``MPPI_Batched`` 0.9.1 has no
+``terminal_state_cost``), for ``MPPI`` (E = 1) and ``MPPI_Batched`` (E > 1) alike — the same cost in
+every row and the same work per sample.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,24 +25,31 @@ import pandas as pd
 import torch
 
 from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, state_error
-from quadmppi.control.mppi import MPPI, MPPIConfig
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import quad_mppi
+from quadmppi.core.io import atomic_write
 from quadmppi.core.params import DT_CTRL, cf2x
-from quadmppi.data.dataset import atomic_write_bytes
-from quadmppi.models import AnalyticalModel
-from quadmppi.models.learned import MLPConfig, build_learned
+from quadmppi.core.threads import configure_threads
+from quadmppi.models import AnalyticalModel, DynamicsModel
+from quadmppi.models.learned import LearnedModel, MLPConfig, build_learned
 
 BUDGET_MS = 1000 * DT_CTRL
 MLP_FLOP_PER_SAMPLE_STEP = 2 * (16 * 64 + 64 * 64 + 64 * 6)
+Q_PRESET = "controlled"
+"""The Q of both controllers' cost."""
+TERMINAL_WEIGHT = 1.0
+"""Weight of both controllers' terminal cost φ = TERMINAL_WEIGHT·q(x_T) (q with its crash term)."""
 
 
-def make_model(name: str, device):
+def make_model(name: str, device: str | torch.device) -> AnalyticalModel | LearnedModel:
+    """The benchmarked model on ``device``: 'analytical', or an untrained 'mlp-paper' (any other name) in eval mode."""
     if name == "analytical":
         return AnalyticalModel(device=device)
     m = build_learned("mlp-paper", MLPConfig.default("mlp-paper"))
     return m.eval().to(device)
 
 
-def _time(fn, repeats: int, warmup: int = 3, budget_s: float = 60.0) -> tuple[float, int]:
+def _time(fn: Callable[[], object], repeats: int, warmup: int = 3, budget_s: float = 60.0) -> tuple[float, int]:
     for _ in range(warmup):
         fn()
     times = []
@@ -51,25 +63,28 @@ def _time(fn, repeats: int, warmup: int = 3, budget_s: float = 60.0) -> tuple[fl
     return 1000 * statistics.median(times), len(times)
 
 
-def matmul_gflops(device, n: int = 1024) -> float:
+def matmul_gflops(device: str | torch.device, n: int = 1024) -> float:
+    """The machine's float32 matrix-product rate (GFLOP/s): the median time of an n×n ``torch.mm`` on ``device``."""
     a = torch.randn(n, n, device=device)
     b = torch.randn(n, n, device=device)
     ms, _ = _time(lambda: torch.mm(a, b), 20)
     return 2 * n**3 / (ms / 1000) / 1e9
 
 
-def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episodes=(1, 8, 32, 100),
+def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
+          kt: tuple[tuple[int, int], ...] = ((1024, 30), (4096, 50)),
+          episodes: tuple[int, ...] = (1, 8, 32, 100),
           repeats: int = 20, device: str = "cpu", compile_ours: bool = True, out: str | Path | None = None,
           max_samples: int = 1 << 17) -> pd.DataFrame:
     """Run the grid (skipping E·K·T·substep work above ``max_samples``·T for the eager peers)."""
     from pytorch_mppi import MPPI as PeerMPPI
     from pytorch_mppi import MPPI_Batched as PeerBatched
 
-    torch.set_num_threads(2)
+    threads = configure_threads(reproducible=False)
     torch.set_flush_denormal(True)
     dev = torch.device(device)
     p = cf2x()
-    q = torch.as_tensor(np.diag(Q_PRESETS["controlled"]), dtype=torch.float32, device=dev)
+    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32, device=dev)
     ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
     half_h = 0.5 * p.collision_height
     rows = []
@@ -77,10 +92,10 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
     for mname in models:
         model = make_model(mname, dev).for_inference()  # the peer rolls out the same folded network
 
-        def dynamics(x, u, model=model):
+        def dynamics(x: torch.Tensor, u: torch.Tensor, t: int, model: DynamicsModel = model) -> torch.Tensor:
             return model.step(x, u)
 
-        def running_cost(x, u):
+        def running_cost(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
             return quadratic_cost(state_error(x, ref12), q) + CRASH_COST * crashed(x, half_h).float()
 
         for K, T in kt:
@@ -94,7 +109,8 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
                 if compile_ours:
                     impls["quadmppi-compiled"] = True
                 for impl, comp in impls.items():
-                    ctrl = MPPI(model, cfg, n_episodes=E, device=dev, compile=comp)
+                    ctrl = quad_mppi(model, cfg, q=Q_PRESET, params=p, crash_cost=CRASH_COST,
+                                     terminal_weight=TERMINAL_WEIGHT, n_episodes=E, device=dev, compile=comp)
                     t0 = time.perf_counter()
                     ctrl.command(x0, ref)
                     first = time.perf_counter() - t0
@@ -111,15 +127,19 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
                 if big:
                     rows.append(_row("pytorch_mppi", mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
                     continue
+                def peer_cost(x: torch.Tensor, u: torch.Tensor, t: int, T: int = T) -> torch.Tensor:
+                    # running cost, and at the last step also the terminal cost φ(x_T), as ours
+                    c = running_cost(x, u)
+                    return c + TERMINAL_WEIGHT * c if t == T - 1 else c
+
+                peer_kw = {"horizon": T, "device": dev, "lambda_": 1.0, "u_min": u_min, "u_max": u_max,
+                           "u_init": u_init, "step_dependent_dynamics": True}
                 with torch.inference_mode():
                     if E == 1:
-                        peer = PeerMPPI(dynamics, running_cost, 13, sigma, num_samples=K, horizon=T, device=dev,
-                                        lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init,
-                                        terminal_state_cost=lambda s, a, rc=running_cost: rc(s[0, :, -1], None))
+                        peer = PeerMPPI(dynamics, peer_cost, 13, sigma, num_samples=K, **peer_kw)
                         fn = lambda peer=peer, x0=x0: peer.command(x0[0])  # noqa: E731
                     else:
-                        peer = PeerBatched(dynamics, running_cost, 13, sigma, num_envs=E, num_samples=K, horizon=T,
-                                           device=dev, lambda_=1.0, u_min=u_min, u_max=u_max, u_init=u_init)
+                        peer = PeerBatched(dynamics, peer_cost, 13, sigma, num_envs=E, num_samples=K, **peer_kw)
                         fn = lambda peer=peer, x0=x0: peer.command(x0)  # noqa: E731
                     t0 = time.perf_counter()
                     fn()
@@ -135,24 +155,27 @@ def bench(models=("analytical", "mlp-paper"), kt=((1024, 30), (4096, 50)), episo
     flop = df["K"] * df["T"] * df["episodes"] * MLP_FLOP_PER_SAMPLE_STEP
     df["mlp_gflops"] = np.where(mlp, flop / (df.ms_per_step / 1e3) / 1e9, np.nan)
     df["machine_matmul_gflops"] = matmul_gflops(dev)
+    df["threads"] = threads
     if out is not None:
-        atomic_write_bytes(Path(out), lambda t: df.to_csv(t, index=False))
+        atomic_write(Path(out), lambda t: df.to_csv(t, index=False))
     return df
 
 
-def _row(impl, model, K, T, E, device, ms, n, first_s, note=""):
+def _row(impl: str, model: str, K: int, T: int, E: int, device: str, ms: float, n: int, first_s: float,
+         note: str = "") -> dict[str, str | int | float]:
     return {"impl": impl, "model": model, "K": K, "T": T, "episodes": E, "device": device, "ms_per_step": ms,
             "ms_per_episode": ms / E, "budget_fraction": ms / BUDGET_MS, "calls": n, "first_call_s": first_s,
             "note": note}
 
 
-def _fmt(r) -> str:
+def _fmt(r: dict[str, str | int | float]) -> str:
     return (f"{r['impl']:18s} {r['model']:10s} K={r['K']:5d} T={r['T']:3d} E={r['episodes']:4d}: "
             f"{r['ms_per_step']:9.2f} ms/step {r['ms_per_episode']:8.2f} ms/episode "
             f"({100 * r['budget_fraction']:.0f} % of 20.8 ms; first call {r['first_call_s']:.1f} s)")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line of the MPPI benchmark (``argv`` default: ``sys.argv[1:]``): run, write --out, print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="K=1024/T=30, episodes 1 and 32 only")
     ap.add_argument("--device", default="cpu")
@@ -170,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     df = bench(repeats=args.repeats, device=args.device, **kw)
     if args.append and Path(args.out).exists():
         df = pd.concat([pd.read_csv(args.out), df], ignore_index=True)
-    atomic_write_bytes(Path(args.out), lambda t: df.to_csv(t, index=False))
+    atomic_write(Path(args.out), lambda t: df.to_csv(t, index=False))
     show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
                "budget_fraction", "mlp_gflops"]]
     print(show.to_string(index=False, float_format=lambda v: f"{v:.3g}"))

@@ -40,6 +40,7 @@ def bench_sim(repeats: int = 5, control_steps: int = 24) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m quadmppi.bench sim|mppi`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=["sim", "mppi"])
     ap.add_argument("--repeats", type=int, default=5)
@@ -49,7 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from quadmppi.bench.mppi import main as mppi_main
 
-        return mppi_main(sys.argv[2:])
+        # the MPPI benchmark parses the same arguments (--repeats included), less the "mppi" choice
+        rest = list(sys.argv[1:] if argv is None else argv)
+        rest.remove("mppi")
+        return mppi_main(rest)
     return 0
 
 

@@ -1,22 +1,31 @@
-"""Information-theoretic MPPI (Williams et al. 2017), batched over E episodes × K samples."""
+"""Information-theoretic MPPI (Williams et al. 2017), batched over E episodes × K samples.
+
+:class:`MPPI` knows nothing of quadcopters: it samples control sequences within the bounds it is
+given, rolls them out through a dynamics model and scores them with a :class:`~quadmppi.control.cost.RolloutCost`.
+:func:`quadmppi.control.quad.quad_mppi` builds it for the Crazyflie (RPM in [0, MAX_RPM], nominal
+HOVER_RPM, the paper's eq. (3) cost).
+"""
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
-from quadmppi.control.cost import CRASH_COST, quadratic_cost, resolve_q, soa_cost, soa_crashed, soa_error
+from quadmppi.control.cost import RolloutCost
+from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.params import QuadParams, cf2x
-from quadmppi.models.base import DynamicsModel
+from quadmppi.core.validation import check_fields
 
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """MPPI settings; the paper's symbols K, T, λ, Q."""
+    """The sampler's settings; the paper's symbols K, T, λ (the cost's Q lives in the cost object)."""
 
     K: int = 512
     """Sampled control sequences per episode and step."""
@@ -27,13 +36,9 @@ class MPPIConfig:
     step and λ·1e-6 is only its lower bound."""
     ess: float | None = 20.0
     """Target effective sample size 1/Σw²: λ is found by bisection each step (None: fixed λ)."""
-    sigma: float | tuple[float, float, float, float] = 0.05
-    """Noise std per motor as a fraction of HOVER_RPM (scalar or one per motor)."""
-    q: str | tuple[float, ...] = "controlled"
-    """Q preset name ('controlled', 'aggressive', 'tuned') or a 12-vector diagonal."""
-    crash_cost: float = CRASH_COST
-    terminal_weight: float = 1.0
-    """Weight of the terminal cost φ(x_T) = q(x_T) (the paper: the running cost again)."""
+    sigma: float | tuple[float, ...] = 0.05
+    """Noise std per control channel as a *fraction* of the noise scale, which defaults to |u_init|
+    (scalar or one per channel): for the quadcopter 0.05 = 5 % of HOVER_RPM."""
     smoothing: float = 0.0
     """Exponential smoothing of the nominal update along the horizon, in [0, 1) (0: none)."""
     include_nominal: bool = True
@@ -42,29 +47,60 @@ class MPPIConfig:
     """Base seed; episode e draws its noise from seed + e."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("K", "T"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
-        if not (isinstance(self.lam, int | float) and math.isfinite(self.lam) and self.lam > 0):
-            raise ConfigError(f"lam={self.lam!r} (λ) must be a finite number > 0")
+            if getattr(self, name) < 1:
+                raise ConfigError(f"MPPIConfig.{name}={getattr(self, name)!r} must be an integer ≥ 1")
+        if not self.lam > 0:
+            raise ConfigError(f"MPPIConfig.lam={self.lam!r} (λ) must be a finite number > 0")
         if self.ess is not None and not (1.0 <= self.ess <= self.K):
-            raise ConfigError(f"ess={self.ess!r} must be None or in [1, K={self.K}]")
-        sig = np.broadcast_to(np.asarray(self.sigma, dtype=float), (4,))
-        if not (np.isfinite(sig).all() and (sig >= 0).all()):
-            raise ConfigError(f"sigma={self.sigma!r} must be ≥ 0 (fraction of HOVER_RPM), scalar or 4 values")
+            raise ConfigError(f"MPPIConfig.ess={self.ess!r} must be None or in [1, K={self.K}]")
+        sig = np.asarray(self.sigma, dtype=float)
+        if sig.ndim > 1 or sig.size == 0 or (sig < 0).any():
+            raise ConfigError(f"MPPIConfig.sigma={self.sigma!r} must be ≥ 0 (a fraction of the noise scale, "
+                              "|u_init| by default), a scalar or one value per control channel")
         if not 0.0 <= self.smoothing < 1.0:
-            raise ConfigError(f"smoothing={self.smoothing} must be in [0, 1)")
-        if self.crash_cost < 0 or self.terminal_weight < 0:
-            raise ConfigError("crash_cost and terminal_weight must be ≥ 0")
-        resolve_q(self.q if isinstance(self.q, str) else list(self.q))
+            raise ConfigError(f"MPPIConfig.smoothing={self.smoothing!r} must be in [0, 1)")
+
+
+def _per_channel(name: str, value: npt.ArrayLike | torch.Tensor, allow_inf: bool = False) -> np.ndarray:
+    """A scalar or 1-D bound / fill value as a float64 array (shape () or (n,)), validated."""
+    if isinstance(value, bool | str):
+        raise ConfigError(f"{name}={value!r} must be a number or one number per control channel")
+    try:
+        arr = np.asarray(value.detach().cpu() if torch.is_tensor(value) else value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}={value!r} must be a number or one number per control channel") from None
+    if arr.ndim > 1 or arr.size == 0 or np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any()):
+        what = "number other than NaN" if allow_inf else "finite number"
+        raise ConfigError(f"{name}={value!r} must be a {what} or one per control channel")
+    return arr
+
+
+@contextmanager
+def flush_denormal() -> Iterator[None]:
+    """Flush float32 subnormals to zero inside the block, then restore the previous setting.
+
+    torch has no getter for the flag, so it is probed: 1e-39 (a subnormal) reads 0 when flushing is on.
+    The flag is per CPU thread (it acts on the calling thread, and torch's intra-op pool inherits it
+    only partly), so with 2 threads it helps less than with 1; ``torch.compile``'s fused tanh rounds
+    tiny activations to 0 by itself.
+    """
+    was_on = torch.tensor([1e-37]).mul_(0.01).item() == 0.0
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if not was_on:
+            torch.set_flush_denormal(False)
 
 
 def ess_temperature(costs: torch.Tensor, target: float, iters: int = 30) -> torch.Tensor:
     """λ (E,) per row of costs (E, K) (already shifted so each row's min is 0) giving 1/Σw² ≈ target.
 
     ESS grows monotonically with λ, so bisection in log λ converges; rows whose costs are all equal
-    get any λ (uniform weights)."""
+    get any λ (uniform weights).
+    """
     spread = costs.amax(-1).clamp(min=1e-12)
     lo, hi = torch.log(spread * 1e-12), torch.log(spread * 1e3)
     for _ in range(iters):
@@ -77,51 +113,103 @@ def ess_temperature(costs: torch.Tensor, target: float, iters: int = 30) -> torc
     return torch.exp((lo + hi) / 2)
 
 
+class RolloutModel(Protocol):
+    """What :class:`MPPI` asks of a dynamics model (structure-of-arrays layout).
+
+    ``for_inference()`` (returning the model to roll out) is used when the model has it.
+    """
+
+    def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The next state's n_x tensors from lists of n_x state and n_u control tensors."""
+        ...
+
+
 class MPPI:
-    """MPPI over any dynamics model, for E independent episodes at once.
+    """MPPI over any dynamics model and any rollout cost, for E independent episodes at once.
 
-    ``command(x, ref)`` takes states (E, 13) and the desired 12-vectors of the next T steps
-    (E, T, 12) and returns the RPM (E, 4) to apply now; it then shifts the nominal sequence one
-    step, appending HOVER_RPM.
+    The cost is a :class:`~quadmppi.control.cost.RolloutCost`.
 
-    The rollout keeps the state as 13 tensors of shape (E, K) (structure of arrays) and the noise
-    time-major (T, 4, E, K), so every operation is a contiguous vector op over all samples of all
-    episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost) is fused by
-    ``torch.compile`` (static shapes until ``keep`` changes E, then once more with a symbolic E;
-    cached on disk by PyTorch); a longer chunk spreads the per-call overhead over more steps but
-    compiles proportionally longer.
+    ``command(x, ref)`` takes states (E, n_x) and the references of the next T steps (E, T, n_ref)
+    and returns the controls (E, n_u) to apply now; it then shifts the nominal sequence one step,
+    appending ``u_init``.
+
+    Args:
+        model: dynamics with ``step_soa(s, u)`` (lists of n_x state and n_u control tensors → the
+            next state's n_x tensors); ``for_inference()`` is used when the model has it.
+        cost: the :class:`RolloutCost` scoring each rollout.
+        cfg: the sampler's settings.
+        u_min, u_max: control bounds, scalars or one per channel (±inf: unbounded); sampled and
+            nominal controls are clamped to them.
+        u_init: the nominal fill value, scalar or per channel: the initial nominal sequence and what
+            is appended after each shift.
+        n_episodes: E.
+        device: where the rollouts run.
+        seeds: noise seed per episode (default cfg.seed + e).
+        compile / chunk: see below.
+        noise_scale: what ``cfg.sigma`` is a fraction of, scalar or per channel (default |u_init|):
+            the noise std is ``cfg.sigma · noise_scale``.
+
+    The number of control channels n_u is the length of whichever of u_min, u_max, u_init,
+    noise_scale and cfg.sigma is per channel (they must agree; at least one must be).
+
+    The rollout keeps the state as n_x tensors of shape (E, K) (structure of arrays) and the noise
+    time-major (T, n_u, E, K), so every operation is a contiguous vector op over all samples of all
+    episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost step) is
+    fused by ``torch.compile`` (static shapes until ``keep`` changes E, then once more with a
+    symbolic E; cached on disk by PyTorch); a longer chunk spreads the per-call overhead over more
+    steps but compiles proportionally longer.
     """
 
     def __init__(
         self,
-        model: DynamicsModel,
-        cfg: MPPIConfig = MPPIConfig(),
+        model: RolloutModel,
+        cost: RolloutCost,
+        cfg: MPPIConfig,
+        u_min: float | Sequence[float] | np.ndarray | torch.Tensor,
+        u_max: float | Sequence[float] | np.ndarray | torch.Tensor,
+        u_init: float | Sequence[float] | np.ndarray | torch.Tensor,
         n_episodes: int = 1,
-        params: QuadParams | None = None,
         device: str | torch.device = "cpu",
         seeds: list[int] | None = None,
         compile: bool = False,
         chunk: int = 1,
+        noise_scale: float | Sequence[float] | np.ndarray | torch.Tensor | None = None,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
         if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
             raise ConfigError(f"chunk={chunk!r} must be an integer ≥ 1 (horizon steps per compiled call)")
-        self.model, self.cfg, self.E = model.for_inference(), cfg, int(n_episodes)
-        self.params = params or cf2x()
-        self.device = torch.device(device)
+        if not isinstance(cfg, MPPIConfig):
+            raise ConfigError(f"cfg={cfg!r} must be an MPPIConfig")
+        if not isinstance(cost, RolloutCost):
+            raise ConfigError(f"cost={cost!r} must implement RolloutCost (step(s, ref, dead) and terminal(last, dead))")
+        lo, hi = _per_channel("u_min", u_min, allow_inf=True), _per_channel("u_max", u_max, allow_inf=True)
+        init = _per_channel("u_init", u_init)
+        scale = np.abs(init) if noise_scale is None else _per_channel("noise_scale", noise_scale)
+        sig = np.asarray(cfg.sigma, dtype=float)
+        sizes = {a.size for a in (lo, hi, init, scale, sig) if a.ndim == 1}
+        if len(sizes) != 1:
+            raise ConfigError(f"the control dimension is unclear: u_min {lo.shape}, u_max {hi.shape}, u_init "
+                              f"{init.shape}, noise_scale {scale.shape}, cfg.sigma {sig.shape} must be scalars or "
+                              "of one common length, and at least one of them per channel")
+        nu = sizes.pop()
+        lo, hi, init, scale, sig = (np.broadcast_to(a, (nu,)).copy() for a in (lo, hi, init, scale, sig))
+        if not ((lo < hi).all() and (lo <= init).all() and (init <= hi).all()):
+            raise ConfigError(f"bounds u_min={lo.tolist()} < u_max={hi.tolist()} must hold, with "
+                              f"u_init={init.tolist()} between them")
+        if (scale < 0).any():
+            raise ConfigError(f"noise_scale={noise_scale!r} must be ≥ 0")
+        self.model = model.for_inference() if hasattr(model, "for_inference") else model
+        self.cost, self.cfg, self.E, self.nu = cost, cfg, int(n_episodes), nu
+        self.device = resolve_device(device)
         self.dtype = torch.float32
-        q = resolve_q(cfg.q if isinstance(cfg.q, str) else list(cfg.q))
-        self.q_full = torch.as_tensor(q.copy(), dtype=self.dtype, device=self.device)
-        # a diagonal Q as its (12,) diagonal, a graph input of the compiled step; else None
-        self.q_diag = torch.as_tensor(np.diag(q).copy(), dtype=self.dtype, device=self.device) \
-            if np.allclose(q, np.diag(np.diag(q))) else None
-        hover, mx = self.params.hover_rpm, self.params.max_rpm
-        self.sigma = torch.as_tensor(np.broadcast_to(np.asarray(cfg.sigma, float), (4,)).copy() * hover,
-                                     dtype=self.dtype, device=self.device)
-        self.u_max = mx
-        self.hover = hover
-        self._half_h = 0.5 * self.params.collision_height
+        # the noise std σ·scale, and the bounds / fill value on the device (float32); float64 copies
+        # clip the returned controls exactly
+        self.sigma = torch.as_tensor(sig * scale, dtype=self.dtype, device=self.device)
+        self.u_min = torch.as_tensor(lo, dtype=self.dtype, device=self.device)
+        self.u_max = torch.as_tensor(hi, dtype=self.dtype, device=self.device)
+        self.u_init = torch.as_tensor(init, dtype=self.dtype, device=self.device)
+        self._lo64, self._hi64 = lo, hi
         self.chunk = min(cfg.T, chunk)
         # dynamic=None: static shapes first; after keep() changes E PyTorch recompiles once with a
         # symbolic batch size and reuses that for every later size.
@@ -136,17 +224,20 @@ class MPPI:
         self.reset(seeds)
 
     def reset(self, seeds: list[int] | None = None) -> None:
-        """Nominal sequence back to hover; noise generators re-seeded (episode e: seeds[e])."""
+        """Nominal sequence back to u_init; noise generators re-seeded (episode e: seeds[e])."""
         seeds = seeds if seeds is not None else [self.cfg.seed + e for e in range(self.E)]
         if len(seeds) != self.E:
             raise ConfigError(f"{len(seeds)} seeds given for n_episodes={self.E}")
         self.gens = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
-        self.U = torch.full((self.cfg.T, 4, self.E), self.hover, dtype=self.dtype, device=self.device)
+        self.U = self.u_init[None, :, None].repeat(self.cfg.T, 1, self.E)
         self.last_ess = torch.zeros(self.E)
+        self.nonfinite = torch.zeros(self.E, dtype=torch.int64)
 
-    def keep(self, idx) -> None:
-        """Go on with the episodes ``idx`` (indices into the current batch) only: their nominal
-        sequences and noise generators carry on, so each continues exactly as if run alone."""
+    def keep(self, idx: Sequence[int] | np.ndarray | torch.Tensor) -> None:
+        """Go on with the episodes ``idx`` (indices into the current batch) only.
+
+        Their nominal sequences and noise generators carry on, so each continues exactly as if run alone.
+        """
         idx = [int(i) for i in np.asarray(idx).reshape(-1)]
         if not idx or any(not 0 <= i < self.E for i in idx) or len(set(idx)) != len(idx):
             raise ConfigError(f"keep({idx}) needs distinct indices in [0, {self.E})")
@@ -154,57 +245,60 @@ class MPPI:
         self.U = self.U[:, :, sel].contiguous()
         self.gens = [self.gens[i] for i in idx]
         self.last_ess = self.last_ess[sel.cpu()]
+        self.nonfinite = self.nonfinite[sel.cpu()]
         self.E = len(idx)
 
     @property
     def nominal(self) -> torch.Tensor:
-        """The nominal RPM sequence (E, T, 4)."""
+        """The nominal control sequence (E, T, n_u)."""
         return self.U.permute(2, 0, 1)
 
     def sample_noise(self) -> torch.Tensor:
-        """Noise ε (T, 4, E, K) (RPM), independent per episode; sample 0 is zero if include_nominal."""
+        """Noise ε (T, n_u, E, K), independent per episode; sample 0 is zero if include_nominal."""
         K, T = self.cfg.K, self.cfg.T
-        eps = torch.stack([torch.randn(T, 4, K, generator=g, device=self.device, dtype=self.dtype)
+        eps = torch.stack([torch.randn(T, self.nu, K, generator=g, device=self.device, dtype=self.dtype)
                            for g in self.gens], dim=2)
         eps.mul_(self.sigma[None, :, None, None])
         if self.cfg.include_nominal:
             eps[..., 0] = 0.0
         return eps
 
-    def _horizon_step(self, s: list, u: list, ref: list, dead: torch.Tensor):
-        """One step of all rollouts: next state, running cost q(x) + crash term, crash flags, q(x)."""
-        s = self.model.step_soa(s, u)
-        if self.q_diag is not None:
-            c = soa_cost(s, ref, self.q_diag)
-        else:
-            err = soa_error(s, ref, [True] * 12)
-            c = quadratic_cost(torch.stack(err, -1), self.q_full)
-        dead = dead | soa_crashed(s, self._half_h)
-        return s, c + self.cfg.crash_cost * dead.to(c.dtype), dead, c
-
     def _horizon_steps(self, x: torch.Tensor, v: torch.Tensor, refs: torch.Tensor, dead: torch.Tensor,
-                       S: torch.Tensor):
-        """``len(v)`` consecutive horizon steps (the unit ``torch.compile`` fuses) from states x
-        (13, E, K) under v (n, 4, E, K) with refs (n, 12, E, 1); few, stacked arguments keep the
-        per-call guard cost small. Returns the states, crash flags, accumulated cost and the last q(x)."""
+                       S: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``len(v)`` consecutive horizon steps (the unit ``torch.compile`` fuses).
+
+        The steps start from states x (n_x, E, K) under v (n, n_u, E, K) with refs (n, n_ref, E, 1);
+        few, stacked arguments keep the per-call guard cost small. Returns the states, the cost's flags, the
+        accumulated cost and the last terminal candidate.
+        """
         s, c = list(x.unbind(0)), S
         for t in range(v.shape[0]):
-            s, step_cost, dead, c = self._horizon_step(s, list(v[t].unbind(0)), list(refs[t].unbind(0)), dead)
+            s = self.model.step_soa(s, list(v[t].unbind(0)))
+            step_cost, dead, c = self.cost.step(s, list(refs[t].unbind(0)), dead)
             S = S + step_cost
         return torch.stack(s, 0), dead, S, c
 
     def rollout_costs(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        """Total cost S (E, K) of controls v (T, 4, E, K) from states x0 (E, 13), refs (E, T, 12)."""
+        """Total cost S (E, K) of controls v (T, n_u, E, K) from states x0 (E, n_x), refs (E, T, n_ref).
+
+        A non-finite total (the model produced NaN/inf along that sample) counts as 1e30, so the sample
+        gets no weight, and is counted per episode in ``self.nonfinite`` (since ``reset``), so that a
+        model that diverges inside the rollouts is reported instead of hidden.
+        """
         T, _, E, K = v.shape
-        s = x0.T[:, :, None].expand(13, E, K).contiguous()
-        refs = ref.permute(1, 2, 0).unsqueeze(-1).contiguous()  # (T, 12, E, 1)
+        nx = x0.shape[-1]
+        s = x0.T[:, :, None].expand(nx, E, K).contiguous()
+        refs = ref.permute(1, 2, 0).unsqueeze(-1).contiguous()  # (T, n_ref, E, 1)
         dead = torch.zeros(E, K, dtype=torch.bool, device=self.device)
         S = torch.zeros(E, K, dtype=self.dtype, device=self.device)
         for t in range(0, T, self.chunk):
             s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S)
-        if self.cfg.terminal_weight:
-            S = S + self.cfg.terminal_weight * (c + self.cfg.crash_cost * dead.to(c.dtype))
-        return torch.where(torch.isfinite(S), S, torch.full_like(S, 1e30))
+        terminal = self.cost.terminal(c, dead)
+        if terminal is not None:
+            S = S + terminal
+        finite = torch.isfinite(S)
+        self.nonfinite += (~finite).sum(-1).cpu()
+        return torch.where(finite, S, torch.full_like(S, 1e30))
 
     def weights(self, S: torch.Tensor) -> torch.Tensor:
         """softmax(−(S − min S)/λ) per episode (E, K); λ from the ESS target when set."""
@@ -218,17 +312,28 @@ class MPPI:
         return w
 
     @torch.inference_mode()
-    def command(self, x, ref) -> np.ndarray:
-        """RPM (E, 4) for states x (E, 13) and references ref (E, T, 12) of the next T steps."""
+    def command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor) -> np.ndarray:
+        """Controls (E, n_u) for states x (E, n_x) and references ref (E, T, n_ref) of the next T steps.
+
+        Runs with float32 subnormals flushed to zero (restored afterwards): a poorly trained network's
+        subnormal activations made an eager rollout 18× slower without it (docs/DESIGN.md §7).
+        """
+        with flush_denormal():
+            return self._command(x, ref)
+
+    def _command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor) -> np.ndarray:
         x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
         ref = torch.as_tensor(ref, dtype=self.dtype, device=self.device)
-        if x.shape != (self.E, 13) or ref.shape != (self.E, self.cfg.T, 12):
-            raise ConfigError(f"x {tuple(x.shape)} / ref {tuple(ref.shape)} must be ({self.E}, 13) / "
-                              f"({self.E}, {self.cfg.T}, 12)")
+        nx, nr = getattr(self.cost, "state_dim", None), getattr(self.cost, "ref_dim", None)
+        if (x.ndim != 2 or ref.ndim != 3 or x.shape[0] != self.E or ref.shape[:2] != (self.E, self.cfg.T)
+                or (nx is not None and x.shape[1] != nx) or (nr is not None and ref.shape[2] != nr)):
+            raise ConfigError(f"x {tuple(x.shape)} / ref {tuple(ref.shape)} must be ({self.E}, {nx or 'n_x'}) / "
+                              f"({self.E}, {self.cfg.T}, {nr or 'n_ref'})")
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
+        lo, hi = self.u_min[:, None], self.u_max[:, None]
         eps = self.sample_noise()
-        v = torch.clamp(self.U[..., None] + eps, 0.0, self.u_max)
+        v = torch.clamp(self.U[..., None] + eps, lo[..., None], hi[..., None])
         S = self.rollout_costs(x, v, ref)
         w = self.weights(S)
         du = torch.einsum("ek,tiek->tie", w, v - self.U[..., None])
@@ -236,8 +341,8 @@ class MPPI:
             a = self.cfg.smoothing
             for t in range(1, self.cfg.T):
                 du[t] = a * du[t - 1] + (1 - a) * du[t]
-        self.U = torch.clamp(self.U + du, 0.0, self.u_max)
+        self.U = torch.clamp(self.U + du, lo, hi)
         action = self.U[0].T.clone()
         self.U = torch.roll(self.U, -1, dims=0)
-        self.U[-1] = self.hover
-        return np.clip(action.cpu().numpy().astype(np.float64), 0.0, self.u_max)
+        self.U[-1] = self.u_init[:, None]
+        return np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)

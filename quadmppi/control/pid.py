@@ -32,10 +32,12 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
 from quadmppi.core.state import DroneState
+from quadmppi.core.validation import check_fields
 
 PWM2RPM_SCALE: float = 0.2685
 """Slope of the Crazyflie motor map RPM = PWM2RPM_SCALE·PWM + PWM2RPM_CONST (RPM/PWM)."""
@@ -47,7 +49,7 @@ PWM_MAX: float = 65535.0
 """Highest motor PWM (PWM units; 21666 RPM)."""
 
 
-def _triple(name: str, value) -> tuple[float, float, float]:
+def _triple(name: str, value: npt.ArrayLike) -> tuple[float, float, float]:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ConfigError(f"PIDGains.{name}={value!r} must be 3 finite numbers ≥ 0 (x, y, z)")
@@ -86,6 +88,7 @@ class PIDGains:
     """Clip of each torque command before mixing (PWM units)."""
 
     def __post_init__(self) -> None:
+        check_fields(self)  # NaN/inf, bools and strings never pass as gains
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name.endswith(("_pos", "_att")):
@@ -107,7 +110,7 @@ def mixer_matrix(params: QuadParams) -> np.ndarray:
 
 
 def _vee_skew_part(m: np.ndarray) -> np.ndarray:
-    """vee of a skew-symmetric matrix (…, 3, 3) → (…, 3)."""
+    """The vee map of a skew-symmetric matrix (…, 3, 3) → (…, 3)."""
     return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], axis=-1)
 
 
@@ -161,7 +164,7 @@ class PIDController:
         self._int_att = np.zeros((self.n_drones, 3))
 
     # -- input checks ---------------------------------------------------------------------------
-    def _batch(self, name: str, value, unit: str) -> np.ndarray:
+    def _batch(self, name: str, value: npt.ArrayLike | None, unit: str) -> np.ndarray:
         n = self.n_drones
         if value is None:
             return np.zeros((n, 3))
@@ -174,7 +177,7 @@ class PIDController:
             raise ConfigError(f"{name} contains NaN or inf; every entry must be finite ({unit})")
         return arr
 
-    def _yaw(self, value) -> np.ndarray:
+    def _yaw(self, value: npt.ArrayLike | None) -> np.ndarray:
         n = self.n_drones
         if value is None:
             return np.zeros(n)
@@ -198,7 +201,15 @@ class PIDController:
         return state
 
     # -- control ----------------------------------------------------------------------------------
-    def compute(self, state: DroneState, pos_d, vel_d=None, acc_d=None, yaw_d=None, ang_vel_d=None) -> np.ndarray:
+    def compute(
+        self,
+        state: DroneState,
+        pos_d: npt.ArrayLike,
+        vel_d: npt.ArrayLike | None = None,
+        acc_d: npt.ArrayLike | None = None,
+        yaw_d: npt.ArrayLike | None = None,
+        ang_vel_d: npt.ArrayLike | None = None,
+    ) -> np.ndarray:
         """Motor speeds (N, 4) (RPM, in [0, MAX_RPM]) for one control step; updates the integrals.
 
         Args:

@@ -6,25 +6,27 @@ simulator and the oracle share one definition of each formula.
 
 from __future__ import annotations
 
-import math
+import types
 from typing import Any
 
 import numpy as np
 import torch
 
+from quadmppi.core.constants import RPM_TO_RAD_S
 from quadmppi.core.params import QuadParams
 
 Array = Any
 
 
-def _lib(x: Array):
+def _lib(x: Array) -> types.ModuleType:
     return torch if isinstance(x, torch.Tensor) else np
 
 
 def ground_effect_gain(params: QuadParams, prop_height: Array) -> Array:
     """ΔF_i / F_i = k_ge·(r_p / (4·h_i))² for prop heights h_i (m), clipped below at GND_EFF_H_CLIP.
 
-    Elementwise, any shape."""
+    Elementwise, any shape.
+    """
     lib = _lib(prop_height)
     h = lib.clip(prop_height, params.gnd_eff_h_clip, None) if lib is np else torch.clamp(
         prop_height, min=params.gnd_eff_h_clip
@@ -36,12 +38,9 @@ def ground_effect(params: QuadParams, rpm: Array, prop_height: Array, upright: A
     """Extra thrust per prop along body z (N), shape (…, 4).
 
     ΔF_i = kf·ω_i²·k_ge·(r_p / (4·h_i))², with h_i (m) clipped below at GND_EFF_H_CLIP;
-    zero unless ``upright`` (…,) (|roll|, |pitch| < π/2).
+    zero unless ``upright`` (…,) (``rotations.upright_parts``: |roll|, |pitch| < π/2).
     """
     return params.kf * rpm**2 * ground_effect_gain(params, prop_height) * upright[..., None]
-
-
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
 def drag_body(params: QuadParams, rpm: Array, vel_body: Array) -> Array:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.validation import check_fields
 
 URDF_PATH = Path(__file__).parents[1] / "assets" / "cf2x.urdf"
 
@@ -89,6 +90,27 @@ class QuadParams:
     yaw_signs: tuple[float, float, float, float] = (-1.0, 1.0, -1.0, 1.0)
     """Sign of each motor's reaction torque about body z: τz = km·Σ s_i·ω_i²."""
 
+    def __post_init__(self) -> None:
+        check_fields(self)  # every number finite (and a number)
+        for name in ("mass", "kf", "km", "arm", "prop_radius", "gravity", "collision_radius", "collision_height"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"QuadParams.{name}={getattr(self, name)!r} must be > 0")
+        if not self.thrust2weight > 1:
+            raise ConfigError(f"QuadParams.thrust2weight={self.thrust2weight!r} must be > 1: at or below 1 the "
+                              "maximum thrust cannot carry the weight (MAX_RPM ≤ HOVER_RPM)")
+        if len(self.inertia) != 3 or not all(v > 0 for v in self.inertia):
+            raise ConfigError(f"QuadParams.inertia={self.inertia!r} must be 3 finite numbers > 0 "
+                              "(Ixx, Iyy, Izz) (kg·m²)")
+        motors = self.motor_positions
+        try:
+            motors = np.asarray(motors, dtype=float)
+        except (TypeError, ValueError):
+            motors = None
+        if motors is None or motors.shape != (4, 3) or not np.isfinite(motors).all():
+            shown = motors.tolist() if motors is not None else self.motor_positions
+            raise ConfigError(f"QuadParams.motor_positions={shown!r} must be a (4, 3) array of finite numbers (m), "
+                              "one row per motor 0..3")
+
     @property
     def weight(self) -> float:
         """m·g (N)."""
@@ -135,6 +157,20 @@ def _float_attr(elem: ET.Element, name: str, what: str, path: Path) -> float:
     return value
 
 
+def _xyz(raw: str, what: str, path: Path) -> list[float]:
+    """The three numbers of an ``xyz="x y z"`` attribute; anything else raises ConfigError."""
+    parts = raw.split()
+    if len(parts) != 3:
+        raise ConfigError(f"{path}: {what} xyz={raw!r} has {len(parts)} value(s); xyz needs 3 numbers 'x y z' (m)")
+    try:
+        xyz = [float(v) for v in parts]
+    except ValueError:
+        raise ConfigError(f"{path}: {what} xyz={raw!r} holds a non-number; xyz needs 3 numbers 'x y z' (m)") from None
+    if not all(math.isfinite(v) for v in xyz):
+        raise ConfigError(f"{path}: {what} xyz={raw!r} must hold 3 finite numbers 'x y z' (m)")
+    return xyz
+
+
 def load_params(path: str | Path = URDF_PATH) -> QuadParams:
     """Read a CF2X-style URDF into :class:`QuadParams`; a missing property raises ConfigError."""
     path = Path(path)
@@ -161,7 +197,7 @@ def load_params(path: str | Path = URDF_PATH) -> QuadParams:
         origin = root.find(f"joint[@name='prop{i}_joint']/origin")
         if origin is None or origin.get("xyz") is None:
             raise ConfigError(f"{path}: joint 'prop{i}_joint' with an <origin xyz=...> is required")
-        motors[i] = [float(v) for v in origin.get("xyz").split()]
+        motors[i] = _xyz(origin.get("xyz"), f"joint 'prop{i}_joint' <origin>", path)
     motors.setflags(write=False)
 
     for key in ("mass", "kf", "km", "thrust2weight", "gravity", "arm", "prop_radius"):
@@ -170,7 +206,13 @@ def load_params(path: str | Path = URDF_PATH) -> QuadParams:
             raise ConfigError(f"{path}: {key}={v} must be > 0")
     if min(inertia) <= 0:
         raise ConfigError(f"{path}: inertia={inertia} must be > 0 on every axis")
-    return QuadParams(mass=mass, inertia=inertia, motor_positions=motors, **values)  # type: ignore[arg-type]
+    if values["thrust2weight"] <= 1:
+        raise ConfigError(f"{path}: <properties> thrust2weight={values['thrust2weight']} must be > 1: at or below 1 "
+                          "the maximum thrust cannot carry the weight (MAX_RPM ≤ HOVER_RPM)")
+    try:
+        return QuadParams(mass=mass, inertia=inertia, motor_positions=motors, **values)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 @lru_cache(maxsize=1)

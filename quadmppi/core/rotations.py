@@ -37,6 +37,22 @@ def _sqrt(x: Array) -> Array:
     return torch.sqrt(x) if _is_torch(x) else np.sqrt(x)
 
 
+def _asin(x: Array) -> Array:
+    return torch.asin(x) if _is_torch(x) else np.arcsin(x)
+
+
+def _rsqrt(x: Array) -> Array:
+    return torch.rsqrt(x) if _is_torch(x) else 1.0 / np.sqrt(x)
+
+
+def _where(cond: Array, a: Array, b: Array) -> Array:
+    return torch.where(cond, a, b) if _is_torch(cond) else np.where(cond, a, b)
+
+
+def _clamp_min(x: Array, lo: float) -> Array:
+    return torch.clamp(x, min=lo) if _is_torch(x) else np.maximum(x, lo)
+
+
 def _sin(x: Array) -> Array:
     return torch.sin(x) if _is_torch(x) else np.sin(x)
 
@@ -52,7 +68,7 @@ def _norm(x: Array) -> Array:
 
 
 def wrap_angle(a: Array) -> Array:
-    """Wrap angles to [−π, π) (rad)."""
+    """Wrap angles to [−π, π) (rad). On a tensor ``%`` is ``torch.remainder`` (sign of the divisor)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
@@ -75,9 +91,11 @@ def quat_multiply(a: Array, b: Array) -> Array:
     )
 
 
-def quat_to_matrix_parts(x, y, z, w) -> list:
-    """The nine entries [r00, r01, r02, r10, …, r22] of the rotation matrix of unit quaternion
-    components (x, y, z, w) (any equal shapes); body→world. The structure-of-arrays form."""
+def quat_to_matrix_parts(x: Array, y: Array, z: Array, w: Array) -> list[Array]:
+    """The nine entries [r00, r01, r02, r10, …, r22] of a rotation matrix, body→world.
+
+    From unit quaternion components (x, y, z, w) (any equal shapes). The structure-of-arrays form.
+    """
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
     return [1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
@@ -91,13 +109,29 @@ def quat_to_matrix(q: Array) -> Array:
     return _stack([_stack(r[0:3]), _stack(r[3:6]), _stack(r[6:9])], axis=-2)
 
 
-def quat_to_rpy_parts(x, y, z, w) -> list:
-    """[roll, pitch, yaw] (rad) of quaternion components; pitch in [−π/2, π/2]."""
+def quat_to_rpy_parts(x: Array, y: Array, z: Array, w: Array) -> list[Array]:
+    """[roll, pitch, yaw] (rad) of quaternion components (any equal shapes, numpy or torch).
+
+    pitch = asin(clip(2(wy − xz), −1, 1)) in [−π/2, π/2]. The one Euler-angle formula: MPPI's cost
+    evaluates it on its structure-of-arrays state.
+    """
     roll = _atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = _atan2(_sqrt(_clip(1 + 2 * (w * y - x * z), 0.0, 2.0)), _sqrt(_clip(1 - 2 * (w * y - x * z), 0.0, 2.0)))
-    pitch = 2 * pitch - math.pi / 2
+    pitch = _asin(_clip(2 * (w * y - x * z), -1.0, 1.0))
     yaw = _atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return [roll, pitch, yaw]
+
+
+def body_z_up_parts(qx: Array, qy: Array) -> Array:
+    """R[2, 2] = 1 − 2(qx² + qy²) = cos(roll)·cos(pitch): the world-z component of the body z axis.
+
+    From the quaternion's x and y components (any shape, numpy or torch).
+    """
+    return 1 - 2 * (qx * qx + qy * qy)
+
+
+def upright_parts(qx: Array, qy: Array) -> Array:
+    """True where the body z axis points up, R[2, 2] > 0 (|roll| and |pitch| < π/2); boolean array."""
+    return body_z_up_parts(qx, qy) > 0
 
 
 def quat_to_rpy(q: Array) -> Array:
@@ -105,7 +139,7 @@ def quat_to_rpy(q: Array) -> Array:
     return _stack(quat_to_rpy_parts(q[..., 0], q[..., 1], q[..., 2], q[..., 3]))
 
 
-def rpy_to_quat_parts(roll, pitch, yaw) -> list:
+def rpy_to_quat_parts(roll: Array, pitch: Array, yaw: Array) -> list[Array]:
     """Quaternion components [x, y, z, w] of R = Rz(yaw)·Ry(pitch)·Rx(roll) (rad)."""
     hr, hp, hy = roll / 2, pitch / 2, yaw / 2
     cr, sr, cp, sp, cy, sy = _cos(hr), _sin(hr), _cos(hp), _sin(hp), _cos(hy), _sin(hy)
@@ -151,23 +185,45 @@ def matrix_to_quat(m: Array) -> Array:
     return np.where(q[..., 3:4] < 0, -q, q)
 
 
+def exp_half_parts(hx: Array, hy: Array, hz: Array) -> list[Array]:
+    """Unit quaternion [x, y, z, w] = (h·sin|h|/|h|, cos|h|) of a half-angle vector h = θ·axis/2 (rad).
+
+    Components of any equal shapes; sin|h|/|h| by its Taylor series below |h| = 1e-4.
+    """
+    n2 = hx * hx + hy * hy + hz * hz
+    n = _sqrt(n2)
+    k = _where(n < 1e-4, 1 - n2 / 6, _sin(n) / _clamp_min(n, 1e-12))
+    return [hx * k, hy * k, hz * k, _cos(n)]
+
+
 def rotvec_to_quat(v: Array) -> Array:
     """Quaternion exp(v/2) of rotation vectors (…, 3) (rad); exact near zero."""
-    angle = _norm(v)
-    half = angle / 2
-    # sin(θ/2)/θ with its Taylor series below 1e-4 rad.
-    small = angle < 1e-4
-    if _is_torch(v):
-        k = torch.where(small, 0.5 - angle**2 / 48, torch.sin(half) / torch.where(small, torch.ones_like(angle), angle))
-        return torch.cat([v * k, torch.cos(half)], dim=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.where(small, 0.5 - angle**2 / 48, np.sin(half) / np.where(small, 1.0, angle))
-    return np.concatenate([v * k, np.cos(half)], axis=-1)
+    return _stack(exp_half_parts(v[..., 0] * 0.5, v[..., 1] * 0.5, v[..., 2] * 0.5))
+
+
+def integrate_body_rates_parts(
+    qx: Array, qy: Array, qz: Array, qw: Array, wx: Array, wy: Array, wz: Array, dt: float
+) -> list[Array]:
+    """[qx, qy, qz, qw] after dt (s) at constant body rates (wx, wy, wz) (rad/s): q ⊗ exp(ω·dt), renormalised.
+
+    Components of any equal shapes (numpy or torch). The structure-of-arrays form the analytical
+    model integrates with (MPPI's hot path).
+    """
+    h = 0.5 * dt
+    dx, dy, dz, c = exp_half_parts(wx * h, wy * h, wz * h)
+    nqx = qw * dx + qx * c + qy * dz - qz * dy
+    nqy = qw * dy - qx * dz + qy * c + qz * dx
+    nqz = qw * dz + qx * dy - qy * dx + qz * c
+    nqw = qw * c - qx * dx - qy * dy - qz * dz
+    inv = _rsqrt(nqx * nqx + nqy * nqy + nqz * nqz + nqw * nqw)
+    return [nqx * inv, nqy * inv, nqz * inv, nqw * inv]
 
 
 def integrate_body_rates(q: Array, ang_vel_body: Array, dt: float) -> Array:
     """Attitude after dt (s) at constant body rates (…, 3) (rad/s): q ⊗ exp(ω·dt), renormalised."""
-    return quat_normalize(quat_multiply(q, rotvec_to_quat(ang_vel_body * dt)))
+    w = ang_vel_body
+    return _stack(integrate_body_rates_parts(q[..., 0], q[..., 1], q[..., 2], q[..., 3],
+                                             w[..., 0], w[..., 1], w[..., 2], dt))
 
 
 def rotate(q: Array, v: Array) -> Array:

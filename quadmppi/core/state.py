@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
@@ -13,7 +14,20 @@ STATE_DIM = 13
 """Length of the flat state vector [pos(3), quat(4), vel(3), ang_vel(3)]."""
 
 
-def _as_batch(name: str, value, width: int, n: int | None) -> np.ndarray:
+def crash_flags(
+    z: rotations.Array, qx: rotations.Array, qy: rotations.Array, finite: rotations.Array, collision_half_height: float
+) -> rotations.Array:
+    """The crash test (numpy or torch, any equal shapes, by operators only).
+
+    True where the centre of mass is less than ``collision_half_height`` (m) above the ground (the
+    collision cylinder's bottom is below z = 0), the drone is flipped (body z pointing down,
+    R[2, 2] < 0), or its state is not ``finite`` (a boolean array the caller computes, so each layout
+    can check finiteness its cheapest way).
+    """
+    return (z < collision_half_height) | (rotations.body_z_up_parts(qx, qy) < 0) | ~finite
+
+
+def _as_batch(name: str, value: npt.ArrayLike, width: int, n: int | None) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 1:
         arr = arr[None]
@@ -41,7 +55,14 @@ class DroneState:
     """True for drones that touched the ground, went below z = 0 or flipped, shape (N,)."""
 
     @classmethod
-    def create(cls, pos, quat=None, vel=None, ang_vel=None, crashed=None) -> DroneState:
+    def create(
+        cls,
+        pos: npt.ArrayLike,
+        quat: npt.ArrayLike | None = None,
+        vel: npt.ArrayLike | None = None,
+        ang_vel: npt.ArrayLike | None = None,
+        crashed: npt.ArrayLike | None = None,
+    ) -> DroneState:
         """Validated state; omitted fields default to level, at rest, not crashed."""
         p = _as_batch("pos", pos, 3, None)
         n = p.shape[0]
@@ -55,7 +76,7 @@ class DroneState:
         return cls(p, q / norms[:, None], v, w, c)
 
     @classmethod
-    def hover(cls, pos, yaw=0.0) -> DroneState:
+    def hover(cls, pos: npt.ArrayLike, yaw: npt.ArrayLike = 0.0) -> DroneState:
         """Drones at rest at positions (N, 3) (m) with yaw (rad, scalar or (N,))."""
         p = _as_batch("pos", pos, 3, None)
         yaw = np.broadcast_to(np.asarray(yaw, dtype=float), (p.shape[0],))
@@ -63,7 +84,7 @@ class DroneState:
         return cls.create(p, rotations.rpy_to_quat(rpy))
 
     @classmethod
-    def from_array(cls, x: np.ndarray, crashed=None) -> DroneState:
+    def from_array(cls, x: np.ndarray, crashed: npt.ArrayLike | None = None) -> DroneState:
         """From flat states (N, 13) = [pos, quat, vel, ang_vel]."""
         x = _as_batch("state", x, STATE_DIM, None)
         return cls.create(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], crashed)

@@ -8,10 +8,8 @@ a crash on are dropped. ``data/<physics>.json`` holds the metadata and the split
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import subprocess
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -20,12 +18,15 @@ import pandas as pd
 
 import quadmppi
 from quadmppi.control.pid import PIDController
+from quadmppi.core.constants import LOW_ALTITUDE_M
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_commit
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
-from quadmppi.sim import PHYSICS_MODES, make_sim
-from quadmppi.sim.rollout import fly
+from quadmppi.sim import PHYSICS_NAMES, Simulator, get_physics, make_sim
+from quadmppi.sim.rollout import Flight, fly
 from quadmppi.tasks.families import TaskSpec, sample_tasks
+from quadmppi.tasks.trajectories import stack_samples
 
 STATE_COLS = ["x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy", "wz"]
 """Flat state columns [pos, quat (x, y, z, w), vel (world), ang_vel (body)] (SI units)."""
@@ -44,35 +45,40 @@ class DatasetConfig:
     """How a dataset is generated; stored in its metadata."""
 
     physics: str = "explicit"
-    """Simulator: one of PHYSICS_MODES."""
+    """A registered physics name (``quadmppi.sim.PHYSICS_NAMES``)."""
     n_episodes: int = 100
     """Episodes (one task each)."""
     n_drones: int = 27
     """Drones per episode, flown in a staggered 3×3×3 formation (27) or its first n_drones slots."""
     seed: int = 0
     """Seed of the task draw and the exploration noise."""
-    exploration_noise: float = 0.02
+    exploration_noise: float = 0.05
     """Std of the band-limited RPM noise added to the PID's commands, as a fraction of HOVER_RPM."""
     noisy_fraction: float = 0.5
     """Fraction of drones (every other one) whose RPM carry exploration noise; 0 is the paper's setting."""
     noise_bandwidth_hz: float = 4.0
     """Corner frequency of the first-order low-pass that shapes the exploration noise (Hz)."""
-    low_altitude_fraction: float = 0.0
-    """Fraction of episodes flown at 5–30 cm (ground effect in the data)."""
+    low_altitude_fraction: float | None = None
+    """Fraction of episodes flown at 5–30 cm (ground effect in the data); None: the physics' own
+    (``Physics.dataset_low_altitude_fraction``: 0.5 for a low-altitude physics, else 0)."""
     spacing: float = 0.6
     """Horizontal spacing of the formation (m); layers are 0.2 m apart (0.08 m at low altitude)."""
     val_fraction: float = 0.1
     test_fraction: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.physics not in PHYSICS_MODES:
-            raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_MODES}")
+        if self.physics not in PHYSICS_NAMES:
+            raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_NAMES}")
+        if self.low_altitude_fraction is None:
+            object.__setattr__(self, "low_altitude_fraction", get_physics(self.physics).dataset_low_altitude_fraction)
         for name in ("n_episodes", "n_drones"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
         if self.n_drones > 27:
             raise ConfigError(f"n_drones={self.n_drones} must be ≤ 27 (the 3×3×3 formation)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise ConfigError(f"seed={self.seed!r} must be an integer ≥ 0")
         for name in ("exploration_noise", "noisy_fraction", "low_altitude_fraction", "val_fraction", "test_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
@@ -84,8 +90,10 @@ class DatasetConfig:
 
 
 def formation_offsets(n: int, spacing: float, layer: float) -> np.ndarray:
-    """Offsets (n, 3) (m) of a 3×3×3 formation; each layer shifted by a third of the spacing so no
-    drone is directly above another."""
+    """Offsets (n, 3) (m) of a 3×3×3 formation.
+
+    Each layer is shifted by a third of the spacing so no drone is directly above another.
+    """
     i, j, k = np.meshgrid(np.arange(3), np.arange(3), np.arange(3), indexing="ij")
     off = np.stack([(i - 1) * spacing + k * spacing / 3, (j - 1) * spacing + k * spacing / 3, k * layer], -1)
     return off.reshape(-1, 3)[:n]
@@ -111,26 +119,23 @@ def noisy_drones(n: int, fraction: float) -> np.ndarray:
     return out
 
 
-def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> pd.DataFrame:
+def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator | None = None) -> pd.DataFrame:
     """Fly one episode with the PID and return its rows (see the module docstring)."""
     rng = np.random.default_rng([cfg.seed, episode])
-    low = task.height < 0.35
+    low = task.height < LOW_ALTITUDE_M
     offsets = formation_offsets(cfg.n_drones, cfg.spacing, 0.08 if low else 0.2)
     trajs = [task.trajectory(o) for o in offsets]
     n_steps = int(np.ceil((max(t.duration for t in trajs) + 0.5) / DT_CTRL))
     times = np.arange(n_steps + 1) * DT_CTRL
-    refs = [t.sample(times) for t in trajs]
-    pos_d = np.stack([r.pos for r in refs], 1)
-    vel_d = np.stack([r.vel for r in refs], 1)
-    acc_d = np.stack([r.acc for r in refs], 1)
-    yaw_d = np.stack([r.yaw for r in refs], 1)
+    ref = stack_samples(trajs, times)  # (S+1, N, ·)
+    pos_d, vel_d, acc_d, yaw_d = ref.pos, ref.vel, ref.acc, ref.yaw
     noisy = noisy_drones(cfg.n_drones, cfg.noisy_fraction)
     sim = sim or make_sim(cfg.physics, cfg.n_drones)
     pid = PIDController(cfg.n_drones, sim.params)
     noise = _band_limited_noise(rng, n_steps, cfg.n_drones, cfg.exploration_noise * sim.params.hover_rpm,
                                 cfg.noise_bandwidth_hz) * noisy[None, :, None]
 
-    def policy(k, state):
+    def policy(k: int, state: DroneState) -> np.ndarray:
         rpm = pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
         return rpm + noise[k]
 
@@ -138,7 +143,7 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim=None) -> p
     return flight_rows(flight, episode, task, noisy, pos_d)
 
 
-def flight_rows(flight, episode: int, task: TaskSpec, noisy: np.ndarray, pos_d: np.ndarray) -> pd.DataFrame:
+def flight_rows(flight: Flight, episode: int, task: TaskSpec, noisy: np.ndarray, pos_d: np.ndarray) -> pd.DataFrame:
     """Rows of a flight: labelled samples t_0..t_{S−1} of each drone up to (excluding) a crash."""
     from quadmppi.core import rotations
 
@@ -193,35 +198,6 @@ def split_episodes(n_episodes: int, seed: int, val: float, test: float) -> dict[
     }
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def file_hash(path: str | Path) -> str:
-    """sha256 of a file's bytes (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def atomic_write_bytes(path: Path, writer) -> None:
-    """Call writer(tmp_path) and rename tmp to ``path`` only if it succeeded."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 @dataclass
 class Dataset:
     """A loaded dataset: rows and metadata."""
@@ -231,6 +207,7 @@ class Dataset:
 
     @property
     def hash(self) -> str:
+        """The sha256 of the parquet file (hex), as stored in the metadata."""
         return self.meta["hash"]
 
     def split(self, name: str) -> pd.DataFrame:
@@ -241,22 +218,31 @@ class Dataset:
 
 
 _SIMS: dict = {}
+"""Simulators of this process by (pid, physics, n_drones): a forked worker never reuses its parent's
+PyBullet connection (the pid differs), and ``generate_dataset`` closes the parent's at the end."""
 
 
-def _episode_job(job) -> pd.DataFrame:
+def _episode_job(job: tuple[DatasetConfig, TaskSpec, int]) -> pd.DataFrame:
     """One episode in this process, reusing a simulator per (physics, n_drones)."""
     cfg, task, ep = job
-    key = (cfg.physics, cfg.n_drones)
+    key = (os.getpid(), cfg.physics, cfg.n_drones)
     if key not in _SIMS:
         _SIMS[key] = make_sim(cfg.physics, cfg.n_drones)
     return fly_episode(cfg, task, ep, _SIMS[key])
+
+
+def _close_sims() -> None:
+    """Close and forget this process's cached simulators."""
+    for key in [k for k in _SIMS if k[0] == os.getpid()]:
+        _SIMS.pop(key).close()
 
 
 def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress: bool = True, workers: int = 2) -> Path:
     """Generate ``out_dir/<physics>.parquet`` and its ``.json`` metadata; returns the parquet path.
 
     Episodes run in ``workers`` processes; each is seeded by (seed, episode), so the file is the
-    same for any number of workers."""
+    same for any number of workers.
+    """
     import time
 
     from tqdm.auto import tqdm
@@ -277,18 +263,21 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
                 bar.update()
     else:
         frames = []
-        for job in jobs:
-            frames.append(_episode_job(job))
-            bar.update()
+        try:
+            for job in jobs:
+                frames.append(_episode_job(job))
+                bar.update()
+        finally:
+            _close_sims()
     bar.close()
     df = pd.concat(frames, ignore_index=True)
     out = Path(out_dir)
     path = out / f"{cfg.physics}.parquet"
-    atomic_write_bytes(path, lambda tmp: df.to_parquet(tmp, index=False, compression="zstd"))
+    atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False, compression="zstd"))
     meta = {
         "config": asdict(cfg),
         "quadmppi_version": quadmppi.__version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(dirty_check=False),
         "rows": len(df),
         "columns": COLUMNS,
         "hash": file_hash(path),
@@ -297,8 +286,30 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
         "pid_pos_err_m": pid_tracking_error(df),
         "wall_s": round(time.perf_counter() - t0, 2),
     }
-    atomic_write_bytes(out / f"{cfg.physics}.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
+    atomic_write_text(out / f"{cfg.physics}.json", json.dumps(meta, indent=1))
     return path
+
+
+def dataset_card(ds: Dataset, path: str | Path) -> pd.Series:
+    """One dataset's summary (notebook 01): size, task mix, the PID's tracking error, the split, the hash.
+
+    ``ds`` is a loaded :class:`Dataset`, ``path`` its parquet file.
+    """
+    meta, cfg = ds.meta, ds.meta["config"]
+    tasks = pd.Series([t["kind"] for t in meta["tasks"]]).value_counts()
+    return pd.Series({
+        "physics": cfg["physics"],
+        "episodes": cfg["n_episodes"],
+        "drones per episode": cfg["n_drones"],
+        "rows": meta["rows"],
+        "size on disk (MB)": round(Path(path).stat().st_size / 1e6, 2),
+        "generation wall time (s)": meta["wall_s"],
+        "task mix": ", ".join(f"{k}: {v}" for k, v in tasks.items()),
+        "PID mean position error, all drones (m)": round(meta["pid_pos_err_m"]["all"], 4),
+        "PID mean position error, noise-free drones (m)": round(meta["pid_pos_err_m"]["noise_free"], 4),
+        "split (episodes train/val/test)": "/".join(str(len(meta["split"][k])) for k in ("train", "val", "test")),
+        "file hash": meta["hash"][:16] + "…",
+    }, name="value")
 
 
 def load_dataset(path: str | Path) -> Dataset:
@@ -329,8 +340,22 @@ def load_dataset(path: str | Path) -> Dataset:
         raise ConfigError(f"{path} lacks columns {missing}")
     if len(df) != meta["rows"]:
         raise ConfigError(f"{path} has {len(df)} rows; its metadata says {meta['rows']}")
-    num = df[STATE_COLS + RPM_COLS + LABEL_COLS].to_numpy()
+    if len(df) == 0:
+        raise ConfigError(f"{path} has no rows (every flight crashed at once, or the file was written empty); "
+                          "regenerate the dataset")
+    num_cols = ["episode", "drone", "t", *STATE_COLS, *RPM_COLS, *LABEL_COLS]
+    text = [c for c in num_cols if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c])]
+    if text:
+        raise ConfigError(f"{path}: columns {text} must hold numbers; regenerate the dataset")
+    num = df[num_cols].to_numpy(dtype=float)
     if not np.isfinite(num).all():
-        bad = df.columns[df.columns.isin(STATE_COLS + RPM_COLS + LABEL_COLS)][~np.isfinite(num).all(0)].tolist()
+        bad = [c for c, ok in zip(num_cols, np.isfinite(num).all(0), strict=True) if not ok]
         raise ConfigError(f"{path} has NaN or inf in columns {bad}")
+    order = np.lexsort((df["drone"].to_numpy(), df["episode"].to_numpy()))  # stable: file order within a drone
+    ep, dr, t = (df[c].to_numpy()[order] for c in ("episode", "drone", "t"))
+    stuck = np.flatnonzero((ep[1:] == ep[:-1]) & (dr[1:] == dr[:-1]) & (t[1:] <= t[:-1]))
+    if stuck.size:
+        k = stuck[0]
+        raise ConfigError(f"{path}: column 't' is not strictly increasing for episode {int(ep[k])}, drone "
+                          f"{int(dr[k])} (t={t[k]} then t={t[k + 1]}); each drone's rows must be in time order")
     return Dataset(df, meta)

@@ -3,22 +3,29 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 import torch
 
-from quadmppi.control.mppi import MPPI, MPPIConfig
+from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.pid import PIDController
+from quadmppi.control.quad import quad_mppi
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.io import atomic_write
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
-from quadmppi.sim import make_sim
+from quadmppi.models.base import DynamicsModel
+from quadmppi.models.registry import LEARNED_NAMES, NO_MODEL, models_for
+from quadmppi.sim import get_physics, make_sim
 from quadmppi.sim.rollout import Flight, fly
 from quadmppi.tasks.families import TaskSpec, sample_tasks
-from quadmppi.tasks.trajectories import Trajectory, reference
+from quadmppi.tasks.trajectories import Trajectory, reference, stack_samples
 
 EVAL_SEED = 12345
 """Seed of the evaluation task draw (the dataset uses 0)."""
@@ -26,10 +33,13 @@ EVAL_SEED = 12345
 
 def eval_tasks(n: int = 100, seed: int = EVAL_SEED, low_altitude: bool = False) -> list[TaskSpec]:
     """The seeded evaluation set: lines and figure-8s at 0.5–1.5 m/s (heights 5–30 cm if low_altitude)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError(f"seed={seed!r} must be an integer ≥ 0 (the evaluation task draw)")
     return sample_tasks(n, np.random.default_rng(seed), low_altitude_fraction=1.0 if low_altitude else 0.0)
 
 
-def tracking_metrics(pos, rot, ref: np.ndarray, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def tracking_metrics(pos: np.ndarray, rot: np.ndarray, ref: np.ndarray,
+                     mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-episode metrics from positions (S, E, 3), rotations (S, E, 3, 3) and references (S, E, 12).
 
     pos_err = mean over time of ‖p − p_d‖ (m); rot_err = mean over time of the angle of R_dᵀR (rad);
@@ -62,8 +72,9 @@ def evaluate(
     physics: str,
     controller: str,
     trajectories: list[Trajectory],
-    model=None,
+    model: DynamicsModel | None = None,
     mppi_cfg: MPPIConfig | None = None,
+    q: str | npt.ArrayLike = "controlled",
     device: str = "cpu",
     progress: bool = True,
     tail_s: float = 0.5,
@@ -77,7 +88,8 @@ def evaluate(
     (the drone hovers on at HOVER_RPM outside the metrics), so the work is the sum of the episodes'
     lengths, not the longest times E. ``ms_per_step`` is the median wall time of an MPPI call over
     all E episodes, divided by E (batch-amortised ms per episode and control step). ``compile``
-    fuses MPPI's horizon step with torch.compile.
+    fuses MPPI's horizon step with torch.compile. ``q`` is the Q of MPPI's eq. (3) cost (a preset name,
+    a 12-vector diagonal or a 12×12 matrix).
     A crash freezes that drone (its error keeps counting) and never stops the others.
     """
     if controller not in ("pid", "mppi"):
@@ -95,32 +107,31 @@ def evaluate(
     horizon = cfg.T if controller == "mppi" else 0
     times = np.arange(n_steps + 1 + horizon) * DT_CTRL
     ref = np.stack([reference(tr, times) for tr in trajectories], axis=1)  # (S+1+T, E, 12)
-    samples = [tr.sample(times[:1]) for tr in trajectories]
-    start = DroneState.hover(np.concatenate([s.pos for s in samples]), np.concatenate([s.yaw for s in samples]))
+    first = stack_samples(trajectories, times[:1])  # (1, E, ·)
+    start = DroneState.hover(first.pos[0], first.yaw[0])
     sim = make_sim(physics, E)
     step_ms: list[float] = []
     if controller == "pid":
         pid = PIDController(E, sim.params)
-        full = [tr.sample(times) for tr in trajectories]
-        pos_d = np.stack([s.pos for s in full], 1)
-        vel_d = np.stack([s.vel for s in full], 1)
-        acc_d = np.stack([s.acc for s in full], 1)
-        yaw_d = np.stack([s.yaw for s in full], 1)
+        full = stack_samples(trajectories, times)  # (S+1+T, E, ·)
+        pos_d, vel_d, acc_d, yaw_d = full.pos, full.vel, full.acc, full.yaw
 
-        def policy(k, state):
+        def policy(k: int, state: DroneState) -> np.ndarray:
             return pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
     else:
-        mppi = MPPI(model, cfg, n_episodes=E, params=sim.params, device=device, compile=compile)
+        mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile)
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
         hover = np.full((E, 4), sim.params.hover_rpm)
         active = np.arange(E)  # the episodes MPPI still controls, in batch order
+        nonfinite = np.zeros(E, dtype=np.int64)  # rollout samples with a NaN/inf cost, per episode
 
-        def policy(k, state):
+        def policy(k: int, state: DroneState) -> np.ndarray:
             nonlocal active
             # step k moves the state to t_{k+1}; an episode whose window ended before that hovers on
             # outside the metrics, and MPPI drops it from its batch
             keep = durations[active] >= (k + 1) * DT_CTRL - 1e-9
             if not keep.all():
+                nonfinite[active[~keep]] = mppi.nonfinite[torch.as_tensor(~keep)].numpy()
                 active = active[keep]
                 if len(active):
                     mppi.keep(np.flatnonzero(keep))
@@ -135,21 +146,44 @@ def evaluate(
 
     t0 = time.perf_counter()
     with torch.inference_mode():
-        flight = fly(sim, start, policy, n_steps, progress=progress)
+        try:
+            flight = fly(sim, start, policy, n_steps, progress=progress)
+        finally:
+            sim.close()
     wall = time.perf_counter() - t0
-    sim.close()
     ref = ref[: n_steps + 1]
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
     m = tracking_metrics(flight.pos, rot, ref, mask)
     crashed = (flight.crashed & mask).any(0)
     df = pd.DataFrame({"episode": np.arange(E), **m, "crashed": crashed, "duration_s": durations})
+    if controller == "mppi":
+        if len(active):
+            nonfinite[active] = mppi.nonfinite.numpy()
+        df["nonfinite_samples"] = nonfinite
     df["ms_per_step"] = float(np.median(step_ms)) / E if step_ms else np.nan
     return EvalResult(df, flight, ref, wall)
 
 
-def summarize(episodes: pd.DataFrame, keys=("physics", "model", "controller", "q_preset")) -> pd.DataFrame:
-    """Table 1 rows (DESIGN §6) from per-episode metrics."""
+TABLE1_COLUMNS = ("physics", "model", "controller", "q_preset", "n_episodes", "pos_err_mean", "pos_err_std",
+                  "rot_err_mean", "rot_err_std", "crash_rate", "ms_per_step", "pos_err_median", "pos_err_ci_lo",
+                  "pos_err_ci_hi", "rot_err_median", "rot_err_ci_lo", "rot_err_ci_hi")
+"""The columns of ``results/table1.csv`` (docs/DESIGN.md §4.2): the paper's mean ± std, then the median
+and the 95 % bootstrap interval of the mean of each error; :func:`summarize` gives more."""
+
+
+def summarize(episodes: pd.DataFrame,
+              keys: Sequence[str] = ("physics", "model", "controller", "q_preset")) -> pd.DataFrame:
+    """Table 1 rows (DESIGN §6) from per-episode metrics, one per setup (``keys``), in order of appearance.
+
+    Columns: the keys; n_episodes; pos_err_mean, pos_err_std (sample std, ddof 1), rot_err_mean,
+    rot_err_std; crash_rate; ms_per_step (median); pos_rmse (mean), pos_max (max); then
+    pos_err_median, pos_err_ci_lo, pos_err_ci_hi and rot_err_median, rot_err_ci_lo, rot_err_ci_hi:
+    the median over episodes and the 95 % percentile bootstrap interval of the mean
+    (``evaluation.stats.bootstrap_ci``, 2000 resamples, seed ``stats.BOOTSTRAP_SEED``; NaN dropped).
+    """
+    from quadmppi.evaluation.stats import BOOTSTRAP_SEED, bootstrap_ci
+
     g = episodes.groupby(list(keys), sort=False)
     out = g.agg(
         n_episodes=("episode", "size"),
@@ -162,6 +196,13 @@ def summarize(episodes: pd.DataFrame, keys=("physics", "model", "controller", "q
         pos_rmse=("pos_rmse", "mean"),
         pos_max=("pos_max", "max"),
     ).reset_index()
+    if "nonfinite_samples" in episodes.columns:  # MPPI rollout samples whose cost was NaN/inf (0: none)
+        out["nonfinite_samples"] = g["nonfinite_samples"].sum().to_numpy()
+    for m in ("pos_err", "rot_err"):
+        out[f"{m}_median"] = g[m].median().to_numpy()
+        ci = [bootstrap_ci(v.to_numpy(), level=0.95, seed=BOOTSTRAP_SEED) for _, v in g[m]]
+        out[f"{m}_ci_lo"] = [c[0] for c in ci]
+        out[f"{m}_ci_hi"] = [c[1] for c in ci]
     return out
 
 
@@ -179,13 +220,17 @@ class Setup:
     q_preset: str
 
 
-def table_setups(physics_list, presets, learned=("mlp-paper", "mlp-residual"), preset_models=None) -> list[Setup]:
-    """Every physics × controller; the first preset for all MPPI models, the other presets for
-    ``preset_models`` (default: all models)."""
+def table_setups(physics_list: Iterable[str], presets: Sequence[str], learned: Iterable[str] = LEARNED_NAMES,
+                 preset_models: Collection[str] | None = None) -> list[Setup]:
+    """Every physics × controller.
+
+    The first preset for all MPPI models of that physics (the model registry's ``models_for``), the
+    other presets for ``preset_models`` (default: all models).
+    """
     out = []
     for ph in physics_list:
-        models = ["analytical", *learned] + (["oracle"] if ph == "pybullet-aero" else [])
-        out.append(Setup(ph, "none", "pid", "none"))
+        models = models_for(ph, tuple(learned))
+        out.append(Setup(ph, NO_MODEL, "pid", NO_MODEL))
         for i, q in enumerate(presets):
             for m in models:
                 if i == 0 or preset_models is None or m in preset_models:
@@ -200,33 +245,32 @@ def first_figure8(tasks: list[TaskSpec]) -> int:
 
 def run_table(
     setups: list[Setup],
-    load_model,
+    load_model: Callable[[str, str], DynamicsModel],
     n_episodes: int,
     mppi_cfg: MPPIConfig,
     seed: int = EVAL_SEED,
-    trace_dir=None,
+    trace_dir: str | Path | None = None,
     device: str = "cpu",
     progress: bool = True,
     max_duration_s: float | None = None,
     compile: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Evaluate every setup on the seeded task set (low altitude for 'pybullet-aero').
+    """Evaluate every setup on the seeded task set (at low altitude where the physics says so).
 
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
     """
-    from dataclasses import asdict, replace
-    from pathlib import Path
+    from dataclasses import asdict
 
     frames, times = [], []
     for s in setups:
-        tasks = eval_tasks(n_episodes, seed, low_altitude=s.physics == "pybullet-aero")
+        tasks = eval_tasks(n_episodes, seed, low_altitude=get_physics(s.physics).low_altitude)
         trajs = [t.trajectory() for t in tasks]
         model = None if s.controller == "pid" else load_model(s.physics, s.model)
-        cfg = replace(mppi_cfg, q=s.q_preset) if s.controller == "mppi" else mppi_cfg
-        res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=cfg, device=device, progress=progress,
-                       max_duration_s=max_duration_s, compile=compile)
+        q = s.q_preset if s.controller == "mppi" else "controlled"  # the MPPI cost's Q preset
+        res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=mppi_cfg, q=q, device=device,
+                       progress=progress, max_duration_s=max_duration_s, compile=compile)
         df = res.episodes.assign(**asdict(s), task=[t.kind for t in tasks], speed=[t.speed for t in tasks],
                                  height=[t.height for t in tasks])
         frames.append(df)
@@ -236,10 +280,8 @@ def run_table(
         if trace_dir is not None:
             i = first_figure8(tasks)
             path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.stem + ".tmp.npz")
             n = int(np.sum(res.flight.t <= res.episodes.duration_s[i] + 1e-9))  # the metrics window
-            np.savez_compressed(tmp, t=res.flight.t[:n], states=res.flight.states[:n, i], rpm=res.flight.rpm[:n - 1, i],
-                                ref=res.ref[:n, i], duration=trajs[i].duration)
-            tmp.replace(path)
+            trace = {"t": res.flight.t[:n], "states": res.flight.states[:n, i], "rpm": res.flight.rpm[:n - 1, i],
+                     "ref": res.ref[:n, i], "duration": trajs[i].duration}
+            atomic_write(path, lambda tmp, trace=trace: np.savez_compressed(tmp, **trace))
     return pd.concat(frames, ignore_index=True), pd.DataFrame(times)

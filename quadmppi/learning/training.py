@@ -1,22 +1,53 @@
-"""Training of the learned dynamics models, checkpoints, and open-loop prediction error."""
+"""Training of the learned dynamics models.
+
+Transitions and windows from a dataset, the one-step phase with early stopping on validation, and
+the multi-step rollout fine-tuning.
+
+The result depends only on the data, the configs and the seed: training is bounded by epochs and
+iterations, never by the clock. ``TrainConfig.max_seconds`` is a safety cap that raises
+``TrainingTimeout``; it never returns a shorter-trained network. Checkpoints are in
+``quadmppi.learning.checkpoints``, prediction-error metrics in ``quadmppi.learning.prediction``.
+"""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 import torch
 
-import quadmppi
-from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL
-from quadmppi.data.dataset import LABEL_COLS, RPM_COLS, STATE_COLS, Dataset, atomic_write_bytes
+from quadmppi.data.dataset import RPM_COLS, STATE_COLS, Dataset
+from quadmppi.models.base import DynamicsModel
 from quadmppi.models.learned import LEARNED_MODELS, LearnedModel, MLPConfig, build_learned
+
+
+class TrainingTimeout(RuntimeError):
+    """Training ran past ``TrainConfig.max_seconds``, the wall-clock safety cap (never a budget)."""
+
+
+class _Deadline:
+    """The safety cap on the wall time of one training (both phases)."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.t0 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def check(self, where: str) -> None:
+        elapsed = self.elapsed()
+        if elapsed > self.limit:
+            raise TrainingTimeout(
+                f"training exceeded max_seconds={self.limit:g} ({elapsed:.1f} s, in {where}); raise max_seconds or "
+                "lower epochs / rollout_iters (the budget is epochs and iterations; the clock only stops a "
+                "runaway run, it never shortens a training)")
 
 
 @dataclass(frozen=True)
@@ -29,18 +60,18 @@ class TrainConfig:
     """Initial learning rate; halved when the validation loss stalls for 2 epochs."""
     weight_decay: float = 1e-4
     batch_size: int = 64
-    epochs: int = 30
-    """Maximum one-step epochs."""
+    epochs: int = 12
+    """Maximum one-step epochs (full passes over the training transitions)."""
     patience: int = 4
-    """Early stopping: epochs without validation improvement."""
-    max_seconds: float = 90.0
-    """Wall-clock budget of the one-step phase (s)."""
+    """Early stopping: epochs without validation improvement (deterministic: validation loss only)."""
+    max_seconds: float = 1800.0
+    """Safety cap on the wall time of the whole training (s): exceeding it raises TrainingTimeout."""
     rollout_steps: int = 0
     """Horizon H of the multi-step fine-tuning (0: none)."""
     rollout_iters: int = 0
+    """Optimizer steps of the fine-tuning (0: none)."""
     rollout_batch: int = 256
     rollout_lr: float = 3e-4
-    rollout_seconds: float = 60.0
     max_samples: int = 0
     """Cap on training transitions (0: all), drawn with the seed."""
     noise_free_only: bool = False
@@ -53,26 +84,38 @@ class TrainConfig:
         for name in ("batch_size", "epochs", "patience", "rollout_batch"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}={getattr(self, name)} must be ≥ 1")
+        for name in ("rollout_steps", "rollout_iters", "max_samples"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}={getattr(self, name)} must be ≥ 0")
         if self.lr <= 0 or self.rollout_lr <= 0:
             raise ConfigError("lr and rollout_lr must be > 0")
+        if not self.max_seconds > 0:
+            raise ConfigError(f"max_seconds={self.max_seconds} must be > 0 (a safety cap; make it large)")
 
     @classmethod
     def default(cls, kind: str) -> TrainConfig:
-        """The paper's recipe for 'mlp-paper'; Adam with large batches plus rollout fine-tuning for
+        """The training recipe of a learned model kind.
+
+        The paper's recipe for 'mlp-paper'; Adam with large batches plus rollout fine-tuning for
         'mlp-residual' (the residual is a small, smooth correction: batch 1024 gives the same loss
-        as 64 in a fraction of the time on two cores)."""
+        as 64 in a fraction of the time on two cores).
+
+        Budgets: 12 epochs for 'mlp-paper', 30 epochs + 400 rollout iterations for 'mlp-residual' —
+        what each got on an idle machine in the committed report (early stopping ends most runs
+        sooner), about 5 s per paper epoch and 0.5 s per residual epoch on the full datasets.
+        """
         if kind == "mlp-paper":
-            return cls(noise_free_only=True)
+            return cls(noise_free_only=True, epochs=12)
         if kind == "mlp-residual":
-            return cls(optimizer="adam", lr=3e-3, weight_decay=0.0, batch_size=1024, epochs=40, patience=5,
-                       max_seconds=45.0, rollout_steps=12, rollout_iters=400, rollout_seconds=60.0)
+            return cls(optimizer="adam", lr=3e-3, weight_decay=0.0, batch_size=1024, epochs=30, patience=5,
+                       rollout_steps=12, rollout_iters=400)
         raise ConfigError(f"model={kind!r} is not learned; allowed: {LEARNED_MODELS}")
 
 
 # -- transitions from the dataset ---------------------------------------------------------------
 
 
-def _tensor(df: pd.DataFrame, cols) -> torch.Tensor:
+def _tensor(df: pd.DataFrame, cols: list[str]) -> torch.Tensor:
     return torch.from_numpy(df[cols].to_numpy(np.float32, copy=True))
 
 
@@ -108,7 +151,7 @@ def windows(df: pd.DataFrame, horizon: int, stride: int = 1) -> tuple[torch.Tens
 # -- training ------------------------------------------------------------------------------------
 
 
-def _optimizer(cfg: TrainConfig, params, lr: float) -> torch.optim.Optimizer:
+def _optimizer(cfg: TrainConfig, params: Iterable[torch.nn.Parameter], lr: float) -> torch.optim.Optimizer:
     if cfg.optimizer == "rmsprop":
         return torch.optim.RMSprop(params, lr=lr, weight_decay=cfg.weight_decay)
     return torch.optim.Adam(params, lr=lr, weight_decay=cfg.weight_decay)
@@ -127,8 +170,16 @@ def train_model(
     model_cfg: MLPConfig | None = None,
     progress: bool = True,
 ) -> tuple[LearnedModel, pd.DataFrame]:
-    """Train a learned model on the dataset's train split (early stopping on val); returns the
-    model (eval mode) and the history (one row per epoch / fine-tuning block)."""
+    """Train a learned model on the dataset's train split.
+
+    Returns the model (eval mode, the weights of the best validation epoch / fine-tuning block) and
+    the history (one row per epoch / block).
+
+    At most ``cfg.epochs`` one-step epochs, stopped early after ``cfg.patience`` epochs without a
+    validation improvement, then ``cfg.rollout_iters`` fine-tuning steps: the same seed gives the
+    same weights however busy the machine. Raises TrainingTimeout past ``cfg.max_seconds`` and
+    ConfigError when the validation loss is never finite.
+    """
     from tqdm.auto import tqdm
 
     cfg = cfg or TrainConfig.default(kind)
@@ -139,7 +190,16 @@ def train_model(
     if cfg.noise_free_only:
         tr_df, va_df = tr_df[~tr_df["noisy"]], va_df[~va_df["noisy"]]
     if len(tr_df) < 2 or len(va_df) < 2:
-        raise ConfigError(f"too little data to train: {len(tr_df)} train and {len(va_df)} validation rows")
+        gen_cfg, episodes = dataset.meta.get("config", {}), dataset.meta.get("split", {})
+        empty = [f"{name!r} ({len(df)} rows{', noise-free drones only' if cfg.noise_free_only else ''}, "
+                 f"{len(episodes.get(name, []))} episode(s))"
+                 for name, df in (("train", tr_df), ("val", va_df)) if len(df) < 2]
+        raise ConfigError(
+            f"too little data to train: the split {' and '.join(empty)} needs at least 2 rows. The dataset was made "
+            f"with n_episodes={gen_cfg.get('n_episodes')}, val_fraction={gen_cfg.get('val_fraction')}, "
+            f"test_fraction={gen_cfg.get('test_fraction')}: regenerate it with val_fraction > 0 and n_episodes ≥ 3 "
+            "(each split gets at least one episode)"
+            + ("; or train with noise_free_only=False" if cfg.noise_free_only else ""))
     x, u, nx = transitions(tr_df)
     if cfg.max_samples and len(x) > cfg.max_samples:
         keep = torch.randperm(len(x), generator=gen)[: cfg.max_samples]
@@ -153,7 +213,7 @@ def train_model(
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=1)
     history = []
     best, best_state, stale = math.inf, None, 0
-    t0 = time.perf_counter()
+    deadline = _Deadline(cfg.max_seconds)
     n = len(feats)
     bar = tqdm(range(cfg.epochs), desc=f"train {kind}", disable=not progress)
     for epoch in bar:
@@ -169,14 +229,13 @@ def train_model(
             opt.step()
             total += loss.item() * len(b)
             seen += len(b)
-            if time.perf_counter() - t0 > cfg.max_seconds:
-                break
+            deadline.check(f"one-step epoch {epoch}")
         model.net.eval()
         with torch.no_grad():
             val = torch.nn.functional.mse_loss(model.net(vfeats), vtarg).item()
         lr = opt.param_groups[0]["lr"]
         history.append({"phase": "one-step", "epoch": epoch, "train_loss": total / max(seen, 1),
-                        "val_loss": val, "lr": lr, "wall_s": time.perf_counter() - t0})
+                        "val_loss": val, "lr": lr, "wall_s": deadline.elapsed()})
         bar.set_postfix(val=f"{val:.4g}")
         sched.step(val)
         if val < best - 1e-6:
@@ -184,11 +243,16 @@ def train_model(
             best_state = {k: v.clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
-        if stale >= cfg.patience or time.perf_counter() - t0 > cfg.max_seconds:
+        if stale >= cfg.patience:
             break
+    if best_state is None:
+        raise ConfigError(
+            f"training {kind}: the validation loss was never finite in {len(history)} epoch(s) (last: "
+            f"{history[-1]['val_loss']}, train loss {history[-1]['train_loss']}); check the dataset for "
+            "NaN/inf states or RPM, or lower lr")
     model.load_state_dict(best_state)
     if cfg.rollout_steps and cfg.rollout_iters:
-        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress)
+        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline)
     model.eval()
     return model, pd.DataFrame(history)
 
@@ -196,7 +260,7 @@ def train_model(
 _SCALES = torch.tensor([0.01, 0.02, 0.05, 0.2])  # m, rad, m/s, rad/s: errors of these sizes cost 1
 
 
-def rollout_loss(model, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
+def rollout_loss(model: DynamicsModel, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
     """Mean scaled multi-step error of position, attitude, velocity and body rates."""
     x = xs[:, 0]
     loss = xs.new_zeros(())
@@ -213,8 +277,15 @@ def rollout_loss(model, xs: torch.Tensor, us: torch.Tensor) -> torch.Tensor:
     return loss / us.shape[1]
 
 
-def _finetune_rollout(model, tr_df, va_df, cfg: TrainConfig, gen, progress) -> list[dict]:
+def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFrame, cfg: TrainConfig,
+                      gen: torch.Generator, progress: bool = False, deadline: _Deadline | None = None) -> list[dict]:
+    """``cfg.rollout_iters`` Adam steps on the rollout loss.
+
+    Keeps the weights of the best validation block (validated every 50 iterations and after the last).
+    """
     from tqdm.auto import tqdm
+
+    deadline = deadline or _Deadline(cfg.max_seconds)
 
     xs, us = windows(tr_df, cfg.rollout_steps, stride=3)
     vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps)
@@ -222,7 +293,7 @@ def _finetune_rollout(model, tr_df, va_df, cfg: TrainConfig, gen, progress) -> l
     vxs, vus = vxs[vsel], vus[vsel]
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.rollout_lr)
     model.net.eval()  # batch-norm statistics stay fixed during fine-tuning
-    t0 = time.perf_counter()
+    t0 = deadline.elapsed()
     with torch.no_grad():
         best = rollout_loss(model, vxs, vus).item()
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
@@ -230,7 +301,7 @@ def _finetune_rollout(model, tr_df, va_df, cfg: TrainConfig, gen, progress) -> l
              "wall_s": 0.0}]
     block = 50
     bar = tqdm(range(cfg.rollout_iters), desc="rollout fine-tune", disable=not progress)
-    total = 0.0
+    total, in_block = 0.0, 0
     for it in bar:
         b = torch.randint(len(xs), (cfg.rollout_batch,), generator=gen)
         loss = rollout_loss(model, xs[b], us[b])
@@ -239,124 +310,16 @@ def _finetune_rollout(model, tr_df, va_df, cfg: TrainConfig, gen, progress) -> l
         torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)
         opt.step()
         total += loss.item()
-        done = time.perf_counter() - t0 > cfg.rollout_seconds
-        if (it + 1) % block == 0 or done or it + 1 == cfg.rollout_iters:
+        in_block += 1
+        deadline.check(f"rollout iteration {it}")
+        if (it + 1) % block == 0 or it + 1 == cfg.rollout_iters:
             with torch.no_grad():
                 val = rollout_loss(model, vxs, vus).item()
-            hist.append({"phase": "rollout", "epoch": it + 1, "train_loss": total / block, "val_loss": val,
-                         "lr": cfg.rollout_lr, "wall_s": time.perf_counter() - t0})
-            total = 0.0
+            hist.append({"phase": "rollout", "epoch": it + 1, "train_loss": total / in_block, "val_loss": val,
+                         "lr": cfg.rollout_lr, "wall_s": deadline.elapsed() - t0})
+            total, in_block = 0.0, 0
             bar.set_postfix(val=f"{val:.4g}")
             if val < best:
                 best, best_state = val, {k: v.clone() for k, v in model.state_dict().items()}
-        if done:
-            break
     model.load_state_dict(best_state)
     return hist
-
-
-# -- checkpoints ---------------------------------------------------------------------------------
-
-
-def save_model(path: str | Path, model: LearnedModel, dataset: Dataset, train_cfg: TrainConfig,
-               history: pd.DataFrame | None = None) -> Path:
-    """Write weights + normalisation + configs + the dataset's hash atomically."""
-    path = Path(path)
-    if getattr(model, "frozen", False):
-        raise ConfigError("cannot save a frozen inference copy (for_inference()); save the original model")
-    payload = {
-        "kind": model.cfg.kind,
-        "model_config": model.cfg.as_dict(),
-        "train_config": asdict(train_cfg),
-        "state_dict": model.state_dict(),
-        "dataset_hash": dataset.hash,
-        "physics": dataset.meta["config"]["physics"],
-        "quadmppi_version": quadmppi.__version__,
-        "history": None if history is None else history.to_dict("list"),
-    }
-    atomic_write_bytes(path, lambda tmp: torch.save(payload, tmp))
-    return path
-
-
-def load_model(path: str | Path, dataset_hash: str | None = None, model_config: MLPConfig | None = None,
-               device: str | torch.device = "cpu") -> LearnedModel:
-    """Load a checkpoint; refuses one whose dataset hash or model config differs from what is expected."""
-    path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"checkpoint {path} does not exist; train it with notebooks/02_train.ipynb")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise ConfigError(f"{path} is not a readable checkpoint: {exc}") from exc
-    for key in ("kind", "model_config", "state_dict", "dataset_hash"):
-        if key not in payload:
-            raise ConfigError(f"{path} lacks {key!r}; it is not a quadmppi checkpoint")
-    if dataset_hash is not None and payload["dataset_hash"] != dataset_hash:
-        raise ConfigError(f"{path} was trained on dataset {payload['dataset_hash'][:12]}…, not on the expected "
-                          f"{dataset_hash[:12]}…; retrain it (make report reruns what is out of date)")
-    cfg = MLPConfig(**payload["model_config"])
-    if model_config is not None and model_config != cfg:
-        raise ConfigError(f"{path} has model config {cfg}, expected {model_config}")
-    model = build_learned(cfg.kind, cfg)
-    try:
-        model.load_state_dict(payload["state_dict"])
-    except RuntimeError as exc:
-        raise ConfigError(f"{path}: weights do not fit the config {cfg}: {exc}") from exc
-    model.train_history = pd.DataFrame(payload.get("history") or {})
-    return model.eval().to(device)
-
-
-# -- prediction error ----------------------------------------------------------------------------
-
-HORIZONS_S = (0.1, 0.25, 0.5, 1.0)
-
-
-@torch.no_grad()
-def prediction_error(model, df: pd.DataFrame, horizons=HORIZONS_S, stride_s: float = 0.5,
-                     max_windows: int = 4000) -> pd.DataFrame:
-    """Open-loop rollout error on held-out rows: mean position (m) and attitude (rad) error at each
-    horizon (s), over windows starting every ``stride_s`` seconds of every drone."""
-    steps = [max(1, round(h / DT_CTRL)) for h in horizons]
-    xs, us = windows(df, max(steps), stride=max(1, round(stride_s / DT_CTRL)))
-    if len(xs) > max_windows:
-        keep = torch.linspace(0, len(xs) - 1, max_windows).long()
-        xs, us = xs[keep], us[keep]
-    if len(xs) == 0:
-        raise ConfigError("no window long enough for the longest horizon in the given rows")
-    pred = model.rollout(xs[:, 0], us)
-    rows = []
-    for h, k in zip(horizons, steps, strict=True):
-        pe = (pred[:, k, 0:3] - xs[:, k, 0:3]).norm(dim=-1)
-        ae = rotations.rotation_angle(rotations.quat_to_matrix(xs[:, k, 3:7].double()),
-                                      rotations.quat_to_matrix(pred[:, k, 3:7].double()))
-        rows.append({"horizon_s": h, "pos_err_m": pe.mean().item(), "att_err_rad": ae.mean().item(),
-                     "n_windows": len(xs)})
-    return pd.DataFrame(rows)
-
-
-@torch.no_grad()
-def one_step_mse(model, df: pd.DataFrame) -> dict[str, float]:
-    """Mean squared error of the eq. (2) labels per channel (m²/s⁴ and rad²/s⁴)."""
-    x, u, nx = transitions(df)
-    lin, ang = model.accelerations(x, u)
-    true = torch.cat([(nx[:, 7:10] - x[:, 7:10]), (nx[:, 10:13] - x[:, 10:13])], -1) / DT_CTRL
-    err = ((torch.cat([lin, ang], -1) - true) ** 2).mean(0)
-    return dict(zip(LABEL_COLS, err.tolist(), strict=True))
-
-
-def get_model(physics: str, name: str, models_dir="models", data_dir="data", device="cpu"):
-    """Any model by name for a physics: analytical, oracle, or a trained checkpoint
-    ``models_dir/<physics>-<name>.pt`` checked against ``data_dir/<physics>.json``'s hash."""
-    import json
-
-    from quadmppi.models.analytical import AnalyticalModel, oracle
-
-    if name == "analytical":
-        return AnalyticalModel(device=device)
-    if name == "oracle":
-        return oracle(device=device)
-    if name not in LEARNED_MODELS:
-        raise ConfigError(f"model={name!r} unknown; allowed: ('analytical', 'oracle', *{LEARNED_MODELS})")
-    meta = Path(data_dir) / f"{physics}.json"
-    expected = json.loads(meta.read_text())["hash"] if meta.exists() else None
-    return load_model(Path(models_dir) / f"{physics}-{name}.pt", dataset_hash=expected, device=device)

@@ -7,9 +7,14 @@ batched (…, 13) interface of :class:`DynamicsModel` converts to and from it.
 
 from __future__ import annotations
 
+import math
+import numbers
+
 import torch
 
-from quadmppi.core import aero
+from quadmppi.core import aero, rotations
+from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING, RPM_TO_RAD_S
+from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
 from quadmppi.models.base import Components, DynamicsModel
@@ -30,6 +35,8 @@ class AnalyticalModel(DynamicsModel):
             aero oracle (drag and ground-effect formulas, and PyBullet's damping law
             a = −d·v·(1 + |v|) on v and ω).
         damping: the damping coefficient d (1/s) used when 'damping' is in ``effects``.
+        name: the model's name in tables (default 'analytical'; :func:`oracle` and the model
+            registry name the exact model of a physics 'oracle' — extra effects alone do not).
     """
 
     name = "analytical"
@@ -39,33 +46,45 @@ class AnalyticalModel(DynamicsModel):
         params: QuadParams | None = None,
         substeps: int = SUBSTEPS,
         effects: tuple[str, ...] = (),
-        damping: float = 0.04,
+        damping: float = PYBULLET_DEFAULT_DAMPING,
         device: str | torch.device = "cpu",
+        name: str = "analytical",
     ) -> None:
         super().__init__()
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ConfigError(f"substeps={substeps!r} must be an integer ≥ 1")
+        if isinstance(effects, str) or not isinstance(effects, tuple | list):
+            raise ConfigError(f"effects={effects!r} must be a tuple or list of effect names, "
+                              f"each one of {ORACLE_EFFECTS}")
         bad = [e for e in effects if e not in ORACLE_EFFECTS]
         if bad:
             raise ConfigError(f"effects {bad} unknown; allowed: {ORACLE_EFFECTS}")
+        if (isinstance(damping, bool) or not isinstance(damping, numbers.Real)
+                or not math.isfinite(damping) or damping < 0):
+            raise ConfigError(f"damping={damping!r} must be a finite number ≥ 0 (1/s)")
         self.params = params or cf2x()
         self.substeps = substeps
         self.effects = tuple(effects)
         self.damping = float(damping)
-        if self.effects:
-            self.name = "oracle"
+        self.name = name
         p = self.params
         self.motors = [(float(r[0]), float(r[1])) for r in p.motor_positions]
         self.yaw_signs = [float(s) for s in p.yaw_signs]
         ix, iy, iz = p.inertia
         self.inertia = (ix, iy, iz)
         self.gyro = ((iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz)
-        self.to(device)
+        self.to(resolve_device(device))
 
     # -- per control step: the motor wrench is constant over the substeps ----------------------
-    def motor_accelerations(self, u: list[torch.Tensor]):
-        """Thrust acceleration along body z (N,) (m/s²) and body angular accelerations 3×(N,) (rad/s²)
-        from the four motor speeds (RPM), each (N,)."""
+    def motor_accelerations(
+        self, u: list[torch.Tensor]
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor], list[torch.Tensor]]:
+        """Thrust and body angular accelerations from the four motor speeds (RPM), each (N,).
+
+        Returns:
+            The thrust acceleration along body z (N,) (m/s²), the body angular accelerations 3×(N,)
+            (rad/s²) and the squared motor speeds 4×(N,) (RPM²).
+        """
         p = self.params
         w2 = [ui * ui for ui in u]
         f = [p.kf * w for w in w2]
@@ -78,20 +97,31 @@ class AnalyticalModel(DynamicsModel):
         tz = (p.km / iz) * (s[0] * w2[0] + s[1] * w2[1] + s[2] * w2[2] + s[3] * w2[3])
         return thrust, (tx, ty, tz), w2
 
-    def substep_soa(self, s: Components, thrust, tau, w2, dt: float, extra=None) -> Components:
-        """One substep of length dt (s). ``extra`` = 6 tensors: added world linear and body angular
-        accelerations (the learned residual enters here)."""
+    def substep_soa(
+        self,
+        s: Components,
+        thrust: torch.Tensor,
+        tau: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        w2: list[torch.Tensor],
+        dt: float,
+        extra: list[torch.Tensor] | None = None,
+    ) -> Components:
+        """One substep of length dt (s).
+
+        ``extra`` = 6 tensors: added world linear and body angular accelerations (the learned
+        residual enters here).
+        """
         p = self.params
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
         # third column of R (body z in world)
         bx = 2 * (qx * qz + qw * qy)
         by = 2 * (qy * qz - qw * qx)
-        bz = 1 - 2 * (qx * qx + qy * qy)
+        bz = rotations.body_z_up_parts(qx, qy)
         tx, ty, tz = tau
         if "ground_effect" in self.effects:
             # prop heights: pz + R[2, :]·r_i with R[2, :] = (2(xz − wy), 2(yz + wx), bz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
-            up = (bz > 0).to(bz.dtype)
+            up = rotations.upright_parts(qx, qy).to(bz.dtype)
             df = [p.kf * w2[i] * aero.ground_effect_gain(p, pz + r20 * mx + r21 * my) * up
                   for i, (mx, my) in enumerate(self.motors)]
             thrust = thrust + (df[0] + df[1] + df[2] + df[3]) / p.mass
@@ -104,7 +134,7 @@ class AnalyticalModel(DynamicsModel):
             r10, r11 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
             ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, bx * vx + by * vy + bz * vz
-            om = aero.RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
+            om = RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
             fx, fy, fz = -p.drag_xy * om * ubx, -p.drag_xy * om * uby, -p.drag_z * om * ubz
             ax = ax + r00 * fx + r01 * fy + bx * fz
             ay = ay + r10 * fx + r11 * fy + by * fz
@@ -123,29 +153,33 @@ class AnalyticalModel(DynamicsModel):
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         px, py, pz = px + vx * dt, py + vy * dt, pz + vz * dt
         wx, wy, wz = wx + dwx * dt, wy + dwy * dt, wz + dwz * dt
-        # q ⊗ exp(ω·dt): half-angle vector h, dq = (h·sin|h|/|h|, cos|h|)
-        h = 0.5 * dt
-        hx, hy, hz = wx * h, wy * h, wz * h
-        n2 = hx * hx + hy * hy + hz * hz
-        n = torch.sqrt(n2)
-        k = torch.where(n < 1e-4, 1 - n2 / 6, torch.sin(n) / torch.clamp(n, min=1e-12))
-        c = torch.cos(n)
-        dx, dy, dz = hx * k, hy * k, hz * k
-        nqx = qw * dx + qx * c + qy * dz - qz * dy
-        nqy = qw * dy - qx * dz + qy * c + qz * dx
-        nqz = qw * dz + qx * dy - qy * dx + qz * c
-        nqw = qw * c - qx * dx - qy * dy - qz * dz
-        inv = torch.rsqrt(nqx * nqx + nqy * nqy + nqz * nqz + nqw * nqw)
-        return [px, py, pz, nqx * inv, nqy * inv, nqz * inv, nqw * inv, vx, vy, vz, wx, wy, wz]
+        # q ⊗ exp(ω·dt) at the new body rates, renormalised
+        nq = rotations.integrate_body_rates_parts(qx, qy, qz, qw, wx, wy, wz, dt)
+        return [px, py, pz, *nq, vx, vy, vz, wx, wy, wz]
 
-    def step_soa(self, s: Components, u: list[torch.Tensor], extra=None) -> Components:
+    def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
+        """One control step on 13 state and 4 RPM tensors (N,), ``substeps`` substeps of the held motor wrench.
+
+        ``extra``: see :meth:`substep_soa`.
+        """
         thrust, tau, w2 = self.motor_accelerations(u)
         dt = DT_CTRL / self.substeps
         for _ in range(self.substeps):
             s = self.substep_soa(s, thrust, tau, w2, dt, extra)
         return s
 
-    def step(self, x: torch.Tensor, rpm: torch.Tensor, extra_acc=None, extra_ang_acc=None) -> torch.Tensor:
+    def step(
+        self,
+        x: torch.Tensor,
+        rpm: torch.Tensor,
+        extra_acc: torch.Tensor | None = None,
+        extra_ang_acc: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Next state (…, 13); no input checks.
+
+        ``extra_acc`` (…, 3) (world, m/s²) and ``extra_ang_acc`` (…, 3) (body, rad/s²) are added
+        accelerations held over the step (None: zero).
+        """
         extra = None
         if extra_acc is not None or extra_ang_acc is not None:
             z = torch.zeros_like(x[..., :3])
@@ -154,6 +188,11 @@ class AnalyticalModel(DynamicsModel):
         return torch.stack(self.step_soa(list(x.unbind(-1)), list(rpm.unbind(-1)), extra), -1)
 
 
-def oracle(params: QuadParams | None = None, damping: float = 0.04, **kw) -> AnalyticalModel:
-    """The exact model of the ``pybullet-aero`` physics: analytical + drag + ground effect + damping."""
-    return AnalyticalModel(params, effects=ORACLE_EFFECTS, damping=damping, **kw)
+def oracle(
+    params: QuadParams | None = None, damping: float = PYBULLET_DEFAULT_DAMPING, **kw: int | str | torch.device
+) -> AnalyticalModel:
+    """The exact model of the ``pybullet-aero`` physics: analytical + drag + ground effect + damping.
+
+    ``kw`` go to :class:`AnalyticalModel` (substeps, device).
+    """
+    return AnalyticalModel(params, effects=ORACLE_EFFECTS, damping=damping, name="oracle", **kw)

@@ -11,9 +11,6 @@ from quadmppi.core.params import DT_CTRL
 Components = list
 """A structure-of-arrays state: 13 tensors of shape (N,) in the order of the flat state."""
 
-MODEL_NAMES = ("analytical", "mlp-paper", "mlp-residual", "oracle")
-"""Model names used in files and tables (DESIGN §6); 'none' marks the PID rows."""
-
 
 def check_inputs(x: torch.Tensor, rpm: torch.Tensor) -> None:
     """Raise ConfigError for states (…, 13) / RPM (…, 4) of the wrong shape or with NaN/inf."""
@@ -51,8 +48,11 @@ class DynamicsModel(nn.Module):
         return self.step(x, rpm)
 
     def accelerations(self, x: torch.Tensor, rpm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The paper's eq. (2) labels as this model predicts them: (v_{t+1} − v_t)/Δt (world, m/s²) and
-        (ω_{t+1} − ω_t)/Δt (body, rad/s²)."""
+        """The paper's eq. (2) labels as this model predicts them.
+
+        Returns:
+            (v_{t+1} − v_t)/Δt (world, m/s²) and (ω_{t+1} − ω_t)/Δt (body, rad/s²).
+        """
         nxt = self.forward(x, rpm)
         return (nxt[..., 7:10] - x[..., 7:10]) / self.dt, (nxt[..., 10:13] - x[..., 10:13]) / self.dt
 

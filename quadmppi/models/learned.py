@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 from torch import nn
@@ -37,8 +37,10 @@ class MLPConfig:
             raise ConfigError(f"kind={self.kind!r} unknown; allowed: {LEARNED_MODELS}")
         for name in ("hidden", "layers", "substeps"):
             v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
+        if not isinstance(self.batch_norm, bool):
+            raise ConfigError(f"batch_norm={self.batch_norm!r} must be True or False")
 
     @classmethod
     def default(cls, kind: str) -> MLPConfig:
@@ -46,7 +48,19 @@ class MLPConfig:
         return cls(kind=kind, batch_norm=(kind == "mlp-paper"))
 
     def as_dict(self) -> dict:
+        """Plain str/int/bool fields (what a checkpoint stores)."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MLPConfig:
+        """The inverse of ``as_dict``; refuses unknown keys (naming them and the allowed ones)."""
+        allowed = [f.name for f in fields(cls)]
+        if not isinstance(d, dict):
+            raise ConfigError(f"model config must be a dict with keys {allowed}, not {type(d).__name__}")
+        unknown = sorted(str(k) for k in d if k not in allowed)
+        if unknown:
+            raise ConfigError(f"model config key(s) {unknown} unknown; allowed: {allowed}")
+        return cls(**d)
 
 
 class Affine(nn.Module):
@@ -72,9 +86,11 @@ class Affine(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised x: (x − shift) / scale."""
         return (x - self.shift) / self.scale
 
     def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        """De-normalised y: y · scale + shift."""
         return y * self.scale + self.shift
 
 
@@ -96,9 +112,11 @@ class IdentityNorm(nn.Module):
     """The normaliser of a folded model: y = x both ways (its factors live in the folded layers)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Returns x unchanged."""
         return x
 
     def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        """Returns y unchanged."""
         return y
 
 
@@ -117,6 +135,7 @@ class FoldedMLP(nn.Module):
             self.register_buffer(f"b{i}", b.contiguous())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The network output (B, n_out) for inputs x (B, n_in)."""
         fused = x.device.type == "cpu" and torch.compiler.is_compiling()
         for i in range(self.n):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
@@ -132,11 +151,13 @@ class FoldedMLP(nn.Module):
 
 @torch.no_grad()
 def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine) -> FoldedMLP:
-    """The same function as out_norm⁻¹ ∘ net ∘ in_norm (net in eval mode) as Linear → tanh layers only:
-    each batch norm's running statistics and affine factors go into the linear layer before it, the
+    """The same function as out_norm⁻¹ ∘ net ∘ in_norm (net in eval mode) as Linear → tanh layers only.
+
+    Each batch norm's running statistics and affine factors go into the linear layer before it, the
     input normalisation into the first layer and the output de-normalisation into the last. Weights
     below 1e-30 in magnitude become 0: float32 subnormals (left by units that died in training) slow
-    CPU matrix products by an order of magnitude."""
+    CPU matrix products by an order of magnitude.
+    """
     layers: list[list[torch.Tensor]] = []  # [W (out, in), b (out,)] per Linear
     for mod in net:
         if isinstance(mod, nn.Linear):
@@ -177,6 +198,7 @@ class LearnedModel(DynamicsModel):
 
     # subclasses define these three
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """Network inputs (…, n_in) of states x (…, 13) under rpm (…, 4), before normalisation."""
         raise NotImplementedError
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
@@ -184,6 +206,7 @@ class LearnedModel(DynamicsModel):
         raise NotImplementedError
 
     def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """Next state (…, 13) from x (…, 13), rpm (…, 4) and the de-normalised network output (…, 6)."""
         raise NotImplementedError
 
     def predict(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
@@ -194,12 +217,15 @@ class LearnedModel(DynamicsModel):
         return self.out_norm.inverse(y)
 
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """Next state (…, 13): ``integrate`` of the ``predict``-ed output; no input checks."""
         return self.integrate(x, rpm, self.predict(x, rpm))
 
     def for_inference(self) -> LearnedModel:
-        """A frozen copy for control: batch norm and normalisers folded into the linear layers
-        (``fold_mlp``; the same predictions to float32 rounding, several times faster on CPU).
-        It cannot be trained or saved; train and save the original. A frozen copy returns itself."""
+        """A frozen copy for control: batch norm and normalisers folded into the linear layers.
+
+        Folded by ``fold_mlp``: the same predictions to float32 rounding, several times faster on CPU.
+        It cannot be trained or saved; train and save the original. A frozen copy returns itself.
+        """
         if getattr(self, "frozen", False):
             return self
         fast = copy.deepcopy(self).eval()
@@ -209,6 +235,7 @@ class LearnedModel(DynamicsModel):
         return fast.requires_grad_(False)
 
     def train(self, mode: bool = True) -> LearnedModel:
+        """``nn.Module.train``; refuses training mode on a frozen inference copy (ConfigError)."""
         if mode and getattr(self, "frozen", False):
             raise ConfigError("this is a frozen inference copy (for_inference()); train the original model")
         return super().train(mode)
@@ -221,25 +248,31 @@ class LearnedModel(DynamicsModel):
 
 
 class MLPPaper(LearnedModel):
-    """The paper's model: inputs [sin rpy, cos rpy, v_world, ω_world, rpm/MAX_RPM] (16), min–max
-    scaled to [−1, 1]; outputs world linear and angular accelerations, min–max scaled; next state by
-    eq. (1) on [pos, rpy, v, ω_world] (explicit Euler, Euler angles advanced by ω_world·Δt)."""
+    """The paper's model: world accelerations from attitude, velocities and RPM, integrated by eq. (1).
+
+    Inputs [sin rpy, cos rpy, v_world, ω_world, rpm/MAX_RPM] (16), min–max scaled to [−1, 1];
+    outputs world linear and angular accelerations, min–max scaled; next state by eq. (1) on
+    [pos, rpy, v, ω_world] (explicit Euler, Euler angles advanced by ω_world·Δt).
+    """
 
     n_in = 16
     norm_mode = "minmax"
 
-    def features(self, x, rpm):
+    def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """[sin rpy, cos rpy, v_world, ω_world, rpm/MAX_RPM] (…, 16)."""
         q = x[..., 3:7]
         rpy = rotations.quat_to_rpy(q)
         w_world = rotations.rotate(q, x[..., 10:13])
         return torch.cat([torch.sin(rpy), torch.cos(rpy), x[..., 7:10], w_world, rpm / self.params.max_rpm], -1)
 
-    def targets(self, x, rpm, x_next):
+    def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        """World linear and angular accelerations (…, 6) by finite differences over Δt."""
         w0 = rotations.rotate(x[..., 3:7], x[..., 10:13])
         w1 = rotations.rotate(x_next[..., 3:7], x_next[..., 10:13])
         return torch.cat([x_next[..., 7:10] - x[..., 7:10], w1 - w0], -1) / self.dt
 
-    def integrate(self, x, rpm, out):
+    def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """Eq. (1): explicit Euler on [pos, rpy, v, ω_world], Euler angles advanced by ω_world·Δt."""
         dt = self.dt
         q, v = x[..., 3:7], x[..., 7:10]
         rpy = rotations.quat_to_rpy(q)
@@ -250,7 +283,7 @@ class MLPPaper(LearnedModel):
         w1 = rotations.rotate_inverse(q1, w_world + out[..., 3:6] * dt)
         return torch.cat([pos, q1, v1, w1], -1)
 
-    def step_soa(self, s, u):
+    def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
         """``step`` on 13 component tensors (MPPI's layout): the same features, network and eq. (1)."""
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
         r = rotations.quat_to_matrix_parts(qx, qy, qz, qw)
@@ -288,14 +321,19 @@ class MLPResidual(LearnedModel):
         super().__init__(cfg, params)
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
 
-    def features(self, x, rpm):
+    def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1)] (…, 14)."""
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
         v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
         height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
         return torch.cat([g_body, v_body, x[..., 10:13], rpm / self.params.max_rpm, height], -1)
 
-    def targets(self, x, rpm, x_next):
+    def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        """Residual accelerations (…, 6) of x_next over the analytical step: linear (body frame at t), angular.
+
+        The angular residual is in the body frame.
+        """
         base_next = self.base.step(x, rpm)
         rot = rotations.quat_to_matrix(x[..., 3:7])
         dv_world = (x_next[..., 7:10] - base_next[..., 7:10]) / self.dt
@@ -303,12 +341,13 @@ class MLPResidual(LearnedModel):
         dw = (x_next[..., 10:13] - base_next[..., 10:13]) / self.dt
         return torch.cat([dv_body, dw], -1)
 
-    def integrate(self, x, rpm, out):
+    def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """The analytical step with the residual accelerations ``out`` added inside its substeps."""
         rot = rotations.quat_to_matrix(x[..., 3:7])
         extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
         return self.base.step(x, rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
 
-    def step_soa(self, s, u):
+    def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
         """The MPPI layout: features from the 13 components, residual added inside the substeps."""
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotations.quat_to_matrix_parts(qx, qy, qz, qw)

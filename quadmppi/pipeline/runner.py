@@ -3,11 +3,15 @@
 Used by the Makefile::
 
     python -m quadmppi.pipeline NOTEBOOK EXECUTED.ipynb [--html OUT.html] [--stage NAME]
-        [--timings results/timings.csv] [-p name value ...]
+        [--timings results/timings.csv] [--done build/NAME.done [--artifact FILE ...]] [-p name value ...]
 
 Unknown parameter names are an error (papermill itself only warns). The executed notebook and
 the HTML are written under temporary names and renamed only when the run succeeded, so a failed
-stage never leaves an output that looks finished.
+stage never leaves an output that looks finished. A notebook writes its own outputs (a dataset, a
+checkpoint) part-way through, though, so the Make target of a stage is its completion stamp
+``--done``: removed when the stage starts, written atomically as the very last step (after the HTML)
+with the stage, its parameters and the sha256 of its outputs (``quadmppi.pipeline.stamps``). A stage
+killed anywhere leaves no stamp, and the next ``make`` reruns it.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import time
 from pathlib import Path
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.io import atomic_write, atomic_write_text
 
 
 def notebook_parameters(notebook: str | Path) -> dict[str, object]:
@@ -65,21 +70,32 @@ def record_timing(path: str | Path, stage: str, wall_s: float) -> None:
         with path.open() as f:
             rows = {r["stage"]: r["wall_s"] for r in csv.DictReader(f)}
     rows[stage] = f"{wall_s:.2f}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["stage", "wall_s"])
-        w.writerows(rows.items())
-    os.replace(tmp, path)
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["stage", "wall_s"])
+            w.writerows(rows.items())
+
+    atomic_write(path, write)
 
 
 def strip_remote_scripts(html: str) -> str:
-    """Drop <script src="http..."> tags (nbconvert's require.js and MathJax CDN links): the page is
-    self-contained and must show everything offline."""
+    """Drop every <script> that could reach the network.
+
+    That is ``src="http..."`` tags (nbconvert's require.js and MathJax CDN links) and inline scripts
+    that mention an http(s) URL (nbconvert's mermaid loader, which would ``import()`` mermaid from a
+    CDN if a diagram appeared). The page is self-contained and must show everything offline.
+    """
     import re
 
-    return re.sub(r'<script[^>]*src="https?://[^"]*"[^>]*>\s*</script>', "", html)
+    def keep(m: re.Match) -> str:
+        attrs, body = m.group(1), m.group(2)
+        if re.search(r"""\bsrc\s*=\s*["']?\s*(https?:)?//""", attrs, re.I) or re.search(r"https?://", body, re.I):
+            return ""
+        return m.group(0)
+
+    return re.sub(r"<script\b([^>]*)>(.*?)</script\s*>", keep, html, flags=re.S | re.I)
 
 
 def render_html(executed: str | Path, html: str | Path) -> None:
@@ -92,12 +108,7 @@ def render_html(executed: str | Path, html: str | Path) -> None:
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
     body, _ = exporter.from_notebook_node(nbformat.read(str(executed), as_version=4))
-    body = strip_remote_scripts(body)
-    html = Path(html)
-    html.parent.mkdir(parents=True, exist_ok=True)
-    tmp = html.with_name(html.name + ".tmp")
-    tmp.write_text(body, encoding="utf-8")
-    os.replace(tmp, html)
+    atomic_write_text(html, strip_remote_scripts(body))
 
 
 def run_stage(
@@ -107,11 +118,21 @@ def run_stage(
     html: str | Path | None = None,
     stage: str | None = None,
     timings: str | Path | None = None,
+    done: str | Path | None = None,
+    artifacts: tuple[str | Path, ...] | list[str | Path] = (),
 ) -> float:
-    """Execute ``notebook`` with ``parameters`` into ``executed``; returns the wall time (s)."""
+    """Execute ``notebook`` with ``parameters`` into ``executed``; returns the wall time (s).
+
+    ``done``: the completion stamp, removed first and written last (see the module docstring); it
+    fails (ConfigError, no stamp) if one of ``artifacts`` was not written.
+    """
     import papermill as pm
 
+    from quadmppi.pipeline import stamps
+
     check_parameters(notebook, parameters)
+    if done is not None:
+        stamps.remove_done(done)
     executed = Path(executed)
     executed.parent.mkdir(parents=True, exist_ok=True)
     tmp = executed.with_name(executed.stem + ".tmp.ipynb")
@@ -131,21 +152,28 @@ def run_stage(
         render_html(executed, html)
     if timings is not None:
         record_timing(timings, stage or Path(notebook).stem, wall)
+    if done is not None:
+        stamps.write_done(done, stage or Path(notebook).stem, notebook, parameters, artifacts,
+                          executed=executed, html=html, wall_s=wall)
     return wall
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line: run one stage; exit 0, 1 (the notebook failed) or 2 (a bad parameter or output)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("notebook")
     ap.add_argument("executed")
     ap.add_argument("--html")
     ap.add_argument("--stage")
     ap.add_argument("--timings")
+    ap.add_argument("--done", help="completion stamp to write as the last step (the stage's Make target)")
+    ap.add_argument("--artifact", action="append", default=[], help="an output the stage must have written")
     ap.add_argument("-p", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"))
     args = ap.parse_args(argv)
     params = {k: _coerce(v) for k, v in args.p}
     try:
-        wall = run_stage(args.notebook, args.executed, params, args.html, args.stage, args.timings)
+        wall = run_stage(args.notebook, args.executed, params, args.html, args.stage, args.timings,
+                         done=args.done, artifacts=args.artifact)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -2,15 +2,34 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from quadmppi.core import rotations
+from quadmppi.core.errors import ConfigError
+
+if TYPE_CHECKING:  # matplotlib is imported lazily (``_plt``), at first use
+    from types import ModuleType
+
+    from matplotlib.artist import Artist
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 COLORS = {"pid": "0.5", "analytical": "C0", "mlp-paper": "C3", "mlp-residual": "C2", "oracle": "C1", "none": "0.5"}
+"""The colour of each model (by the first word of a series name)."""
+LINESTYLES = ("-", "--", "-.", ":")
+"""Line styles of the series of one figure, in order."""
+_SPARE_COLORS = ("C4", "C5", "C6", "C7", "C8", "C9", "C0", "C1", "C2", "C3")
+"""Colours for series whose model colour is taken (the ones no model uses come first)."""
+COINCIDE_M = 1e-3
+"""Two x–y paths closer than this (m) at every sample are noted as coinciding."""
 
 
-def _plt():
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.rcParams.update({"figure.dpi": 90, "axes.grid": True, "grid.alpha": 0.3})
@@ -19,7 +38,72 @@ def _plt():
     return plt
 
 
-def sim_demo(flights: dict, step_m) -> object:
+def series_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
+    """A distinct (colour, line style) for each series name.
+
+    The model's colour (``COLORS``, by the name's first word) where no earlier series has it, else
+    an unused spare colour; line styles in order of ``LINESTYLES`` (so, e.g., the Q presets of one
+    model never share a colour).
+    """
+    out, used = {}, set()
+    for i, name in enumerate(names):
+        c = COLORS.get(str(name).split(" ")[0])
+        if c is None or c in used:
+            c = next((x for x in _SPARE_COLORS if x not in used), f"C{i % 10}")
+        used.add(c)
+        out[name] = (c, LINESTYLES[i % len(LINESTYLES)])
+    return out
+
+
+def _xy_max_distance(a: dict, b: dict) -> float:
+    """Largest distance (m) between two traces' x–y positions at the same times.
+
+    b is interpolated onto a's times where the sample times differ; inf without a common time span.
+    """
+    ta, tb = np.asarray(a["t"], float), np.asarray(b["t"], float)
+    pa, pb = np.asarray(a["states"])[:, :2], np.asarray(b["states"])[:, :2]
+    if len(ta) == len(tb) and np.allclose(ta, tb):
+        return float(np.linalg.norm(pa - pb, axis=1).max()) if len(ta) else float("inf")
+    sel = (ta >= tb[0]) & (ta <= tb[-1])
+    if not sel.any():
+        return float("inf")
+    q = np.stack([np.interp(ta[sel], tb, pb[:, k]) for k in range(2)], axis=1)
+    return float(np.linalg.norm(pa[sel] - q, axis=1).max())
+
+
+def coinciding_series(traces: dict[str, dict], tol_m: float = COINCIDE_M) -> list[tuple[str, str, float]]:
+    """Pairs of series whose x–y paths stay within ``tol_m`` of each other over the whole episode.
+
+    Each as (name a, name b, max distance in m): their lines are drawn on top of each other.
+    """
+    names = list(traces)
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            d = _xy_max_distance(traces[a], traces[b])
+            if d <= tol_m:
+                out.append((a, b, d))
+    return out
+
+
+def mean_abs_delta_u(trace: dict | npt.ArrayLike) -> float:
+    """Chatter of a flight: the mean over control steps and motors of |u_k+1 − u_k| (RPM per step).
+
+    From a trace's ``rpm`` array (S, 4) (or the array itself); NaN with fewer than two commands.
+    """
+    rpm = np.asarray(trace["rpm"] if isinstance(trace, dict) else trace, dtype=float)
+    rpm = rpm.reshape(len(rpm), -1) if rpm.ndim else rpm.reshape(0, 1)
+    if len(rpm) < 2:
+        return float("nan")
+    return float(np.abs(np.diff(rpm, axis=0)).mean())
+
+
+def sim_demo(flights: dict[str, dict], step_m: Iterable[float]) -> Figure:
+    """Notebook 00's flights (:func:`quadmppi.evaluation.demo.hover_and_step`), one line style per backend.
+
+    Left: the open-loop hover's altitude change z − z0 (mm) over time. Right: the PID step's x, y, z
+    displacement (m) over time, with a thin line at each axis' commanded step ``step_m`` (m).
+    """
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
     styles = ["-", "--", ":"]
@@ -40,7 +124,12 @@ def sim_demo(flights: dict, step_m) -> object:
     return fig
 
 
-def dataset_episodes_3d(df: pd.DataFrame, n: int = 4) -> object:
+def dataset_episodes_3d(df: pd.DataFrame, n: int = 4) -> Figure:
+    """The 3-D paths of every drone of the first ``n`` episodes of a dataset frame, one panel each.
+
+    Noisy drones in orange (C1), noise-free ones in blue (C0); each title gives the episode's task
+    and speed.
+    """
     plt = _plt()
     eps = df["episode"].drop_duplicates().to_numpy()[:n]
     fig = plt.figure(figsize=(4 * len(eps), 4))
@@ -49,13 +138,17 @@ def dataset_episodes_3d(df: pd.DataFrame, n: int = 4) -> object:
         d = df[df["episode"] == e]
         for _, g in d.groupby("drone"):
             ax.plot(g["x"], g["y"], g["z"], lw=0.6, color="C1" if g["noisy"].iloc[0] else "C0")
-        ax.set(title=f"episode {e}: {d['task'].iloc[0]}, {d['speed'].iloc[0]:.2f} m/s", xlabel="x", ylabel="y",
-               zlabel="z (m)")
+        ax.set(title=f"episode {e}: {d['task'].iloc[0]}, {d['speed'].iloc[0]:.2f} m/s", xlabel="x (m)",
+               ylabel="y (m)", zlabel="z (m)")
     fig.tight_layout()
     return fig
 
 
-def dataset_distributions(df: pd.DataFrame) -> object:
+def dataset_distributions(df: pd.DataFrame) -> Figure:
+    """Histograms (densities) of nine state, command and acceleration columns of a dataset frame.
+
+    The noise-free and the noisy drones' rows are drawn separately.
+    """
     plt = _plt()
     cols = [("z", "z (m)"), ("vx", "vx (m/s)"), ("roll", "roll (rad)"), ("pitch", "pitch (rad)"), ("wx", "ωx (rad/s)"),
             ("rpm0", "rpm0 (RPM)"), ("ax", "ax (m/s²)"), ("az", "az (m/s²)"), ("dwx", "dω_x/dt (rad/s²)")]
@@ -71,21 +164,58 @@ def dataset_distributions(df: pd.DataFrame) -> object:
     return fig
 
 
-def loss_curves(history: pd.DataFrame, title: str) -> object:
+def _loss_yaxis(ax: Axes, values: npt.ArrayLike) -> None:
+    """Log y only when the losses span more than a decade.
+
+    Else linear, with a margin around a flat curve and a formatter whose labels carry enough digits
+    to differ.
+    """
+    from matplotlib.ticker import ScalarFormatter
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return
+    lo, hi = float(v.min()), float(v.max())
+    if lo > 0 and np.log10(hi / lo) > 1:
+        ax.set_yscale("log")
+        return
+    fmt = ScalarFormatter(useMathText=True, useOffset=False)
+    fmt.set_powerlimits((-3, 4))
+    ax.yaxis.set_major_formatter(fmt)
+    centre, span = (lo + hi) / 2, hi - lo
+    if span < 0.1 * abs(centre) or centre == 0:  # (nearly) flat: a ±5 % window around it
+        half = max(0.05 * abs(centre), 0.6 * span) or 1.0
+        ax.set_ylim(centre - half, centre + half)
+
+
+def loss_curves(history: pd.DataFrame, title: str) -> Figure:
+    """Train and validation loss per epoch (one-step phase) and per iteration block (rollout phase).
+
+    Log-scaled y only where a phase's losses span more than a decade.
+    """
     plt = _plt()
     phases = list(dict.fromkeys(history["phase"]))
     fig, axes = plt.subplots(1, len(phases), figsize=(5 * len(phases), 3.4), squeeze=False)
     for ax, ph in zip(axes[0], phases, strict=True):
         h = history[history["phase"] == ph]
-        ax.semilogy(h["epoch"], h["train_loss"], "o-", ms=3, label="train")
-        ax.semilogy(h["epoch"], h["val_loss"], "o-", ms=3, label="validation")
-        ax.set(title=f"{title}: {ph}", xlabel="epoch" if ph == "one-step" else "iteration", ylabel="loss")
+        ax.plot(h["epoch"], h["train_loss"], "o-", ms=3, label="train")
+        ax.plot(h["epoch"], h["val_loss"], "o--", ms=3, label="validation")
+        _loss_yaxis(ax, np.concatenate([h["train_loss"].to_numpy(float), h["val_loss"].to_numpy(float)]))
+        ax.set(title=f"{title}: {ph}", xlabel="epoch" if ph == "one-step" else "iteration",
+               ylabel="MSE loss (dimensionless)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
 
-def prediction_error(pred: pd.DataFrame, title: str = "") -> object:
+def prediction_error(pred: pd.DataFrame, title: str = "") -> Figure:
+    """Open-loop position and attitude error against the prediction horizon, log–log.
+
+    One line per (physics, model) of ``pred`` (the columns of
+    :data:`quadmppi.report.tables.PREDICTION_COLUMNS`): the model sets its colour, the physics its line
+    style; lines are labelled "physics · model" where ``pred`` has more than one physics, else by model.
+    """
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
     for (ph, m), g in pred.groupby(["physics", "model"], sort=False):
@@ -100,41 +230,130 @@ def prediction_error(pred: pd.DataFrame, title: str = "") -> object:
     return fig
 
 
-def figure8_comparison(traces: dict[str, dict], title: str) -> object:
-    """Desired vs tracked x–y path and roll, pitch, yaw over time (the paper's Figure 3)."""
+def figure8_comparison(traces: dict[str, dict], title: str) -> Figure:
+    """Desired vs tracked x–y path and roll, pitch, yaw over time (the paper's Figure 3).
+
+    Every series has its own colour and line style (``series_styles``); the x–y legend names them
+    all, the roll panel's legend gives each one's chatter (``mean_abs_delta_u``, RPM per step) where
+    the traces have ``rpm``, and a note in the x–y panel names series whose paths coincide
+    (``coinciding_series``: within 1 mm at every sample).
+    """
     plt = _plt()
-    fig = plt.figure(figsize=(13, 3.8))
-    gs = fig.add_gridspec(1, 4)
+    styles = series_styles(traces)
+    fig = plt.figure(figsize=(13, 4.4))
+    gs = fig.add_gridspec(1, 4, width_ratios=(1.4, 1, 1, 1))
     ax = fig.add_subplot(gs[0, 0])
     first = next(iter(traces.values()))
-    ax.plot(first["ref"][:, 0], first["ref"][:, 1], "k--", lw=1, label="desired")
+    ax.plot(first["ref"][:, 0], first["ref"][:, 1], color="k", ls="--", lw=0.9, alpha=0.7, label="desired")
     for name, tr in traces.items():
-        ax.plot(tr["states"][:, 0], tr["states"][:, 1], color=COLORS.get(name.split(" ")[0]), lw=1.2, label=name)
+        c, ls = styles[name]
+        ax.plot(tr["states"][:, 0], tr["states"][:, 1], color=c, ls=ls, lw=1.2, label=name)
     ax.set(title=title, xlabel="x (m)", ylabel="y (m)", aspect="equal")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2)
+    same = coinciding_series(traces)
+    if same:
+        import textwrap
+
+        note = "\n".join(textwrap.fill(f"{a} and {b} coincide (max distance {1e3 * d:.2g} mm)", 36)
+                         for a, b, d in same)
+        ax.text(0.5, 0.02, note, transform=ax.transAxes, fontsize=6.5, ha="center", va="bottom",
+                bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
     for i, ang in enumerate(("roll", "pitch", "yaw")):
         a = fig.add_subplot(gs[0, i + 1])
-        a.plot(first["t"], first["ref"][:, 3 + i], "k--", lw=1, label="desired")
+        a.plot(first["t"], first["ref"][:, 3 + i], color="k", ls="--", lw=0.9, alpha=0.7)
         for name, tr in traces.items():
+            c, ls = styles[name]
             rpy = rotations.quat_to_rpy(tr["states"][:, 3:7])
-            a.plot(tr["t"], rpy[:, i], color=COLORS.get(name.split(" ")[0]), lw=1)
-        a.set(title=ang, xlabel="t (s)", ylabel="rad")
+            label = None
+            if i == 0 and "rpm" in tr:
+                label = f"{name}: mean |Δu| {mean_abs_delta_u(tr):.3g} RPM/step"
+            a.plot(tr["t"], rpy[:, i], color=c, ls=ls, lw=1, label=label)
+        a.set(title=ang, xlabel="t (s)", ylabel=f"{ang} (rad)")
+        if i == 0 and any("rpm" in tr for tr in traces.values()):
+            a.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.3))
     fig.tight_layout()
     return fig
 
 
-def bar_errors(table: pd.DataFrame, physics: str) -> object:
+def error_over_time(traces: dict[str, dict], title: str) -> Figure:
+    """Position error ‖p − p_d‖ over time of each series of one episode.
+
+    In mm when every error is below 0.1 m, else m (the axis label says which); the legend gives each
+    series' mean, a dotted line marks the end of the reference (the metrics run on for a hover tail).
+    """
     plt = _plt()
-    t = table[table["physics"] == physics]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.2))
-    labels = [f"{r.controller}-{r.model}\n{r.q_preset}" for r in t.itertuples()]
-    colors = [COLORS.get(m, "0.5") for m in t["model"]]
-    a.bar(labels, t["pos_err_mean"], yerr=t["pos_err_std"], color=colors)
-    b.bar(labels, t["rot_err_mean"], yerr=t["rot_err_std"], color=colors)
-    a.set(title=f"{physics}: position error", ylabel="m")
-    b.set(title="rotation error", ylabel="rad")
-    for ax in (a, b):
-        ax.tick_params(axis="x", labelsize=6, rotation=90)
+    styles = series_styles(traces)
+    errs = {n: np.linalg.norm(np.asarray(tr["states"])[:, :3] - np.asarray(tr["ref"])[:, :3], axis=1)
+            for n, tr in traces.items()}
+    peak = max((float(np.nanmax(e)) for e in errs.values() if len(e)), default=0.0)
+    scale, unit = (1e3, "mm") if peak < 0.1 else (1.0, "m")
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for name, tr in traces.items():
+        c, ls = styles[name]
+        e = scale * errs[name]
+        ax.plot(tr["t"], e, color=c, ls=ls, lw=1.1, label=f"{name} (mean {np.mean(e):.3g} {unit})")
+    first = next(iter(traces.values()))
+    if "duration" in first and float(first["duration"]) < float(first["t"][-1]):
+        ax.axvline(float(first["duration"]), color="0.4", ls=":", lw=0.8, label="reference ends")
+    ax.set_ylim(bottom=0)
+    ax.set(title=title, xlabel="t (s)", ylabel=f"‖p − p_d‖ ({unit})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _setup_label(controller: str, model: str, q_preset: str) -> str:
+    return "PID" if controller == "pid" else f"{model}\n{q_preset}"
+
+
+def error_distributions(episodes_df: pd.DataFrame, physics: str) -> Figure:
+    """Per-episode position and rotation errors of every setup of one physics.
+
+    From the rows of ``results/episodes.parquet``: box plots (quartiles, whiskers to the furthest
+    point within 1.5 IQR, ◆ the mean that Table 1 reports) over the episodes drawn as points, × where
+    the episode crashed. Log y where the setups' medians span more than a decade.
+    """
+    d = episodes_df[episodes_df["physics"] == physics]
+    if d.empty:
+        have = sorted(episodes_df["physics"].unique())
+        raise ConfigError(f"no episodes for physics={physics!r}; the frame has {have}")
+    plt = _plt()
+    setups = list(dict.fromkeys(zip(d["controller"], d["model"], d["q_preset"], strict=True)))
+    n = len(setups)
+    pos = np.arange(1, n + 1)
+    labels = [_setup_label(*s) for s in setups]
+    colors = [COLORS.get(m, "0.5") for _, m, _ in setups]
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.95 * n + 1.5), 5.8), sharex=True)
+    rng = np.random.default_rng(0)
+    for ax, (col, ylabel) in zip(axes, (("pos_err", "position error (m)"), ("rot_err", "rotation error (rad)")),
+                                 strict=True):
+        rows = [d[(d["controller"] == c) & (d["model"] == m) & (d["q_preset"] == q)] for c, m, q in setups]
+        data = [r[col].to_numpy(float) for r in rows]
+        data = [v[np.isfinite(v)] for v in data]
+        bp = ax.boxplot([v if len(v) else [np.nan] for v in data], positions=pos, widths=0.55, showmeans=True,
+                        showfliers=False, patch_artist=True, medianprops={"color": "k"},
+                        meanprops={"marker": "D", "markerfacecolor": "w", "markeredgecolor": "k", "markersize": 4})
+        for box, c in zip(bp["boxes"], colors, strict=True):
+            box.set(facecolor=c, alpha=0.3)
+        for i, (r, v, c) in enumerate(zip(rows, data, colors, strict=True)):
+            x = pos[i] + rng.uniform(-0.18, 0.18, len(v))
+            ax.scatter(x, v, s=6, color=c, alpha=0.6, lw=0, zorder=3)
+            if "crashed" in r:
+                crashed = r["crashed"].to_numpy(bool)[np.isfinite(r[col].to_numpy(float))]
+                if crashed.any():
+                    ax.scatter(x[crashed], v[crashed], s=18, marker="x", color="C3", zorder=4)
+        med = np.array([np.median(v) for v in data if len(v)])
+        if len(med) and med.min() > 0 and all(v.min() > 0 for v in data if len(v)) and med.max() / med.min() > 10:
+            ax.set_yscale("log")
+        else:
+            ax.set_ylim(bottom=0)
+        ax.set_ylabel(ylabel)
+        ax.set_xticks(pos, labels)
+        ax.tick_params(axis="x", labelsize=8, rotation=0)
+    n_ep = d.groupby(["controller", "model", "q_preset"]).size()
+    each = f"{n_ep.iloc[0]} episodes each" if n_ep.nunique() == 1 else "episodes per setup differ"
+    axes[0].set_title(f"{physics}: per-episode errors ({each})\nbox: quartiles · whiskers: 1.5 IQR · "
+                      "◆ mean (Table 1) · × crashed", fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -152,8 +371,9 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
     n = len(first["t"])
     idx = np.linspace(0, n - 1, max(2, frames)).astype(int)
     dots, tails = {}, {}
+    styles = series_styles(traces)
     for name in traces:
-        c = COLORS.get(name.split(" ")[0])
+        c = styles[name][0]
         (tails[name],) = ax.plot([], [], color=c, lw=1)
         (dots[name],) = ax.plot([], [], "o", color=c, label=name)
     pad = 0.2
@@ -163,7 +383,7 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
     ax.legend(fontsize=7, loc="upper right")
     stamp = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=8)
 
-    def draw(k):
+    def draw(k: int) -> list[Artist]:
         i = idx[k]
         for name, tr in traces.items():
             p = tr["states"][: i + 1]

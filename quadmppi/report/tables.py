@@ -6,12 +6,20 @@ import base64
 import json
 import os
 import platform
-import subprocess
+from collections.abc import Iterable
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+
+from quadmppi.core import io
+from quadmppi.core.errors import ConfigError
+from quadmppi.evaluation.stats import paired_from_episodes
+
+if TYPE_CHECKING:
+    pass
 
 PAPER_TABLE1 = pd.DataFrame(
     [
@@ -33,28 +41,81 @@ def table1_vs_paper(table1: pd.DataFrame) -> pd.DataFrame:
     return t
 
 
-def fmt_pm(mean, std, digits=4) -> str:
-    return "—" if pd.isna(mean) else f"{mean:.{digits}f} ± {std:.{digits}f}"
+def fmt_sig(value: float | np.number | np.bool_ | str | None, digits: int = 3) -> str:
+    """``value`` to ``digits`` significant figures, trailing zeros kept: 1.23e-07, 0.0268, 12.3, 0.500.
+
+    Exponent notation below 1e-4 and from 10**digits on (integers up to 1e6 print whole: 12345);
+    integers and booleans as they are; NaN, None and ±inf as '—'.
+    """
+    if value is None or isinstance(value, str):
+        return "—" if value is None else value
+    if isinstance(value, bool | np.bool_):
+        return str(bool(value))
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    v = float(value)
+    if not np.isfinite(v):
+        return "—"
+    if v == 0:
+        return "0"
+    if 10**digits <= abs(float(f"{v:.{digits}g}")) < 1e6:
+        return f"{v:.0f}"
+    out = f"{v:#.{digits}g}"
+    mant, _, exp = out.partition("e")
+    return mant.rstrip(".") + (f"e{exp}" if exp else "")
+
+
+def fmt_pm(mean: float | np.number | None, std: float | np.number | None, digits: int = 3) -> str:
+    """'mean ± std' to ``digits`` significant figures each (``fmt_sig``); '—' without a mean."""
+    return "—" if pd.isna(mean) else f"{fmt_sig(mean, digits)} ± {fmt_sig(std, digits)}"
 
 
 def display_table(t: pd.DataFrame) -> pd.DataFrame:
-    """Table 1 with 'mean ± std' strings for the page."""
-    out = pd.DataFrame({
+    """Table 1 with 'mean ± std' strings for the page, every number to 3 significant figures (``fmt_sig``).
+
+    With summarize's bootstrap columns, the 95 % interval of each mean beside it.
+    """
+    def col(name: str) -> pd.Series:
+        return t[name] if name in t else pd.Series(np.nan, index=t.index)
+
+    def ci(m: str) -> list[str] | None:
+        if f"{m}_ci_lo" not in t:
+            return None
+        return [f"{fmt_sig(a)}–{fmt_sig(b)}" if pd.notna(a) else "—"
+                for a, b in zip(t[f"{m}_ci_lo"], t[f"{m}_ci_hi"], strict=True)]
+
+    cols = {
         "physics": t["physics"], "controller": t["controller"], "model": t["model"], "Q": t["q_preset"],
         "episodes": t["n_episodes"],
         "position error (m)": [fmt_pm(a, b) for a, b in zip(t.pos_err_mean, t.pos_err_std, strict=True)],
-        "paper (m)": [fmt_pm(a, b) for a, b in zip(t.paper_pos_err_mean, t.paper_pos_err_std, strict=True)],
-        "ours/paper pos": t["pos_ratio_ours_paper"].map(lambda v: "" if pd.isna(v) else f"{v:.3f}"),
+        "pos. 95 % CI of mean (m)": ci("pos_err"),
+        "paper (m)": [fmt_pm(a, b) for a, b in zip(col("paper_pos_err_mean"), col("paper_pos_err_std"), strict=True)],
+        "ours/paper pos": col("pos_ratio_ours_paper").map(lambda v: "" if pd.isna(v) else fmt_sig(v)),
         "rotation error (rad)": [fmt_pm(a, b) for a, b in zip(t.rot_err_mean, t.rot_err_std, strict=True)],
-        "paper (rad)": [fmt_pm(a, b) for a, b in zip(t.paper_rot_err_mean, t.paper_rot_err_std, strict=True)],
-        "ours/paper rot": t["rot_ratio_ours_paper"].map(lambda v: "" if pd.isna(v) else f"{v:.3f}"),
+        "rot. 95 % CI of mean (rad)": ci("rot_err"),
+        "paper (rad)": [fmt_pm(a, b) for a, b in zip(col("paper_rot_err_mean"), col("paper_rot_err_std"),
+                                                     strict=True)],
+        "ours/paper rot": col("rot_ratio_ours_paper").map(lambda v: "" if pd.isna(v) else fmt_sig(v)),
         "crash rate": t["crash_rate"].map(lambda v: f"{v:.2f}"),
-        "ms / MPPI step": t["ms_per_step"].map(lambda v: "" if pd.isna(v) else f"{v:.2f}"),
-    })
+        "ms / MPPI step": t["ms_per_step"].map(lambda v: "" if pd.isna(v) else fmt_sig(v)),
+    }
+    return pd.DataFrame({k: v for k, v in cols.items() if v is not None})
+
+
+def sig_table(df: pd.DataFrame, digits: int = 3) -> pd.DataFrame:
+    """``df`` with every float column as ``fmt_sig`` strings (index and other columns unchanged).
+
+    For notebook display: errors of 1e-7 m read 1.00e-07, not 0.00000.
+    """
+    out = df.copy()
+    for c in out.columns:
+        if pd.api.types.is_float_dtype(out[c]):
+            out[c] = out[c].map(lambda v: fmt_sig(v, digits))
     return out
 
 
 def row(table1: pd.DataFrame, physics: str, model: str, q: str = "controlled") -> pd.Series | None:
+    """The first row of ``table1`` for ``physics``, ``model`` and Q preset ``q``, or None where it has none."""
     sel = table1[(table1.physics == physics) & (table1.model == model) & (table1.q_preset == q)]
     return None if sel.empty else sel.iloc[0]
 
@@ -73,12 +134,267 @@ def aero_gap(table1: pd.DataFrame, q: str = "controlled") -> dict[str, float]:
     return out
 
 
-def load_trace(results_dir, physics, model, controller="mppi", q="controlled") -> dict | None:
+def load_trace(results_dir: str | Path, physics: str, model: str, controller: str = "mppi",
+               q: str = "controlled") -> dict | None:
+    """A saved trace, ``<results_dir>/traces/<physics>-<model>-<controller>-<q>.npz``, as a dict of arrays.
+
+    None where the file does not exist.
+    """
     path = Path(results_dir) / "traces" / f"{physics}-{model}-{controller}-{q}.npz"
     if not path.exists():
         return None
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+# -- what notebook 04 shows (read-only: nothing here writes into results/) -----------------------
+
+PREDICTION_COLUMNS = ["physics", "model", "horizon_s", "pos_err_m", "att_err_rad", "n_episodes"]
+"""The columns of the collected prediction error (DESIGN §4.2, ``prediction_error.csv``)."""
+
+
+def paper_row(physics: str, model: str) -> pd.Series | None:
+    """The paper's Table 1 row of a setup (from :data:`PAPER_TABLE1`), or None where it reports none."""
+    p = PAPER_TABLE1
+    sel = p[(p.physics == physics) & (p.model == model)]
+    return None if sel.empty else sel.iloc[0]
+
+
+def _paper_says(physics: str, model: str, rot: bool = True) -> str:
+    p = paper_row(physics, model)
+    if p is None:
+        return ""
+    return f"paper: {p.paper_pos_err_mean:.3f} m" + (f" / {p.paper_rot_err_mean:.2f} rad" if rot else "")
+
+
+def abstract_lines(table1: pd.DataFrame, profile: str, commit: str,
+                   episodes: pd.DataFrame | None = None) -> list[str]:
+    """The report's title and abstract as Markdown paragraphs.
+
+    Our numbers from ``table1``, the paper's from :data:`PAPER_TABLE1` (a sentence is left out where
+    its setup has no row in ``table1``). With ``episodes`` (results/episodes.parquet) every "x % lower"
+    claim is a paired comparison over the same episodes with its 95 % interval
+    (:func:`quadmppi.evaluation.stats.paired_from_episodes`).
+    """
+    ea, ep, er = (row(table1, "explicit", m) for m in ("analytical", "mlp-paper", "mlp-residual"))
+    pa, pr = (row(table1, "pybullet", m) for m in ("analytical", "mlp-residual"))
+    gap = aero_gap(table1)
+    lines = ["# quadmppi: MPPI with learned dynamics for a Crazyflie 2.x — reproduction report",
+             f"*Built from commit `{commit}` ({profile} profile).*", "",
+             "## Abstract", "",
+             "We reproduce *Model Predictive Path Integral Control for Learned Dynamics of Quadcopters*: its PID "
+             "bootstrap dataset, its analytical and neural dynamics models, its MPPI controller, Table 1 and the "
+             "figure-8 plots — on our own simulator (explicit physics and PyBullet, 240 Hz physics, 48 Hz control)."]
+
+    def paren(physics: str, model: str, rot: bool = True) -> str:
+        s = _paper_says(physics, model, rot)
+        return f" ({s})" if s else ""
+
+    if ea is not None:
+        lines.append(f"With the paper's \"controlled\" gains, MPPI with the analytical model tracks with "
+                     f"**{ea.pos_err_mean:.3f} m / {ea.rot_err_mean:.3f} rad** mean error on the explicit physics"
+                     f"{paren('explicit', 'analytical')}.")
+    if ep is not None:
+        lines.append(f"The paper's network (`mlp-paper`) gives {ep.pos_err_mean:.3f} m / {ep.rot_err_mean:.3f} rad"
+                     f"{paren('explicit', 'mlp-paper')}.")
+    if er is not None and pr is not None and pa is not None:
+        pb = _paper_says("pybullet", "analytical", rot=False)
+        lines.append(f"Our residual network (`mlp-residual`) gives {er.pos_err_mean:.3f} m on the explicit physics and "
+                     f"{pr.pos_err_mean:.3f} m on PyBullet (analytical: {pa.pos_err_mean:.3f} m"
+                     f"{'; ' + pb if pb else ''}), where the paper's network failed.")
+    if gap:
+        txt = (f"With drag and ground effect on (PyBullet, 5–30 cm altitude) the learned model reaches "
+               f"{gap['mlp-residual']:.3f} m against the analytical model's {gap['analytical']:.3f} m")
+        if episodes is not None:
+            txt += ": " + paired_from_episodes(episodes, "pybullet-aero", "analytical", "mlp-residual").describe(
+                "analytical", "mlp-residual")
+        else:
+            txt += " (no per-episode results, so no paired interval)"
+        if "gap_closed" in gap:
+            txt += (f", closing {100 * gap['gap_closed']:.0f} % of the gap to the exact-physics oracle "
+                    f"({gap['oracle']:.3f} m)")
+        lines.append(txt + ".")
+    best = table1[table1.controller == "mppi"].sort_values("pos_err_mean")
+    if len(best):
+        b = best.iloc[0]
+        txt = (f"The tightest tracking of any setup: **{b.pos_err_mean:.4f} m** ({b.physics}, {b.model}, "
+               f"Q = {b.q_preset}, {b.n_episodes} episodes)")
+        if len(PAPER_TABLE1):
+            pbest = PAPER_TABLE1.sort_values("paper_pos_err_mean").iloc[0]
+            txt += (f", {pbest.paper_pos_err_mean / b.pos_err_mean:.0f}× tighter than the paper's best "
+                    f"{pbest.paper_pos_err_mean:.3f} m ({pbest.physics}, {pbest.model})")
+        lines.append(txt + f" — at a rotation error of {b.rot_err_mean:.2f} rad where Q leaves the attitude free.")
+        sane = best[best.rot_err_mean < 0.1]
+        if len(sane):
+            c = sane.iloc[0]
+            lines.append(f"With the attitude held as well (rotation error < 0.1 rad): **{c.pos_err_mean:.4f} m / "
+                         f"{c.rot_err_mean:.4f} rad** ({c.physics}, {c.model}, Q = {c.q_preset}, "
+                         f"{c.n_episodes} episodes).")
+    return lines
+
+
+def abstract_markdown(table1: pd.DataFrame, profile: str, commit: str, episodes: pd.DataFrame | None = None) -> str:
+    """:func:`abstract_lines` as one Markdown text."""
+    return "\n\n".join(abstract_lines(table1, profile, commit, episodes))
+
+
+def _row_label(model: str) -> str:
+    from quadmppi.models.registry import NO_MODEL
+
+    return "PID" if model == NO_MODEL else f"MPPI-{model}"
+
+
+def paired_statements(episodes: pd.DataFrame, metric: str = "pos_err", q_preset: str = "controlled") -> list[str]:
+    """One sentence per comparison a reader asks for, each paired over the same episodes with its 95 % interval.
+
+    Per physics, MPPI-analytical against the PID, and every other model against MPPI-analytical.
+    """
+    from quadmppi.models.registry import NO_MODEL
+
+    out = []
+    for ph in episodes["physics"].unique():
+        sel = episodes[(episodes.physics == ph) & (episodes.q_preset == q_preset)]
+        models = [m for m in sel["model"].unique() if m != "analytical"]
+        if "analytical" not in set(sel["model"]):
+            continue
+        pairs = [(NO_MODEL, "analytical")] if (episodes[(episodes.physics == ph)].model == NO_MODEL).any() else []
+        pairs += [("analytical", m) for m in models]
+        for a, b in pairs:
+            try:
+                r = paired_from_episodes(episodes, ph, a, b, q_preset=q_preset, metric=metric)
+            except ConfigError:
+                continue
+            out.append(f"**{ph}**: " + r.describe(_row_label(a), _row_label(b)))
+    return out
+
+
+def load_prediction_errors(results_dir: str | Path) -> pd.DataFrame:
+    """Every ``results/prediction/<physics>-<learned model>.csv`` of the registered physics and learned models.
+
+    In one frame with :data:`PREDICTION_COLUMNS` (the analytical/oracle rows, repeated in each file
+    of a physics, once). Reads only; an empty frame where notebook 02 has written nothing.
+    """
+    from quadmppi.models.registry import LEARNED_NAMES
+    from quadmppi.sim.physics import PHYSICS_NAMES
+
+    d = Path(results_dir) / "prediction"
+    files = [d / f"{ph}-{m}.csv" for ph in PHYSICS_NAMES for m in LEARNED_NAMES]
+    frames = [pd.read_csv(f) for f in files if f.exists()]
+    if not frames:
+        return pd.DataFrame(columns=PREDICTION_COLUMNS)
+    pred = pd.concat(frames, ignore_index=True).drop_duplicates(["physics", "model", "horizon_s"])
+    return pred[PREDICTION_COLUMNS].reset_index(drop=True)
+
+
+def load_traces(results_dir: str | Path, physics: str, models: Iterable[str] | None = None, q: str = "controlled",
+                pid: bool = False) -> dict[str, dict]:
+    """The saved figure-8 traces of ``physics`` by name.
+
+    The PID's first (with ``pid``), then MPPI with each model of the registry
+    (``quadmppi.models.MODEL_NAMES``, or ``models``) under Q preset ``q``; setups without a trace
+    file are left out.
+    """
+    from quadmppi.models.registry import MODEL_NAMES, NO_MODEL
+
+    out = {}
+    if pid:
+        tr = load_trace(results_dir, physics, NO_MODEL, "pid", NO_MODEL)
+        if tr is not None:
+            out["pid"] = tr
+    for m in MODEL_NAMES if models is None else models:
+        tr = load_trace(results_dir, physics, m, q=q)
+        if tr is not None:
+            out[m] = tr
+    return out
+
+
+def preset_traces(table1: pd.DataFrame, results_dir: str | Path, physics: str = "explicit",
+                  model: str = "analytical") -> dict[str, dict]:
+    """The figure-8 trace of MPPI with ``model`` under each Q preset that ``table1`` has a row for, by preset."""
+    presets = table1[(table1.physics == physics) & (table1.model == model) & (table1.controller == "mppi")]
+    out = {}
+    for q in presets.q_preset.unique():
+        tr = load_trace(results_dir, physics, model, q=q)
+        if tr is not None:
+            out[q] = tr
+    return out
+
+
+def preset_comparison(table1: pd.DataFrame, results_dir: str | Path, physics: str = "explicit",
+                      model: str = "analytical") -> pd.DataFrame:
+    """The Q presets side by side, indexed by preset.
+
+    The Table 1 means over all episodes and, from the saved figure-8 trace, that episode's maximum
+    position error and maximum |roll|, |pitch|.
+    """
+    from quadmppi.core import rotations
+
+    rows = []
+    for q, tr in preset_traces(table1, results_dir, physics, model).items():
+        r = row(table1, physics, model, q)
+        err = np.linalg.norm(tr["states"][:, :3] - tr["ref"][:, :3], axis=1)
+        rpy = rotations.quat_to_rpy(tr["states"][:, 3:7])
+        rows.append({"Q": q, "mean position error, all episodes (m)": round(float(r.pos_err_mean), 4),
+                     "this episode: max error (m)": round(float(err.max()), 4),
+                     "max |roll|, |pitch| (rad)": round(float(np.abs(rpy[:, :2]).max()), 3),
+                     "rotation error, all episodes (rad)": round(float(r.rot_err_mean), 4)})
+    cols = ["Q", "mean position error, all episodes (m)", "this episode: max error (m)", "max |roll|, |pitch| (rad)",
+            "rotation error, all episodes (rad)"]
+    return pd.DataFrame(rows, columns=cols).set_index("Q")
+
+
+def dataset_summary(data_dir: str | Path) -> pd.DataFrame:
+    """Every dataset in ``data_dir``, one row per physics.
+
+    Each is loaded (and so validated) with :func:`quadmppi.data.dataset.load_dataset`, one at a time.
+    """
+    from quadmppi.data.dataset import load_dataset
+
+    rows = []
+    for path in sorted(Path(data_dir).glob("*.parquet")):
+        if path.name.startswith("."):  # a temporary file of a write in progress
+            continue
+        ds = load_dataset(path)
+        meta, cfg = ds.meta, ds.meta["config"]
+        del ds
+        tasks = pd.Series([t["kind"] for t in meta["tasks"]]).value_counts()
+        rows.append({"physics": cfg["physics"], "episodes": cfg["n_episodes"], "drones": cfg["n_drones"],
+                     "rows": meta["rows"], "size (MB)": round(path.stat().st_size / 1e6, 1),
+                     "tasks": ", ".join(f"{k} {v}" for k, v in tasks.items()),
+                     "low-altitude fraction": cfg["low_altitude_fraction"],
+                     "PID pos. error (m)": round(meta["pid_pos_err_m"]["noise_free"], 4), "wall (s)": meta["wall_s"]})
+    cols = ["physics", "episodes", "drones", "rows", "size (MB)", "tasks", "low-altitude fraction",
+            "PID pos. error (m)", "wall (s)"]
+    return pd.DataFrame(rows, columns=cols).set_index("physics")
+
+
+RESULT_TABLES = ("sweep.csv", "eval_timings.csv", "timings.csv", "bench_mppi.csv")
+"""The result files the report shows as tables, in page order."""
+
+
+def result_tables(results_dir: str | Path, names: Iterable[str] = RESULT_TABLES) -> dict[str, pd.DataFrame]:
+    """The tables of ``results_dir`` by file name, in the order of ``names``.
+
+    Missing or empty files (the smoke profile's sweep) are left out.
+    """
+    out = {}
+    for name in names:
+        f = Path(results_dir) / name
+        if not f.exists():
+            continue
+        try:
+            df = pd.read_csv(f)
+        except pd.errors.EmptyDataError:
+            continue
+        if len(df):
+            out[name] = df
+    return out
+
+
+def stage_links_html(report_dir: str | Path) -> str:
+    """A paragraph linking every rendered stage page (``0*.html``) in ``report_dir``."""
+    links = " · ".join(f'<a href="{p.name}">{p.stem}</a>' for p in sorted(Path(report_dir).glob("0*.html")))
+    return f"<p>Executed notebooks: {links}</p>"
 
 
 def gif_html(gif: bytes, caption: str) -> str:
@@ -89,17 +405,15 @@ def gif_html(gif: bytes, caption: str) -> str:
 
 
 def git_commit(short: bool = False) -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        # the rendered report/ is this run's own output, not a change to what it was built from
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!report"],
-                               capture_output=True, text=True).stdout.strip()
-        return (out[:10] if short else out) + (" (with uncommitted changes)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    """The code's commit, marked '(with uncommitted changes)' unless only report/ differs.
+
+    See ``core.io.git_commit``.
+    """
+    return io.git_commit(short=short, dirty_check=True)
 
 
 def machine() -> dict[str, str]:
+    """The machine the report was built on: CPU model, core count, Python version and platform."""
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -112,8 +426,10 @@ def machine() -> dict[str, str]:
             "platform": platform.platform()}
 
 
-def package_versions(names=("quadmppi", "torch", "pybullet", "numpy", "scipy", "pandas", "pyarrow", "matplotlib",
-                            "gymnasium", "papermill", "nbconvert", "pytorch-mppi")) -> dict[str, str]:
+def package_versions(names: Iterable[str] = ("quadmppi", "torch", "pybullet", "numpy", "scipy", "pandas", "pyarrow",
+                                             "matplotlib", "gymnasium", "papermill", "nbconvert", "pytorch-mppi"),
+                     ) -> dict[str, str]:
+    """The installed version of each package in ``names``, by name ('not installed' where it is not)."""
     out = {}
     for n in names:
         try:
@@ -123,7 +439,7 @@ def package_versions(names=("quadmppi", "torch", "pybullet", "numpy", "scipy", "
     return out
 
 
-def stage_parameters(build_dir) -> pd.DataFrame:
+def stage_parameters(build_dir: str | Path) -> pd.DataFrame:
     """Every executed notebook's papermill parameters (from its metadata)."""
     rows = []
     for nb in sorted(Path(build_dir).glob("*.ipynb")):
@@ -137,9 +453,21 @@ def stage_parameters(build_dir) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def check_html(path) -> list[str]:
-    """Problems with a rendered report page: no table, no images, broken local links or images,
-    or content that needs the network (scripts/styles/images from http(s) URLs)."""
+def check_html(path: str | Path, required_sections: list[str] | None = None,
+               required_pages: list[str] | None = None, build_dir: str | Path | None = None) -> list[str]:
+    """Problems with a rendered report page.
+
+    No table, no images, broken local links or images, content that needs the network
+    (scripts/styles/images from http(s) URLs, and any http(s) URL inside an inline script or a CSS
+    ``url()``/``@import``: ``import("https://…")``, ``fetch(…)``, a ``src`` built in JS), and missing
+    sections.
+
+    ``required_sections``: words that must each appear in a section heading (<h2>, case-insensitive);
+    ``required_pages``: local pages the page must link to. Both default (when neither is given) to
+    what the stages that ran require, read from their completion stamps in ``build_dir`` (default
+    ``<page's folder>/../build``; see ``quadmppi.pipeline.stamps.page_requirements``): e.g. a dataset
+    stage that ran needs a 'Datasets' heading and a link to its own page.
+    """
     import re
     from html.parser import HTMLParser
 
@@ -147,13 +475,21 @@ def check_html(path) -> list[str]:
     if not path.exists():
         return [f"{path} does not exist"]
     text = path.read_text(encoding="utf-8")
+    if required_sections is None and required_pages is None:
+        from quadmppi.pipeline.stamps import page_requirements
+
+        required_sections, required_pages = page_requirements(path, build_dir)
+    url = re.compile(r"""https?://[^\s"'`<>)\\]+""", re.I)
+    css_url = re.compile(r"""(?:url\(|@import)\s*["']?\s*(https?://[^\s"')]+)""", re.I)
 
     class P(HTMLParser):
-        def __init__(self):
+        def __init__(self) -> None:
             super().__init__()
             self.links, self.imgs, self.tables, self.remote = [], [], 0, []
+            self.headings, self._in = [], None
 
-        def handle_starttag(self, tag, attrs):
+        def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+            """Count tables; note images, links, remote sources and the script/style/<h2> being entered."""
             a = dict(attrs)
             if tag == "table":
                 self.tables += 1
@@ -161,11 +497,33 @@ def check_html(path) -> list[str]:
                 self.imgs.append(a.get("src", ""))
             if tag == "a" and a.get("href"):
                 self.links.append(a["href"])
-            if tag in ("script", "img", "iframe") and re.match(r"https?://", a.get("src") or ""):
+            if tag in ("script", "img", "iframe") and re.match(r"\s*(https?:)?//", a.get("src") or ""):
                 self.remote.append(a["src"])
+            if tag == "link" and re.match(r"\s*(https?:)?//", a.get("href") or ""):
+                self.remote.append(a["href"])
+            if tag in ("script", "style"):
+                self._in = tag
+            if tag == "h2":
+                self._in = "h2"
+                self.headings.append(a.get("id") or "")
+
+        def handle_endtag(self, tag: str) -> None:
+            """Leave the script, style or <h2> that ``tag`` closes."""
+            if tag == self._in:
+                self._in = None
+
+        def handle_data(self, data: str) -> None:
+            """Note http(s) URLs inside an inline script or a style; add <h2> text to its heading."""
+            if self._in == "script":
+                self.remote += [f"{u} (in an inline script)" for u in url.findall(data)]
+            elif self._in == "style":
+                self.remote += [f"{u} (in a style)" for u in css_url.findall(data)]
+            elif self._in == "h2":
+                self.headings[-1] += " " + data
 
     p = P()
     p.feed(text)
+    p.close()
     problems = []
     if p.tables == 0:
         problems.append("no <table> in the page")
@@ -179,7 +537,14 @@ def check_html(path) -> list[str]:
             continue
         if not (path.parent / href.split("#")[0]).exists():
             problems.append(f"broken local link {href!r}")
-    problems += [f"needs the network: {u}" for u in p.remote]
+    problems += [f"needs the network: {u}" for u in dict.fromkeys(p.remote)]
+    heads = [h.replace("-", " ").lower() for h in p.headings]
+    for word in required_sections or ():
+        if not any(word.lower() in h for h in heads):
+            problems.append(f"missing section: no <h2> heading mentions {word!r}")
+    for page in required_pages or ():
+        if page not in {h.split("#")[0] for h in p.links}:
+            problems.append(f"missing stage page: no link to {page!r}")
     return problems
 
 

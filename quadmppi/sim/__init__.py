@@ -1,21 +1,24 @@
 """Crazyflie simulators: the paper's explicit physics and a PyBullet rigid-body world."""
 
-from quadmppi.core.errors import ConfigError
-from quadmppi.sim.base import AERO_EFFECTS, PHYSICS_MODES, Simulator
+from quadmppi.sim.base import Simulator
 from quadmppi.sim.explicit import ExplicitSim
+from quadmppi.sim.physics import AERO_EFFECTS, PHYSICS, PHYSICS_NAMES, Physics, get_physics
 
 
-def make_sim(physics: str, n_drones: int, **kwargs) -> Simulator:
-    """Simulator for a physics name: 'explicit', 'pybullet' or 'pybullet-aero' (drag + ground effect)."""
-    if physics == "explicit":
+def make_sim(physics: str | Physics, n_drones: int, **kwargs: object) -> Simulator:
+    """Simulator of ``n_drones`` for a registered physics (see :data:`PHYSICS`).
+
+    Keyword arguments go to the backend (``params``, ``damping``, …), which validates them; ``aero``
+    defaults to the physics' own effects.
+    """
+    spec = get_physics(physics)
+    if spec.backend == "explicit":
         return ExplicitSim(n_drones, **kwargs)
-    if physics in ("pybullet", "pybullet-aero"):
-        from quadmppi.sim.pybullet import PyBulletSim
+    from quadmppi.sim.pybullet import PyBulletSim
 
-        if physics == "pybullet-aero":
-            kwargs.setdefault("aero", ("ground_effect", "drag"))
-        return PyBulletSim(n_drones, **kwargs)
-    raise ConfigError(f"physics={physics!r} is unknown; allowed: {PHYSICS_MODES}")
+    kwargs.setdefault("aero", spec.aero)
+    return PyBulletSim(n_drones, **kwargs)
 
 
-__all__ = ["AERO_EFFECTS", "PHYSICS_MODES", "ExplicitSim", "Simulator", "make_sim"]
+__all__ = ["AERO_EFFECTS", "PHYSICS", "PHYSICS_NAMES", "ExplicitSim", "Physics", "Simulator", "get_physics",
+           "make_sim"]

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Self
 
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
-from quadmppi.core.state import DroneState
-
-PHYSICS_MODES = ("explicit", "pybullet", "pybullet-aero")
-"""Physics names used in every file name and table (DESIGN §6)."""
-AERO_EFFECTS = ("ground_effect", "drag", "downwash")
-"""Aerodynamic extras the PyBullet backend can switch on."""
+from quadmppi.core.state import DroneState, crash_flags
 
 
 class Simulator(ABC):
@@ -51,7 +48,7 @@ class Simulator(ABC):
         self._set_state(self._frozen)
         return self.state()
 
-    def step(self, rpm) -> DroneState:
+    def step(self, rpm: npt.ArrayLike) -> DroneState:
         """Apply motor speeds ``rpm`` (N, 4) (RPM) for one control step (1/48 s)."""
         rpm = self.check_rpm(rpm)
         for _ in range(self.substeps):
@@ -73,9 +70,13 @@ class Simulator(ABC):
         x = self._get_state()
         return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], self._crashed.copy())
 
-    def check_rpm(self, rpm) -> np.ndarray:
-        """Validated motor speeds (N, 4) clipped to [0, MAX_RPM]; NaN or inf raise ConfigError."""
-        arr = np.asarray(rpm, dtype=float)
+    def check_rpm(self, rpm: npt.ArrayLike) -> np.ndarray:
+        """Validated motor speeds (N, 4) clipped to [0, MAX_RPM]; text, NaN or inf raise ConfigError."""
+        try:
+            arr = np.asarray(rpm, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"rpm={rpm!r:.80} is not an array of numbers ({exc}); expected ({self.n_drones}, 4) "
+                              f"motor speeds in [0, {self.params.max_rpm:.1f}] RPM") from None
         if arr.shape == (4,) and self.n_drones == 1:
             arr = arr[None]
         if arr.shape != (self.n_drones, 4):
@@ -89,10 +90,10 @@ class Simulator(ABC):
     def close(self) -> None:  # noqa: B027 (optional hook, not abstract)
         """Release backend resources (no-op by default)."""
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     # -- backend hooks ------------------------------------------------------------------------
@@ -110,7 +111,5 @@ class Simulator(ABC):
 
     def _detect_crash(self, x: np.ndarray) -> np.ndarray:
         """Crash flags (N,) for flat states: ground contact, flipped, or non-finite."""
-        q = x[:, 3:7]
-        body_z_up = 1.0 - 2.0 * (q[:, 0] ** 2 + q[:, 1] ** 2)  # R[2, 2]
-        ground = x[:, 2] - 0.5 * self.params.collision_height < 0.0
-        return ground | (body_z_up < 0.0) | ~np.all(np.isfinite(x), axis=1)
+        return crash_flags(x[:, 2], x[:, 3], x[:, 4], np.all(np.isfinite(x), axis=1),
+                           0.5 * self.params.collision_height)

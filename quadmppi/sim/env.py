@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.state import DroneState
@@ -24,11 +25,11 @@ class HoverEnv(gym.Env):
     def __init__(
         self,
         physics: str = "explicit",
-        target=(0.0, 0.0, 1.0),
-        start=(0.0, 0.0, 1.0),
+        target: npt.ArrayLike = (0.0, 0.0, 1.0),
+        start: npt.ArrayLike = (0.0, 0.0, 1.0),
         start_noise: float = 0.1,
         max_steps: int = 480,
-        **sim_kwargs,
+        **sim_kwargs: object,
     ) -> None:
         from quadmppi.sim import make_sim
 
@@ -49,14 +50,23 @@ class HoverEnv(gym.Env):
     def _obs(self, state: DroneState) -> np.ndarray:
         return state.as_array()[0].astype(np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, object]]:
+        """Start hovering at ``start`` plus a uniform offset of up to ``start_noise`` (m) per axis.
+
+        Returns the observation (13,) and an empty info dict; ``options`` is unused.
+        """
         super().reset(seed=seed)
         offset = self.np_random.uniform(-self.start_noise, self.start_noise, size=3)
         state = self.sim.reset(DroneState.hover(self.start + offset))
         self._steps = 0
         return self._obs(state), {}
 
-    def step(self, action):
+    def step(self, action: npt.ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, bool]]:
+        """Apply motor speeds ``action`` (4,) (RPM) for one 48 Hz control step.
+
+        Returns (observation, reward −‖pos − target‖ (m), terminated on a crash, truncated after
+        ``max_steps``, info ``{"crashed": terminated}``).
+        """
         state = self.sim.step(np.asarray(action, dtype=float)[None])
         self._steps += 1
         reward = -float(np.linalg.norm(state.pos[0] - self.target))
@@ -65,4 +75,5 @@ class HoverEnv(gym.Env):
         return self._obs(state), reward, terminated, truncated, {"crashed": terminated}
 
     def close(self) -> None:
+        """Close the simulator."""
         self.sim.close()

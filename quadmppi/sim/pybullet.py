@@ -9,17 +9,44 @@ positions, without the one-step lag of forces applied in a prop link's ``LINK_FR
 
 from __future__ import annotations
 
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pybullet as p
 
 from quadmppi.core import aero, rotations
+from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import URDF_PATH, QuadParams
-from quadmppi.sim.base import AERO_EFFECTS, Simulator
+from quadmppi.core.state import DroneState
+from quadmppi.sim.base import Simulator
 from quadmppi.sim.explicit import motor_wrench
+from quadmppi.sim.physics import AERO_EFFECTS
 
-PYBULLET_DEFAULT_DAMPING = 0.04
-"""PyBullet's default linear and angular damping of every body (1/s)."""
+
+def params_urdf(params: QuadParams) -> str:
+    """The packaged CF2X URDF with the numbers PyBullet reads replaced by those of ``params``.
+
+    These are the base mass and principal inertia (the prop links are massless), the collision
+    cylinder, the prop joints at ``params.motor_positions`` and the prop radius (visual only).
+    """
+    root = ET.parse(URDF_PATH).getroot()
+    base = root.find("link[@name='base_link']")
+    base.find("inertial/mass").set("value", repr(float(params.mass)))
+    inertia = base.find("inertial/inertia")
+    for key, v in zip(("ixx", "iyy", "izz"), params.inertia, strict=True):
+        inertia.set(key, repr(float(v)))
+    for key in ("ixy", "ixz", "iyz"):
+        inertia.set(key, "0.0")
+    cyl = base.find("collision/geometry/cylinder")
+    cyl.set("radius", repr(float(params.collision_radius)))
+    cyl.set("length", repr(float(params.collision_height)))
+    for i, r in enumerate(params.motor_positions):
+        root.find(f"joint[@name='prop{i}_joint']/origin").set("xyz", " ".join(repr(float(v)) for v in r))
+        root.find(f"link[@name='prop{i}_link']/visual/geometry/cylinder").set("radius", repr(float(params.prop_radius)))
+    return ET.tostring(root, encoding="unicode")
 
 
 class PyBulletSim(Simulator):
@@ -27,7 +54,8 @@ class PyBulletSim(Simulator):
 
     Args:
         n_drones: number of drones N ≥ 1.
-        params: quadcopter parameters (default: the project's CF2X).
+        params: quadcopter parameters (default: the project's CF2X); the body's mass, inertia, collision
+            cylinder and prop positions are these (see :func:`params_urdf`), not the packaged URDF's.
         aero: aerodynamic extras to switch on, any of ``AERO_EFFECTS``.
         damping: PyBullet's linear and angular damping coefficient (1/s); PyBullet's default 0.04
             slows a 1 s free fall by ~13 %. 0 makes the backend agree with the explicit physics.
@@ -41,13 +69,18 @@ class PyBulletSim(Simulator):
         damping: float = PYBULLET_DEFAULT_DAMPING,
     ) -> None:
         super().__init__(n_drones, params)
+        if not isinstance(aero, tuple | list):
+            raise ConfigError(f"aero={aero!r} must be a tuple or list of effect names (e.g. ('drag',)), "
+                              f"each one of {AERO_EFFECTS}")
         bad = [a for a in aero if a not in AERO_EFFECTS]
         if bad:
             raise ConfigError(f"aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
-        if not np.isfinite(damping) or damping < 0:
-            raise ConfigError(f"damping={damping} must be a finite number ≥ 0 (1/s)")
+        if (isinstance(damping, bool) or not isinstance(damping, int | float | np.integer | np.floating)
+                or not np.isfinite(damping) or damping < 0):
+            raise ConfigError(f"damping={damping!r} must be a finite number ≥ 0 (1/s)")
         self.aero = tuple(aero)
         self.damping = float(damping)
+        self._urdf_text = params_urdf(self.params)
         self._client = p.connect(p.DIRECT)
         self._ids: list[int] = []
         self._build_world()
@@ -61,21 +94,30 @@ class PyBulletSim(Simulator):
         p.setCollisionFilterGroupMask(plane, -1, 1, 2, physicsClientId=c)
         self._plane = plane
         self._ids = []
-        for i in range(self.n_drones):
-            body = p.loadURDF(
-                str(URDF_PATH), [0, 0, 1 + i], flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
-            )
+        # The body is built from self.params (mass, inertia, collision cylinder, prop positions), not
+        # from the packaged URDF's numbers: PyBullet only loads files, so write one for these params.
+        fd, urdf = tempfile.mkstemp(suffix=".urdf", prefix="quadmppi-")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(self._urdf_text)
+            bodies = [p.loadURDF(urdf, [0, 0, 1 + i], flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+                      for i in range(self.n_drones)]
+        finally:
+            os.unlink(urdf)
+        for body in bodies:
             for link in range(-1, p.getNumJoints(body, physicsClientId=c)):
                 p.changeDynamics(body, link, linearDamping=self.damping, angularDamping=self.damping, physicsClientId=c)
                 p.setCollisionFilterGroupMask(body, link, 2, 1, physicsClientId=c)
             self._ids.append(body)
 
-    def reset(self, states):
+    def reset(self, states: DroneState) -> DroneState:
+        """Rebuild the world, then place the drones at ``states`` (see :meth:`Simulator.reset`)."""
         # A fresh world per episode makes reruns bit-identical (no solver warm start carried over).
         self._build_world()
         return super().reset(states)
 
     def close(self) -> None:
+        """Disconnect from PyBullet (safe to call more than once)."""
         if self._client is not None and p.isConnected(self._client):
             p.disconnect(self._client)
         self._client = None
@@ -122,8 +164,7 @@ class PyBulletSim(Simulator):
         force_body[:, 2] = thrust
         if "ground_effect" in self.aero:
             prop_z = pos[:, None, 2] + np.einsum("nj,ij->ni", rot[:, 2, :], prm.motor_positions)
-            rpy = rotations.quat_to_rpy(q)
-            upright = (np.abs(rpy[:, 0]) < np.pi / 2) & (np.abs(rpy[:, 1]) < np.pi / 2)
+            upright = rotations.upright_parts(q[:, 0], q[:, 1])
             extra = aero.ground_effect(prm, rpm, prop_z, upright.astype(float))
             force_body[:, 2] += extra.sum(axis=1)
             r = prm.motor_positions

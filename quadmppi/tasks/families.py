@@ -5,11 +5,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
-from quadmppi.tasks.trajectories import Figure8, Line, Trajectory
+from quadmppi.tasks.trajectories import Figure8, Line, Trajectory, TrajectorySample
 
 TASK_KINDS = ("line", "figure8")
+
+SPEED_RANGE: tuple[float, float] = (0.5, 1.5)
+"""Mean path speeds of the random tasks, uniform in this range (m/s)."""
+HEIGHT_RANGE: tuple[float, float] = (0.5, 1.5)
+"""Start heights of normal tasks (m)."""
+LOW_HEIGHT_RANGE: tuple[float, float] = (0.05, 0.3)
+"""Start heights of low-altitude tasks (m), in ground effect; below ``core.constants.LOW_ALTITUDE_M``."""
+LINE_LENGTH_RANGE: tuple[float, float] = (1.0, 3.0)
+"""Lengths of the line tasks (m)."""
+FIGURE8_SCALE_RANGE: tuple[float, float] = (0.5, 1.5)
+"""Half-widths of the figure-8 tasks (m)."""
+FIGURE8_LAPS: tuple[float, ...] = (1.0, 1.5)
+"""Laps a figure-8 task flies, drawn uniformly from these."""
 
 
 @dataclass(frozen=True)
@@ -29,7 +43,7 @@ class TaskSpec:
     laps: float = 1.0
     """Figure-8 laps (figure-8 only)."""
 
-    def trajectory(self, offset=(0.0, 0.0, 0.0), yaw: float = 0.0) -> Trajectory:
+    def trajectory(self, offset: npt.ArrayLike = (0.0, 0.0, 0.0), yaw: float = 0.0) -> Trajectory:
         """The task as a trajectory starting at ``offset`` + (0, 0, height) (m)."""
         start = np.asarray(offset, dtype=float) + [0.0, 0.0, self.height]
         if self.kind == "line":
@@ -50,7 +64,7 @@ class _RotatedFigure8:
     def duration(self) -> float:
         return self.base.duration
 
-    def sample(self, t):
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
         s = self.base.sample(t)
         c, si = np.cos(self.heading), np.sin(self.heading)
         rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
@@ -62,12 +76,15 @@ class _RotatedFigure8:
 def sample_tasks(
     n: int,
     rng: np.random.Generator,
-    speed=(0.5, 1.5),
-    height=(0.5, 1.5),
+    speed: tuple[float, float] = SPEED_RANGE,
+    height: tuple[float, float] = HEIGHT_RANGE,
     low_altitude_fraction: float = 0.0,
-    low_height=(0.05, 0.3),
+    low_height: tuple[float, float] = LOW_HEIGHT_RANGE,
 ) -> list[TaskSpec]:
-    """``n`` random tasks: half lines (1–3 m), half figure-8s (scale 0.5–1.5 m, 1–1.5 laps)."""
+    """``n`` random tasks: half lines (LINE_LENGTH_RANGE), half figure-8s (FIGURE8_SCALE_RANGE, FIGURE8_LAPS).
+
+    Speeds (m/s) and heights (m) are uniform in the given ranges.
+    """
     if n < 1:
         raise ConfigError(f"n={n} tasks must be ≥ 1")
     if not 0.0 <= low_altitude_fraction <= 1.0:
@@ -83,7 +100,8 @@ def sample_tasks(
         v = rng.uniform(*speed)
         heading = rng.uniform(-np.pi, np.pi)
         if kind == "line":
-            tasks.append(TaskSpec("line", v, h, rng.uniform(1.0, 3.0), heading))
+            tasks.append(TaskSpec("line", v, h, rng.uniform(*LINE_LENGTH_RANGE), heading))
         else:
-            tasks.append(TaskSpec("figure8", v, h, rng.uniform(0.5, 1.5), heading, laps=float(rng.choice([1.0, 1.5]))))
+            tasks.append(TaskSpec("figure8", v, h, rng.uniform(*FIGURE8_SCALE_RANGE), heading,
+                                  laps=float(rng.choice(FIGURE8_LAPS))))
     return tasks

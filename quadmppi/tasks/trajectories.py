@@ -13,16 +13,16 @@ project's Euler convention R = Rz(ψ)·Ry(pitch)·Rx(roll): the yaw of the desir
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from quadmppi.core import rotations
+from quadmppi.core.constants import GRAVITY  # the default g (m/s²) of the flatness maps below
 from quadmppi.core.errors import ConfigError
-
-GRAVITY: float = 9.8
-"""Default gravitational acceleration g (m/s²), the same as ``cf2x().gravity``."""
 
 Plane = Literal["xy", "xz", "yz"]
 PLANES: tuple[str, ...] = ("xy", "xz", "yz")
@@ -64,7 +64,7 @@ class Trajectory(Protocol):
 # --------------------------------------------------------------------------- validation helpers
 
 
-def _scalar(name: str, value, lo: float | None = None, closed: bool = False) -> float:
+def _scalar(name: str, value: object, lo: float | None = None, closed: bool = False) -> float:
     """Finite float, > lo (or ≥ lo when closed); else ConfigError naming the field."""
     allowed = "a finite number" + ("" if lo is None else f" {'≥' if closed else '>'} {lo:g}")
     try:
@@ -76,7 +76,7 @@ def _scalar(name: str, value, lo: float | None = None, closed: bool = False) -> 
     return v
 
 
-def _points(name: str, value, ndim: int) -> np.ndarray:
+def _points(name: str, value: npt.ArrayLike, ndim: int) -> np.ndarray:
     """Finite array of 3-vectors, shape (3,) for ndim 1 or (W, 3) for ndim 2, else ConfigError."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -88,19 +88,19 @@ def _points(name: str, value, ndim: int) -> np.ndarray:
     return arr
 
 
-def _vec3(name: str, value) -> tuple[float, float, float]:
+def _vec3(name: str, value: npt.ArrayLike) -> tuple[float, float, float]:
     x, y, z = _points(name, value, 1).tolist()
     return x, y, z
 
 
-def _times(t) -> np.ndarray:
+def _times(t: npt.ArrayLike) -> np.ndarray:
     arr = np.atleast_1d(np.asarray(t, dtype=float))
     if arr.ndim != 1 or not np.all(np.isfinite(arr)):
         raise ConfigError(f"t has shape {arr.shape} or non-finite entries; allowed: finite times, shape (M,)")
     return arr
 
 
-def _const_sample(pos: np.ndarray, vel, acc, jerk, yaw: float) -> TrajectorySample:
+def _const_sample(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, jerk: np.ndarray, yaw: float) -> TrajectorySample:
     m = pos.shape[0]
     return TrajectorySample(pos, vel, acc, jerk, np.full(m, yaw), np.zeros(m))
 
@@ -146,7 +146,8 @@ class Hover:
         object.__setattr__(self, "duration", _scalar("duration", self.duration, 0.0))
         object.__setattr__(self, "yaw", _scalar("yaw", self.yaw))
 
-    def sample(self, t) -> TrajectorySample:
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
+        """Flat outputs at times t, shape (M,) (s): the hover point, at rest."""
         m = _times(t).shape[0]
         z = np.zeros((m, 3))
         return _const_sample(np.tile(self.pos, (m, 1)), z, z.copy(), z.copy(), self.yaw)
@@ -189,7 +190,8 @@ class Line:
         """travel_time + hold (s)."""
         return self.travel_time + self.hold
 
-    def sample(self, t) -> TrajectorySample:
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
+        """Flat outputs at times t, shape (M,) (s); t < 0 holds the start, t > duration the goal."""
         t = _times(t)
         T = self.travel_time
         d = np.subtract(self.goal, self.start)
@@ -259,7 +261,7 @@ class Figure8:
 
     @property
     def duration(self) -> float:
-        """laps × lap_period + ramp (s): each ramp covers half the phase of cruising as long."""
+        """Total time, laps × lap_period + ramp (s): each ramp covers half the phase of cruising as long."""
         return self.laps * self.lap_period + self.ramp
 
     def _phase(self, t: np.ndarray) -> list[np.ndarray]:
@@ -271,7 +273,8 @@ class Figure8:
         # φ̇ = ω·σ(u)·σ(d): the ramps never overlap, so one factor is 1 wherever the other varies.
         return [phi, w * a0 * b0, w / r * (a1 * b0 - a0 * b1), w / r**2 * (a2 * b0 - 2 * a1 * b1 + a0 * b2)]
 
-    def sample(self, t) -> TrajectorySample:
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
+        """Flat outputs at times t, shape (M,) (s); t < 0 holds the start, t > duration the end."""
         t = _times(t)
         phi, f1, f2, f3 = self._phase(t)
         u = [_gerono(phi, n) for n in range(4)]
@@ -336,7 +339,7 @@ class MinSnap:
         """Total time, the sum of segment times (s)."""
         return float(self.knots[-1])
 
-    def derivative(self, t, order: int) -> np.ndarray:
+    def derivative(self, t: npt.ArrayLike, order: int) -> np.ndarray:
         """order-th time derivative of position at times t (M,), shape (M, 3) (m/s^order); 0 ≤ order ≤ 7."""
         t = _times(t)
         i = np.clip(np.searchsorted(self.knots, t, side="right") - 1, 0, len(self.coeffs) - 1)
@@ -347,7 +350,8 @@ class MinSnap:
             out[(t < 0) | (t > self.duration)] = 0.0
         return out
 
-    def sample(self, t) -> TrajectorySample:
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
+        """Flat outputs at times t, shape (M,) (s); t < 0 holds the first waypoint, t > duration the last."""
         pos, vel, acc, jerk = (self.derivative(t, n) for n in range(4))
         return _const_sample(pos, vel, acc, jerk, 0.0)
 
@@ -371,7 +375,9 @@ def _min_snap(wp: np.ndarray, seg: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- differential flatness
 
 
-def _frame(acc, yaw, gravity: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _frame(
+    acc: npt.ArrayLike, yaw: npt.ArrayLike, gravity: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Thrust (…, 3) a + g·e_z and body axes x_b, y_b, z_b (…, 3) in the world frame."""
     acc, yaw = np.asarray(acc, dtype=float), np.asarray(yaw, dtype=float)
     f = acc + np.array([0.0, 0.0, gravity])
@@ -388,19 +394,21 @@ def _frame(acc, yaw, gravity: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return f, x, np.cross(z, x), z
 
 
-def flat_rotation(acc, yaw, gravity: float = GRAVITY) -> np.ndarray:
+def flat_rotation(acc: npt.ArrayLike, yaw: npt.ArrayLike, gravity: float = GRAVITY) -> np.ndarray:
     """Desired body→world rotation (…, 3, 3) for world acceleration (…, 3) (m/s²) and yaw (…) (rad)."""
     _, x, y, z = _frame(acc, yaw, gravity)
     return np.stack([x, y, z], axis=-1)
 
 
-def flat_attitude(acc, yaw, gravity: float = GRAVITY) -> tuple[np.ndarray, np.ndarray]:
+def flat_attitude(acc: npt.ArrayLike, yaw: npt.ArrayLike, gravity: float = GRAVITY) -> tuple[np.ndarray, np.ndarray]:
     """Desired attitude: quaternion (…, 4) (x, y, z, w) and rpy (…, 3) (rad), with rpy[..., 2] = yaw wrapped."""
     q = rotations.matrix_to_quat(flat_rotation(acc, yaw, gravity))
     return q, rotations.quat_to_rpy(q)
 
 
-def flat_body_rates(acc, jerk, yaw, yaw_rate, gravity: float = GRAVITY) -> np.ndarray:
+def flat_body_rates(
+    acc: npt.ArrayLike, jerk: npt.ArrayLike, yaw: npt.ArrayLike, yaw_rate: npt.ArrayLike, gravity: float = GRAVITY
+) -> np.ndarray:
     """Desired body rates (p, q, r) (…, 3) (rad/s) from world acc (m/s²), jerk (m/s³), yaw (rad), yaw_rate (rad/s).
 
     p = −h·y_b, q = h·x_b with h = (j − (z_b·j) z_b) / ‖a + g·e_z‖ (Mellinger & Kumar). r is exact for
@@ -417,9 +425,22 @@ def flat_body_rates(acc, jerk, yaw, yaw_rate, gravity: float = GRAVITY) -> np.nd
     return np.stack([p, q, r], axis=-1)
 
 
-def reference(traj: Trajectory, t, gravity: float = GRAVITY) -> np.ndarray:
+def reference(traj: Trajectory, t: np.ndarray, gravity: float = GRAVITY) -> np.ndarray:
     """Desired 12-vector [pos(3), rpy(3), vel(3), body rates(3)] at times t (M,), shape (M, 12) (SI units)."""
     s = traj.sample(t)
     _, rpy = flat_attitude(s.acc, s.yaw, gravity)
     rates = flat_body_rates(s.acc, s.jerk, s.yaw, s.yaw_rate, gravity)
     return np.concatenate([s.pos, rpy, s.vel, rates], axis=-1)
+
+
+def stack_samples(trajs: Iterable[Trajectory], t: np.ndarray) -> TrajectorySample:
+    """Samples of N trajectories at the same times t (M,), stacked along axis 1.
+
+    A :class:`TrajectorySample` whose fields have shapes (M, N, 3) (pos, vel, acc, jerk) and (M, N)
+    (yaw, yaw_rate), the layout of a batch of drones over time.
+    """
+    samples = [tr.sample(t) for tr in trajs]
+    if not samples:
+        raise ConfigError("stack_samples needs at least one trajectory")
+    return TrajectorySample(*(np.stack([getattr(s, f) for s in samples], axis=1)
+                              for f in ("pos", "vel", "acc", "jerk", "yaw", "yaw_rate")))

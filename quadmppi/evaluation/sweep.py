@@ -1,0 +1,60 @@
+"""The tuning sweep of notebook 03: one MPPI knob at a time around the chosen setting.
+
+Each grid point flies one Table 1 setup (MPPI-analytical on the explicit physics, Q = "controlled"
+by default) on a smaller episode set with ``dataclasses.replace(mppi_cfg, knob=value)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.core.errors import ConfigError
+from quadmppi.evaluation.runner import Setup, run_table
+from quadmppi.models.base import DynamicsModel
+
+KNOBS = ("K", "T", "sigma", "ess")
+"""The MPPIConfig fields the sweep varies."""
+SWEEP_SETUP = Setup("explicit", "analytical", "mppi", "controlled")
+"""The setup the sweep flies."""
+SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", "ms_per_step", "n_episodes"]
+"""The columns of ``results/sweep.csv`` (DESIGN §4.2)."""
+
+
+def sweep_grid(K: int, T: Iterable[int] = (8, 20), sigma: Iterable[float] = (0.03, 0.08),
+               ess: Iterable[float] = (5.0, 50.0)) -> list[tuple[str, int | float]]:
+    """(knob, value) pairs: K halved, as chosen and doubled, then the given T, sigma and ess values."""
+    if isinstance(K, bool) or not isinstance(K, int) or K < 2:
+        raise ConfigError(f"K={K!r} must be an integer ≥ 2 (the grid halves it)")
+    return ([("K", v) for v in (K // 2, K, 2 * K)] + [("T", v) for v in T] + [("sigma", v) for v in sigma]
+            + [("ess", v) for v in ess])
+
+
+def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str, str], DynamicsModel],
+              n_episodes: int, mppi_cfg: MPPIConfig, seed: int, setup: Setup = SWEEP_SETUP,
+              **run_kw: str | Path | bool | float | None) -> pd.DataFrame:
+    """Fly ``setup`` once per (knob, value) of ``grid`` on ``n_episodes`` episodes.
+
+    One row each with :data:`SWEEP_COLUMNS` (the means over episodes, the median ms per MPPI step).
+    ``run_kw`` goes to :func:`~quadmppi.evaluation.runner.run_table` (device, compile,
+    max_duration_s, progress). ``n_episodes`` = 0 skips the sweep: an empty frame with the columns.
+    """
+    grid = list(grid)
+    for knob, _ in grid:
+        if knob not in KNOBS:
+            raise ConfigError(f"sweep knob {knob!r} unknown; allowed: {KNOBS}")
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 0:
+        raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 0")
+    rows = []
+    if n_episodes:
+        for knob, value in grid:
+            cfg = replace(mppi_cfg, **{knob: value})
+            ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, **run_kw)
+            rows.append({"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(),
+                         "rot_err_mean": ep.rot_err.mean(), "crash_rate": ep.crashed.mean(),
+                         "ms_per_step": ep.ms_per_step.median(), "n_episodes": n_episodes})
+    return pd.DataFrame(rows, columns=SWEEP_COLUMNS)

@@ -1,0 +1,81 @@
+"""The named worlds ("physics") of every file name and table: one registry entry each.
+
+A :class:`Physics` says which backend simulates it, which aerodynamic extras are on, whether its
+tasks are flown near the ground, and which extra effects its exact ("oracle") model needs. Adding a
+physics is one entry in :data:`PHYSICS`; the Makefile, the notebooks and the evaluation read it.
+This module holds data only: the simulator layer knows nothing of models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from quadmppi.core.errors import ConfigError
+
+BACKENDS = ("explicit", "pybullet")
+"""Simulator backends: the paper's explicit physics (numpy) and the PyBullet rigid-body world."""
+AERO_EFFECTS = ("ground_effect", "drag", "downwash")
+"""Aerodynamic extras the PyBullet backend can switch on."""
+LOW_ALTITUDE_DATA_FRACTION = 0.5
+"""Fraction of dataset episodes flown at 5–30 cm for a low-altitude physics (the rest at 0.5–1.5 m)."""
+
+
+@dataclass(frozen=True)
+class Physics:
+    """One named world."""
+
+    name: str
+    """The name used in file names, tables and parameters (e.g. 'pybullet-aero')."""
+    backend: str
+    """Simulator backend, one of :data:`BACKENDS`."""
+    aero: tuple[str, ...] = ()
+    """Aerodynamic extras switched on, a subset of :data:`AERO_EFFECTS` (PyBullet backend only)."""
+    low_altitude: bool = False
+    """True: evaluation tasks are flown at 5–30 cm and half of the dataset's episodes too."""
+    oracle_effects: tuple[str, ...] | None = None
+    """Effects the analytical model adds to become this world's exact model (None: no oracle row)."""
+    description: str = ""
+    """One line for the report."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"Physics {self.name!r}: backend={self.backend!r} unknown; allowed: {BACKENDS}")
+        bad = [a for a in self.aero if a not in AERO_EFFECTS]
+        if bad:
+            raise ConfigError(f"Physics {self.name!r}: aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
+        if self.aero and self.backend != "pybullet":
+            raise ConfigError(f"Physics {self.name!r}: aero effects need the 'pybullet' backend")
+
+    @property
+    def has_oracle(self) -> bool:
+        """Whether Table 1 gets an 'oracle' row (the exact model of this world)."""
+        return self.oracle_effects is not None
+
+    @property
+    def dataset_low_altitude_fraction(self) -> float:
+        """Fraction of the dataset's episodes flown at low altitude."""
+        return LOW_ALTITUDE_DATA_FRACTION if self.low_altitude else 0.0
+
+
+PHYSICS: dict[str, Physics] = {
+    p.name: p
+    for p in (
+        Physics("explicit", "explicit", description="the paper's explicit physics: thrust, gravity, torques, ω×Jω"),
+        Physics("pybullet", "pybullet", description="PyBullet rigid body with its default damping"),
+        Physics("pybullet-aero", "pybullet", aero=("ground_effect", "drag"), low_altitude=True,
+                oracle_effects=("ground_effect", "drag", "damping"),
+                description="PyBullet with drag and ground effect, flown at 5–30 cm"),
+    )
+}
+"""Every physics by name."""
+PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
+"""The allowed physics names, in table order."""
+
+
+def get_physics(name: str | Physics) -> Physics:
+    """The registry entry of a physics name; unknown names raise ConfigError listing the allowed ones."""
+    if isinstance(name, Physics):
+        return name
+    if not isinstance(name, str) or name not in PHYSICS:
+        raise ConfigError(f"physics={name!r} is unknown; allowed: {PHYSICS_NAMES}")
+    return PHYSICS[name]

@@ -1,0 +1,83 @@
+"""The physics and model registries: one entry per name, read by the simulator, data, evaluation and Make."""
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from quadmppi.core.errors import ConfigError
+from quadmppi.data.dataset import DatasetConfig
+from quadmppi.evaluation.runner import table_setups
+from quadmppi.models import LEARNED_NAMES, MODEL_NAMES, models_for
+from quadmppi.models.registry import physical_model
+from quadmppi.sim import PHYSICS, PHYSICS_NAMES, ExplicitSim, Physics, get_physics, make_sim
+from quadmppi.sim import physics as physics_mod
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_makefile_reads_the_same_names_as_the_registries():
+    out = subprocess.run(["make", "--no-print-directory", "names"], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0].split(":")[1].split() == list(PHYSICS_NAMES)
+    assert out[1].split(":")[1].split() == list(LEARNED_NAMES)
+
+
+def test_unknown_names_list_the_allowed_ones():
+    with pytest.raises(ConfigError, match=r"physics='nope'.*explicit.*pybullet-aero"):
+        get_physics("nope")
+    with pytest.raises(ConfigError, match=r"physics='nope'"):
+        make_sim("nope", 1)
+    with pytest.raises(ConfigError, match=r"model='nope'.*analytical.*oracle"):
+        models_for("explicit", ("nope",))
+    with pytest.raises(ConfigError, match="oracle"):
+        physical_model("oracle", "explicit")  # explicit declares no oracle
+    with pytest.raises(ConfigError, match="learned"):
+        physical_model("mlp-paper", "explicit")
+
+
+def test_registry_entries_carry_what_the_code_used_to_compare_strings_for():
+    aero = get_physics("pybullet-aero")
+    assert aero.backend == "pybullet" and set(aero.aero) == {"drag", "ground_effect"}
+    assert aero.low_altitude and aero.has_oracle and aero.dataset_low_altitude_fraction == 0.5
+    assert not get_physics("explicit").has_oracle and get_physics("explicit").dataset_low_altitude_fraction == 0.0
+    assert physical_model("oracle", "pybullet-aero").effects == aero.oracle_effects
+    assert physical_model("oracle", "pybullet-aero").name == "oracle"
+    assert physical_model("analytical", "pybullet-aero").name == "analytical"
+    assert models_for("explicit") == ["analytical", "mlp-paper", "mlp-residual"]
+    assert models_for("pybullet-aero") == ["analytical", "mlp-paper", "mlp-residual", "oracle"]
+    assert set(MODEL_NAMES) == {"analytical", "mlp-paper", "mlp-residual", "oracle"}
+    assert DatasetConfig(physics="pybullet-aero", n_episodes=1, n_drones=1).low_altitude_fraction == 0.5
+    assert DatasetConfig(physics="pybullet", n_episodes=1, n_drones=1).low_altitude_fraction == 0.0
+
+
+def test_bad_registry_entries_are_refused():
+    with pytest.raises(ConfigError, match="backend"):
+        Physics("x", "mujoco")
+    with pytest.raises(ConfigError, match="aero"):
+        Physics("x", "pybullet", aero=("wind",))
+    with pytest.raises(ConfigError, match="pybullet"):
+        Physics("x", "explicit", aero=("drag",))
+
+
+def test_a_new_physics_is_one_entry(monkeypatch):
+    """Registering a physics makes the simulator, the dataset config and Table 1's setups accept it."""
+    new = Physics("explicit-low", "explicit", low_altitude=True, oracle_effects=())
+    reg = {**PHYSICS, new.name: new}
+    monkeypatch.setattr(physics_mod, "PHYSICS", reg)
+    monkeypatch.setattr(physics_mod, "PHYSICS_NAMES", tuple(reg))
+    import quadmppi.data.dataset as dataset
+
+    monkeypatch.setattr(dataset, "PHYSICS_NAMES", tuple(reg))
+    assert isinstance(make_sim("explicit-low", 2), ExplicitSim)
+    assert DatasetConfig(physics="explicit-low", n_episodes=1, n_drones=1).low_altitude_fraction == 0.5
+    setups = table_setups(["explicit-low"], ["controlled"])
+    assert [s.model for s in setups] == ["none", "analytical", "mlp-paper", "mlp-residual", "oracle"]
+
+
+def test_extra_effects_alone_do_not_rename_the_analytical_model():
+    from quadmppi.models import AnalyticalModel, oracle
+
+    assert AnalyticalModel(effects=("drag",)).name == "analytical"
+    assert oracle().name == "oracle"
+    assert physical_model("oracle", "pybullet-aero").name == "oracle"
