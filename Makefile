@@ -60,7 +60,7 @@ MODELS := $(ART)/models
 RESULTS := $(ART)/results
 BUILD := $(ART)/build
 RUN = $(ENVVARS) $(PY) -m quadmppi.pipeline
-# glibc malloc settings for steady timings (DESIGN §7): no mmap/trim churn on the large tensors.
+# glibc malloc settings for steady timings (docs/DESIGN.md §7.9): no mmap/trim churn on the large tensors.
 # OMP_WAIT_POLICY=PASSIVE: OpenMP's idle threads sleep instead of spinning, so a stage does not slow
 # down ~40x when another process holds one of its cores. QUADMPPI_THREADS (make QUADMPPI_THREADS=1)
 # sets torch's thread count; unset, it is the number of cores this process may use (core/threads.py).
@@ -112,7 +112,7 @@ $(STAMP): environment.lock pyproject.toml
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
-.PHONY: venv test lint report smoke verify clean lock bench names
+.PHONY: venv test lint report smoke verify clean lock bench names check-report lab
 names:
 	@echo "physics: $(PHYSICS)"
 	@echo "learned: $(LEARNED)"
@@ -200,6 +200,33 @@ smoke: $(STAMP)
 VERIFY_PHYSICS ?= explicit
 verify: $(STAMP)
 	$(PY) -m quadmppi.pipeline.verify --physics "$(VERIFY_PHYSICS)"
+
+# The rendered page in headless Chromium (quadmppi/report/browser.py): fails on console errors, images
+# that do not decode, requests leaving the page's folder, missing sections and pages over 10 MB; saves
+# screenshots. `make check-report PROFILE=smoke` checks smoke/report/index.html. Installs Debian's chromium
+# when /usr/bin/chromium is missing.
+REPORT_PAGE ?= $(OUT)/index.html
+SCREENSHOTS ?= $(BUILD)/screenshots
+check-report: $(STAMP)
+	@test -x /usr/bin/chromium || { echo "/usr/bin/chromium is missing: installing Debian's chromium"; \
+		apt-get update -qq && apt-get install -y -qq chromium; } || { printf '%s\n' \
+		"apt-get could not install chromium (it needs root and Debian's package index). Install it yourself," \
+		"  sudo apt-get install -y chromium" "then rerun: make check-report" >&2; exit 1; }
+	$(PY) -m quadmppi.report.browser $(REPORT_PAGE) --screenshots $(SCREENSHOTS)
+
+# JupyterLab on notebooks/ with the project's environment (README: 'Rerunning a notebook interactively').
+# Its python3 kernel (build/jupyter, found first through JUPYTER_PATH) is the .venv's ipykernel started in
+# the repository root, as papermill runs the stages, so the parameters' relative paths (data, results)
+# mean the same; the kernels get the stages' environment variables ($(ENVVARS)). As root it adds --allow-root.
+LAB_KERNEL := build/jupyter/kernels/python3
+LAB_ARGS ?=
+lab: $(STAMP)
+	@$(PY) -c 'import json, os; os.makedirs("$(LAB_KERNEL)", exist_ok=True); json.dump({"display_name": \
+		"Python 3 (quadmppi)", "language": "python", "argv": [os.path.abspath("$(PY)"), "-m", "ipykernel_launcher", \
+		"-f", "{connection_file}", "--IPKernelApp.exec_lines=import os; os.chdir(%r)" % os.getcwd()]}, \
+		open("$(LAB_KERNEL)/kernel.json", "w"), indent=1)'
+	JUPYTER_PATH=$(CURDIR)/build/jupyter $(ENVVARS) $(PY) -m jupyter lab --notebook-dir=notebooks \
+		$(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 clean:
 	rm -rf data models results build smoke

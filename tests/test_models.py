@@ -1,4 +1,4 @@
-"""Dynamics models (DESIGN §5): interface, exactness against the simulators, normalisation,
+"""Dynamics models (docs/DESIGN.md §6): interface, exactness against the simulators, normalisation,
 training, checkpoints and the prediction-error metrics."""
 
 import dataclasses

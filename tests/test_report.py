@@ -270,3 +270,16 @@ def test_paired_statements_compare_the_same_episodes_and_say_not_significant():
     assert lines[0].startswith("**explicit**: MPPI-analytical is 50 % lower than PID")
     assert "MPPI-mlp-residual is 40 % lower than MPPI-analytical" in lines[1]
     assert "not significant" in lines[2] and "paired over 40 episodes" in lines[2]
+
+
+def test_section_comparison_of_two_pages(tmp_path):
+    from quadmppi.report.tables import compare_sections, main, section_headings
+
+    a, b = tmp_path / "a.html", tmp_path / "b.html"
+    a.write_text('<h1>T</h1><h2 id="x">1 · Table 1<a href="#x">¶</a></h2><p>..</p><h2>2 · Figure-8</h2>')
+    b.write_text('<h2>1 · Table 1</h2><h2>2 ·  Figure-8</h2>')
+    assert section_headings(a) == ["1 · Table 1", "2 · Figure-8"]
+    assert compare_sections(a, b) == [] and main(["sections", str(a), str(b)]) == 0
+    b.write_text("<h2>1 · Table 1</h2>")
+    assert compare_sections(a, b) == [f"only in {a}: '2 · Figure-8'"]
+    assert main(["sections", str(a), str(b)]) == 1

@@ -23,7 +23,7 @@ Q_PRESETS: dict[str, tuple[float, ...]] = {
     "controlled": (125, 125, 1000, 50, 50, 50, 5, 5, 5, 0, 0, 0),
     "aggressive": (25, 25, 25, 0, 0, 0, 0, 0, 0, 0, 0, 0),
     # Ours: tight position weights, a little attitude and yaw, velocity damping and a small body-rate
-    # weight (an unpenalised yaw spins up; see DESIGN §5 tuning notes).
+    # weight (an unpenalised yaw spins up; see docs/DESIGN.md §8).
     "tuned": (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5),
 }
 """Diagonals of Q over the 12-vector [pos (m), rpy (rad), vel (m/s), body rates (rad/s)]."""

@@ -1,4 +1,4 @@
-"""The canonical, batched drone state (DESIGN §2)."""
+"""The canonical, batched drone state (docs/DESIGN.md §2.5)."""
 
 from __future__ import annotations
 

@@ -174,7 +174,7 @@ and the 95 % bootstrap interval of the mean of each error; :func:`summarize` giv
 
 def summarize(episodes: pd.DataFrame,
               keys: Sequence[str] = ("physics", "model", "controller", "q_preset")) -> pd.DataFrame:
-    """Table 1 rows (DESIGN §6) from per-episode metrics, one per setup (``keys``), in order of appearance.
+    """Table 1 rows (docs/DESIGN.md §4.2) from per-episode metrics, one per setup (``keys``), in order of appearance.
 
     Columns: the keys; n_episodes; pos_err_mean, pos_err_std (sample std, ddof 1), rot_err_mean,
     rot_err_std; crash_rate; ms_per_step (median); pos_rmse (mean), pos_max (max); then

@@ -22,7 +22,7 @@ KNOBS = ("K", "T", "sigma", "ess")
 SWEEP_SETUP = Setup("explicit", "analytical", "mppi", "controlled")
 """The setup the sweep flies."""
 SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", "ms_per_step", "n_episodes"]
-"""The columns of ``results/sweep.csv`` (DESIGN §4.2)."""
+"""The columns of ``results/sweep.csv`` (docs/DESIGN.md §4.2)."""
 
 
 def sweep_grid(K: int, T: Iterable[int] = (8, 20), sigma: Iterable[float] = (0.03, 0.08),

@@ -1,7 +1,7 @@
 """The explicit physics as a torch dynamics model, and the aero ``oracle`` built on it.
 
 The equations run on a structure-of-arrays state: 13 tensors of shape (N,) (``Components``), so
-every operation is a contiguous vector op; this is the MPPI hot path (DESIGN §5, issue 7). The
+every operation is a contiguous vector op; this is the MPPI hot path (docs/DESIGN.md §7.5). The
 batched (…, 13) interface of :class:`DynamicsModel` converts to and from it.
 """
 
@@ -23,7 +23,7 @@ ORACLE_EFFECTS = ("ground_effect", "drag", "damping")
 
 
 class AnalyticalModel(DynamicsModel):
-    """Thrust, gravity, motor torques and ω×Jω integrated like the explicit backend (DESIGN §4).
+    """Thrust, gravity, motor torques and ω×Jω integrated like the explicit backend (docs/DESIGN.md §5.3).
 
     Semi-implicit Euler per substep: v and ω first, then p, and the attitude by the quaternion
     exponential map of the body rates.

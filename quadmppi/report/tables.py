@@ -150,7 +150,7 @@ def load_trace(results_dir: str | Path, physics: str, model: str, controller: st
 # -- what notebook 04 shows (read-only: nothing here writes into results/) -----------------------
 
 PREDICTION_COLUMNS = ["physics", "model", "horizon_s", "pos_err_m", "att_err_rad", "n_episodes"]
-"""The columns of the collected prediction error (DESIGN §4.2, ``prediction_error.csv``)."""
+"""The columns of the collected prediction error (docs/DESIGN.md §4.2, ``prediction_error.csv``)."""
 
 
 def paper_row(physics: str, model: str) -> pd.Series | None:
@@ -548,13 +548,69 @@ def check_html(path: str | Path, required_sections: list[str] | None = None,
     return problems
 
 
+def section_headings(path: str | Path) -> list[str]:
+    """The text of every section heading (<h2>) of a rendered page, in order (¶ anchors dropped)."""
+    from html.parser import HTMLParser
+
+    class _H2(HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.out: list[str] = []
+            self.cur: list[str] | None = None
+
+        def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+            """Start collecting the text of an <h2>."""
+            if tag == "h2":
+                self.cur = []
+
+        def handle_endtag(self, tag: str) -> None:
+            """Close the current <h2>."""
+            if tag == "h2" and self.cur is not None:
+                self.out.append(" ".join("".join(self.cur).replace("¶", "").split()))
+                self.cur = None
+
+        def handle_data(self, data: str) -> None:
+            """Collect heading text."""
+            if self.cur is not None:
+                self.cur.append(data)
+
+    p = _H2()
+    p.feed(Path(path).read_text(encoding="utf-8"))
+    return p.out
+
+
+def compare_sections(built: str | Path, committed: str | Path) -> list[str]:
+    """Differences between the section headings of two report pages (empty: the same sections in order).
+
+    CI compares a fresh smoke build with the committed ``report/index.html``, so the committed page
+    holds exactly the sections that ``make report`` builds.
+    """
+    a, b = section_headings(built), section_headings(committed)
+    if a == b:
+        return []
+    only = [f"only in {built}: {h!r}" for h in a if h not in b]
+    only += [f"only in {committed}: {h!r}" for h in b if h not in a]
+    return only or [f"same sections in another order: {a} vs {b}"]
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m quadmppi.report check PAGE.html``: exit 1 and list the problems of a rendered page."""
+    """``python -m quadmppi.report check PAGE.html`` or ``... sections BUILT.html COMMITTED.html``.
+
+    ``check`` lists the problems of a rendered page; ``sections`` the differences between two pages'
+    section headings. Exit 1 on problems, 2 on bad usage.
+    """
     import sys
 
     args = sys.argv[1:] if argv is None else argv
+    if len(args) == 3 and args[0] == "sections":
+        diffs = compare_sections(args[1], args[2])
+        for d in diffs:
+            print(f"sections differ: {d}", file=sys.stderr)
+        if not diffs:
+            print(f"{args[1]} and {args[2]}: the same {len(section_headings(args[1]))} sections")
+        return 1 if diffs else 0
     if len(args) != 2 or args[0] != "check":
-        print("usage: python -m quadmppi.report check PAGE.html", file=sys.stderr)
+        print("usage: python -m quadmppi.report check PAGE.html | sections BUILT.html COMMITTED.html", file=sys.stderr)
         return 2
     problems = check_html(args[1])
     for p in problems:

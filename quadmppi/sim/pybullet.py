@@ -4,7 +4,7 @@ Each physics step reads every base pose, computes the four prop thrusts (plus th
 aerodynamic extras) from that *current* pose, and applies their resultant at the centre of mass
 and their moment about it in ``WORLD_FRAME``. This is the same wrench as four forces at the prop
 positions, without the one-step lag of forces applied in a prop link's ``LINK_FRAME``
-(DESIGN §4, pitfall 1). Drones do not collide with one another, only with the ground.
+(docs/DESIGN.md §5.6, pitfall 1). Drones do not collide with one another, only with the ground.
 """
 
 from __future__ import annotations
