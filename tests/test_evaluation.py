@@ -283,3 +283,20 @@ def test_bad_inputs():
         evaluate("explicit", "pid", [], progress=False)
     with pytest.raises(ConfigError, match="physics"):
         evaluate("nope", "pid", tr, progress=False)
+
+
+def test_control_quality_against_hand_values():
+    from quadmppi.evaluation.runner import control_quality, mean_abs_delta_u
+
+    rpm = np.array([[[100.0, 100, 100, 100]], [[110.0, 90, 100, 100]], [[110.0, 90, 100, 0]]])  # (S=3, E=1, 4)
+    mask = np.array([[True], [True], [True], [False]])  # states 0..2 in the window, state 3 not
+    # commands 0 and 1 lead to states 1, 2 (in the window); command 2 leads to state 3 (outside)
+    assert mean_abs_delta_u(rpm, mask[1:])[0] == pytest.approx((10 + 10 + 0 + 0) / 4)
+    rot = np.tile(np.eye(3), (4, 1, 1, 1))
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot[2, 0] = [[1, 0, 0], [0, c, -s], [0, s, c]]  # a 0.3 rad roll at sample 2
+    rot[3, 0] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # 90° outside the window: not counted
+    q = control_quality(rpm, rot, mask, max_rpm=110.0)
+    assert q["du_mean"][0] == pytest.approx(5.0)
+    assert q["motor_limit_frac"][0] == pytest.approx(0.5)  # command 1 has motor 0 at MAX_RPM; command 2 is outside
+    assert q["tilt_max"][0] == pytest.approx(0.3)

@@ -208,3 +208,22 @@ def test_prediction_error_axis_units():
     fig = figures.prediction_error(pred, "explicit")
     for ax in fig.axes:
         assert UNIT.search(ax.get_xlabel()) and UNIT.search(ax.get_ylabel())
+
+
+def test_error_vs_smoothness_draws_every_row_and_the_sweep():
+    import pandas as pd
+
+    from quadmppi.report.figures import error_vs_smoothness
+
+    table = pd.DataFrame({"physics": ["explicit"] * 3, "model": ["none", "analytical", "mlp-residual"],
+                          "q_preset": ["none", "controlled", "controlled"], "pos_err_mean": [0.04, 0.027, 0.026],
+                          "du_mean": [150.0, 400.0, 380.0]})
+    sweep = pd.DataFrame({"knob": ["K", "K", "T"], "value": [256, 512, 8], "pos_err_mean": [0.03, 0.027, 0.02],
+                          "du_mean": [420.0, 400.0, 500.0]})
+    fig = error_vs_smoothness(table, sweep)
+    left, right = fig.axes[:2]
+    assert sum(len(c.get_offsets()) for c in left.collections) == 3
+    assert len(right.get_lines()) == 2  # one line per knob
+    assert "RPM" in left.get_xlabel() and "(m)" in left.get_ylabel()
+    fig2 = error_vs_smoothness(table.drop(columns="du_mean"), None)  # an old table: nothing to draw, no error
+    assert not fig2.axes[0].collections

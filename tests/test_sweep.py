@@ -30,7 +30,7 @@ def _fake_run_table(calls):
     def run_table(setups, load_model, n_episodes, mppi_cfg, seed, **kw):
         calls.append({"setups": setups, "n": n_episodes, "cfg": mppi_cfg, "seed": seed, "kw": kw})
         ep = pd.DataFrame({"pos_err": [mppi_cfg.K * 1.0, mppi_cfg.K * 3.0], "rot_err": [0.1, 0.3],
-                           "crashed": [False, True], "ms_per_step": [2.0, 4.0]}).iloc[:n_episodes]
+                           "crashed": [False, True], "du_mean": [10.0, 30.0], "ms_per_step": [2.0, 4.0]}).iloc[:n_episodes]
         return ep, pd.DataFrame()
     return run_table
 
@@ -51,6 +51,7 @@ def test_run_sweep_replaces_one_knob_and_passes_the_rest(monkeypatch):
     assert all(c["kw"] == {"device": "cpu", "max_duration_s": 0.5, "progress": False} for c in calls)
     first = out.iloc[0]
     assert first.pos_err_mean == pytest.approx(64.0) and first.rot_err_mean == pytest.approx(0.2)
+    assert first.du_mean == pytest.approx(20.0)
     assert first.crash_rate == pytest.approx(0.5) and first.ms_per_step == pytest.approx(3.0)
     assert (out.n_episodes == 2).all()
 

@@ -57,6 +57,38 @@ def tracking_metrics(pos: np.ndarray, rot: np.ndarray, ref: np.ndarray,
     }
 
 
+def mean_abs_delta_u(rpm: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Chatter: the mean over control steps and motors of |u_k − u_{k−1}| (RPM per step).
+
+    ``rpm`` (S, …, 4) are the commands in time order; ``mask`` (S, …) selects the commands of each
+    series (a step counts where it and the one before are selected). Returns shape (…); NaN where
+    fewer than two commands are selected.
+    """
+    rpm = np.asarray(rpm, dtype=float)
+    mask = np.ones(rpm.shape[:-1], bool) if mask is None else np.asarray(mask, bool)
+    both = mask[1:] & mask[:-1]
+    du = np.abs(np.diff(rpm, axis=0)).mean(-1)
+    n = both.sum(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (du * both).sum(0) / np.maximum(n, 1), np.nan)
+
+
+def control_quality(rpm: np.ndarray, rot: np.ndarray, mask: np.ndarray, max_rpm: float) -> dict[str, np.ndarray]:
+    """Per-episode control quality from a flight's commands and attitudes.
+
+    ``rpm`` (S, E, 4) applied from t_k to t_{k+1}, ``rot`` (S+1, E, 3, 3) body→world, ``mask`` (S+1, E)
+    the samples in each episode's metrics window. Returns ``du_mean`` (mean |Δu| per step, RPM: see
+    :func:`mean_abs_delta_u`), ``motor_limit_frac`` (fraction of the window's control steps in which a
+    motor sits at 0 or MAX_RPM) and ``tilt_max`` (peak angle between body z and world z, rad).
+    """
+    cmd = mask[1:]  # command k leads to sample k + 1
+    at_limit = ((rpm <= 0.0) | (rpm >= max_rpm * (1 - 1e-9))).any(-1)
+    n = np.maximum(cmd.sum(0), 1)
+    tilt = np.arccos(np.clip(rot[..., 2, 2], -1.0, 1.0))
+    return {"du_mean": mean_abs_delta_u(rpm, cmd), "motor_limit_frac": (at_limit & cmd).sum(0) / n,
+            "tilt_max": np.where(mask, tilt, 0.0).max(0)}
+
+
 @dataclass
 class EvalResult:
     """Per-episode metrics and the flight of every episode."""
@@ -155,6 +187,7 @@ def evaluate(
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
     m = tracking_metrics(flight.pos, rot, ref, mask)
+    m |= control_quality(flight.rpm, rot, mask, sim.params.max_rpm)
     crashed = (flight.crashed & mask).any(0)
     df = pd.DataFrame({"episode": np.arange(E), **m, "crashed": crashed, "duration_s": durations})
     if controller == "mppi":
@@ -167,9 +200,12 @@ def evaluate(
 
 TABLE1_COLUMNS = ("physics", "model", "controller", "q_preset", "n_episodes", "pos_err_mean", "pos_err_std",
                   "rot_err_mean", "rot_err_std", "crash_rate", "ms_per_step", "pos_err_median", "pos_err_ci_lo",
-                  "pos_err_ci_hi", "rot_err_median", "rot_err_ci_lo", "rot_err_ci_hi")
+                  "pos_err_ci_hi", "rot_err_median", "rot_err_ci_lo", "rot_err_ci_hi", "du_mean",
+                  "motor_limit_frac", "tilt_max")
 """The columns of ``results/table1.csv`` (docs/DESIGN.md §4.2): the paper's mean ± std, then the median
-and the 95 % bootstrap interval of the mean of each error; :func:`summarize` gives more."""
+and the 95 % bootstrap interval of the mean of each error, then control quality (mean |Δu| per step in
+RPM, the fraction of steps at a motor limit, the peak tilt in rad; :func:`control_quality`);
+:func:`summarize` gives more."""
 
 
 def summarize(episodes: pd.DataFrame,
@@ -177,7 +213,8 @@ def summarize(episodes: pd.DataFrame,
     """Table 1 rows (docs/DESIGN.md §4.2) from per-episode metrics, one per setup (``keys``), in order of appearance.
 
     Columns: the keys; n_episodes; pos_err_mean, pos_err_std (sample std, ddof 1), rot_err_mean,
-    rot_err_std; crash_rate; ms_per_step (median); pos_rmse (mean), pos_max (max); then
+    rot_err_std; crash_rate; ms_per_step (median); pos_rmse (mean), pos_max (max); du_mean (mean),
+    motor_limit_frac (mean), tilt_max (max over episodes) where the episodes have them; then
     pos_err_median, pos_err_ci_lo, pos_err_ci_hi and rot_err_median, rot_err_ci_lo, rot_err_ci_hi:
     the median over episodes and the 95 % percentile bootstrap interval of the mean
     (``evaluation.stats.bootstrap_ci``, 2000 resamples, seed ``stats.BOOTSTRAP_SEED``; NaN dropped).
@@ -195,6 +232,8 @@ def summarize(episodes: pd.DataFrame,
         ms_per_step=("ms_per_step", "median"),
         pos_rmse=("pos_rmse", "mean"),
         pos_max=("pos_max", "max"),
+        **{c: (c, how) for c, how in (("du_mean", "mean"), ("motor_limit_frac", "mean"), ("tilt_max", "max"))
+           if c in episodes.columns},
     ).reset_index()
     if "nonfinite_samples" in episodes.columns:  # MPPI rollout samples whose cost was NaN/inf (0: none)
         out["nonfinite_samples"] = g["nonfinite_samples"].sum().to_numpy()

@@ -21,7 +21,8 @@ KNOBS = ("K", "T", "sigma", "ess")
 """The MPPIConfig fields the sweep varies."""
 SWEEP_SETUP = Setup("explicit", "analytical", "mppi", "controlled")
 """The setup the sweep flies."""
-SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", "ms_per_step", "n_episodes"]
+SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", "du_mean", "ms_per_step",
+                 "n_episodes"]
 """The columns of ``results/sweep.csv`` (docs/DESIGN.md §4.2)."""
 
 
@@ -56,5 +57,6 @@ def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str
             ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, **run_kw)
             rows.append({"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(),
                          "rot_err_mean": ep.rot_err.mean(), "crash_rate": ep.crashed.mean(),
-                         "ms_per_step": ep.ms_per_step.median(), "n_episodes": n_episodes})
+                         "du_mean": ep.du_mean.mean(), "ms_per_step": ep.ms_per_step.median(),
+                         "n_episodes": n_episodes})
     return pd.DataFrame(rows, columns=SWEEP_COLUMNS)

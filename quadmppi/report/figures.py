@@ -11,6 +11,7 @@ import pandas as pd
 
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
+from quadmppi.evaluation import runner
 
 if TYPE_CHECKING:  # matplotlib is imported lazily (``_plt``), at first use
     from types import ModuleType
@@ -93,9 +94,7 @@ def mean_abs_delta_u(trace: dict | npt.ArrayLike) -> float:
     """
     rpm = np.asarray(trace["rpm"] if isinstance(trace, dict) else trace, dtype=float)
     rpm = rpm.reshape(len(rpm), -1) if rpm.ndim else rpm.reshape(0, 1)
-    if len(rpm) < 2:
-        return float("nan")
-    return float(np.abs(np.diff(rpm, axis=0)).mean())
+    return float(runner.mean_abs_delta_u(rpm)) if len(rpm) >= 2 else float("nan")
 
 
 def sim_demo(flights: dict[str, dict], step_m: Iterable[float]) -> Figure:
@@ -275,6 +274,47 @@ def figure8_comparison(traces: dict[str, dict], title: str) -> Figure:
     return fig
 
 
+def error_vs_smoothness(table: pd.DataFrame, sweep: pd.DataFrame | None = None) -> Figure:
+    """The error/smoothness trade-off: mean position error (m) against mean |Δu| (RPM per step).
+
+    Left: every Table 1 row with control-quality columns (``du_mean``), one marker per controller and
+    model, labelled by physics and Q preset. Right: the tuning sweep (``results/sweep.csv``), one point
+    per knob value, labelled ``knob=value``. Both axes are logarithmic when they span more than a decade.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    a, b = axes
+    rows = table.dropna(subset=["du_mean"]) if "du_mean" in table else table.iloc[:0]
+    styles = series_styles(sorted(set(rows["model"]))) if len(rows) else {}
+    for model, g in rows.groupby("model", sort=True):
+        a.scatter(g["du_mean"], g["pos_err_mean"], color=styles[model][0], label="PID" if model == "none" else model,
+                  marker="s" if model == "none" else "o", s=30)
+        for r in g.itertuples():
+            a.annotate(f"{r.physics}·{r.q_preset}" if r.q_preset != "none" else r.physics, (r.du_mean, r.pos_err_mean),
+                       fontsize=7, xytext=(3, 3), textcoords="offset points")
+    a.set(title="Table 1 rows", xlabel="mean |Δu| (RPM per step)", ylabel="mean position error (m)")
+    if len(rows):
+        a.legend(fontsize=8)
+    if sweep is not None and len(sweep) and "du_mean" in sweep:
+        for knob, g in sweep.groupby("knob", sort=False):
+            b.plot(g["du_mean"], g["pos_err_mean"], "o-", label=knob)
+            for r in g.itertuples():
+                b.annotate(f"{knob}={r.value:g}", (r.du_mean, r.pos_err_mean), fontsize=7, xytext=(3, 3),
+                           textcoords="offset points")
+        b.legend(fontsize=8)
+    else:
+        b.text(0.5, 0.5, "no tuning sweep in this build", ha="center", va="center", transform=b.transAxes)
+    b.set(title="tuning sweep (MPPI-analytical, explicit)", xlabel="mean |Δu| (RPM per step)",
+          ylabel="mean position error (m)")
+    for ax in axes:
+        for axis, get in (("x", ax.get_xlim), ("y", ax.get_ylim)):
+            lo, hi = get()
+            if lo > 0 and hi / lo > 10:
+                (ax.set_xscale if axis == "x" else ax.set_yscale)("log")
+    fig.tight_layout()
+    return fig
+
+
 def error_over_time(traces: dict[str, dict], title: str) -> Figure:
     """Position error ‖p − p_d‖ over time of each series of one episode.
 
@@ -382,6 +422,7 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
            aspect="equal", title=title, xlabel="x (m)", ylabel="y (m)")
     ax.legend(fontsize=7, loc="upper right")
     stamp = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=8)
+    fig.tight_layout()  # the saved frames keep the axis labels inside the figure
 
     def draw(k: int) -> list[Artist]:
         i = idx[k]

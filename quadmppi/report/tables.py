@@ -73,7 +73,8 @@ def fmt_pm(mean: float | np.number | None, std: float | np.number | None, digits
 def display_table(t: pd.DataFrame) -> pd.DataFrame:
     """Table 1 with 'mean ± std' strings for the page, every number to 3 significant figures (``fmt_sig``).
 
-    With summarize's bootstrap columns, the 95 % interval of each mean beside it.
+    With summarize's bootstrap columns, the 95 % interval of each mean beside it; with the control-quality
+    columns (mean |Δu|, steps at a motor limit, peak tilt), those beside the errors.
     """
     def col(name: str) -> pd.Series:
         return t[name] if name in t else pd.Series(np.nan, index=t.index)
@@ -97,6 +98,9 @@ def display_table(t: pd.DataFrame) -> pd.DataFrame:
                                                      strict=True)],
         "ours/paper rot": col("rot_ratio_ours_paper").map(lambda v: "" if pd.isna(v) else fmt_sig(v)),
         "crash rate": t["crash_rate"].map(lambda v: f"{v:.2f}"),
+        "mean |Δu| (RPM/step)": col("du_mean").map(fmt_sig) if "du_mean" in t else None,
+        "steps at a motor limit": col("motor_limit_frac").map(fmt_sig) if "motor_limit_frac" in t else None,
+        "peak tilt (rad)": col("tilt_max").map(fmt_sig) if "tilt_max" in t else None,
         "ms / MPPI step": t["ms_per_step"].map(lambda v: "" if pd.isna(v) else fmt_sig(v)),
     }
     return pd.DataFrame({k: v for k, v in cols.items() if v is not None})
@@ -368,8 +372,8 @@ def dataset_summary(data_dir: str | Path) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=cols).set_index("physics")
 
 
-RESULT_TABLES = ("sweep.csv", "eval_timings.csv", "timings.csv", "bench_mppi.csv")
-"""The result files the report shows as tables, in page order."""
+RESULT_TABLES = ("sweep.csv", "eval_timings.csv", "timings.csv")
+"""The result files the report shows as tables, in page order (the MPPI benchmark is in docs/measurements/)."""
 
 
 def result_tables(results_dir: str | Path, names: Iterable[str] = RESULT_TABLES) -> dict[str, pd.DataFrame]:
