@@ -209,7 +209,8 @@ def test_table1_columns_are_a_subset_of_summarize_with_the_intervals():
     ep = pd.DataFrame({"physics": "explicit", "model": "analytical", "controller": "mppi", "q_preset": "controlled",
                        "episode": range(5), "pos_err": [0.01, 0.02, 0.03, 0.04, 0.05], "rot_err": 0.1,
                        "crashed": False, "ms_per_step": 1.0, "pos_rmse": 0.0, "pos_max": 0.0,
-                       "du_mean": [1.0, 2.0, 3.0, 4.0, 5.0], "motor_limit_frac": 0.0, "tilt_max": [0.1, 0.5, 0.2, 0.3, 0.1]})
+                       "du_mean": [1.0, 2.0, 3.0, 4.0, 5.0], "motor_limit_frac": 0.0,
+                       "tilt_max": [0.1, 0.5, 0.2, 0.3, 0.1]})
     t = summarize(ep)[list(TABLE1_COLUMNS)]
     assert t.du_mean[0] == 3.0 and t.tilt_max[0] == 0.5  # mean |Δu| over episodes; peak tilt over episodes
     assert {"pos_err_median", "pos_err_ci_lo", "pos_err_ci_hi", "rot_err_ci_hi"} <= set(t.columns)

@@ -30,7 +30,8 @@ def _fake_run_table(calls):
     def run_table(setups, load_model, n_episodes, mppi_cfg, seed, **kw):
         calls.append({"setups": setups, "n": n_episodes, "cfg": mppi_cfg, "seed": seed, "kw": kw})
         ep = pd.DataFrame({"pos_err": [mppi_cfg.K * 1.0, mppi_cfg.K * 3.0], "rot_err": [0.1, 0.3],
-                           "crashed": [False, True], "du_mean": [10.0, 30.0], "ms_per_step": [2.0, 4.0]}).iloc[:n_episodes]
+                           "crashed": [False, True], "du_mean": [10.0, 30.0],
+                           "ms_per_step": [2.0, 4.0]}).iloc[:n_episodes]
         return ep, pd.DataFrame()
     return run_table
 
