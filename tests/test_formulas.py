@@ -341,3 +341,69 @@ def test_sampled_tasks_lie_in_the_named_ranges():
         hr = families.LOW_HEIGHT_RANGE if t.height < constants.LOW_ALTITUDE_M else families.HEIGHT_RANGE
         assert hr[0] <= t.height <= hr[1]
         assert t.kind == "line" or t.laps in families.FIGURE8_LAPS
+
+
+# -- failures a user meets when writing artifacts ----------------------------------------------------
+def test_full_disk_and_unwritable_folder_give_a_named_error_and_leave_nothing(tmp_path):
+    import errno
+
+    import pytest
+
+    from quadmppi.core.io import ArtifactWriteError, atomic_write
+
+    target = tmp_path / "table1.csv"
+    target.write_text("old\n")
+
+    def full(p):
+        p.write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(ArtifactWriteError, match=r"cannot write .*table1.csv: the disk is full .*MB free"):
+        atomic_write(target, full)
+    assert target.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["table1.csv"]
+
+    def torch_full(p):  # what torch.save says when the disk fills mid-write
+        raise RuntimeError("[enforce fail at inline_container.cc:603] . unexpected pos 8896 vs 8792")
+
+    with pytest.raises(ArtifactWriteError, match="the disk is full"):
+        atomic_write(tmp_path / "m.pt", torch_full)
+
+    def denied(p):
+        raise PermissionError(errno.EACCES, "Permission denied")
+
+    with pytest.raises(ArtifactWriteError, match="is not writable"):
+        atomic_write(tmp_path / "x.csv", denied)
+    (tmp_path / "results").write_text("a file where a folder should be")
+    with pytest.raises(ArtifactWriteError, match="a file, not a folder"):
+        atomic_write(tmp_path / "results" / "table1.csv", lambda p: p.write_text("x"))
+    with pytest.raises(ValueError, match="not an I/O error"):  # other errors pass through unchanged
+        atomic_write(tmp_path / "y.csv", lambda p: (_ for _ in ()).throw(ValueError("not an I/O error")))
+
+
+def test_a_real_full_disk_through_torch_save(tmp_path, monkeypatch):
+    """save_model on a disk that fills up: the named error, and no checkpoint (old or partial) is lost."""
+    import errno
+
+    import pytest
+    import torch
+
+    from quadmppi.core.io import ArtifactWriteError, atomic_write
+
+    real_open = open
+
+    class Tiny:
+        def __init__(self, f):
+            self.f, self.n = f, 0
+
+        def write(self, b):
+            self.n += len(b)
+            if self.n > 2048:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.f.write(b)
+
+        def __getattr__(self, k):
+            return getattr(self.f, k)
+
+    with pytest.raises(ArtifactWriteError, match="disk is full"):
+        atomic_write(tmp_path / "m.pt", lambda p: torch.save({"w": torch.zeros(10000)}, Tiny(real_open(p, "wb"))))
+    assert not list(tmp_path.iterdir())

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import shutil
 import subprocess
 from collections.abc import Callable
 from pathlib import Path
@@ -11,19 +13,52 @@ from pathlib import Path
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
+class ArtifactWriteError(OSError):
+    """An artifact could not be written (folder not writable, disk full, …); the target is unchanged."""
+
+
+def _write_failure(path: Path, exc: BaseException) -> ArtifactWriteError:
+    """The error a user sees when writing ``path`` failed with ``exc``: what, why, what is left."""
+    code = getattr(exc, "errno", None)
+    if code == errno.ENOSPC or "unexpected pos" in str(exc):  # torch's zip writer on a full disk
+        why = "the disk is full"
+        try:
+            why += f" ({shutil.disk_usage(path.parent).free / 1e6:.1f} MB free in {path.parent})"
+        except OSError:
+            pass
+    elif code in (errno.EACCES, errno.EPERM, errno.EROFS):
+        why = f"the folder {path.parent} is not writable"
+    elif isinstance(exc, FileExistsError | NotADirectoryError):
+        why = f"a file, not a folder, stands where the folder {path.parent} should be"
+    else:
+        why = f"{type(exc).__name__}: {exc}"
+    return ArtifactWriteError(code or errno.EIO, f"cannot write {path}: {why}; nothing was written "
+                              f"({path.name} is unchanged) — free space or fix the folder, then rerun")
+
+
 def atomic_write(path: str | Path, writer: Callable[[Path], object]) -> Path:
     """Call ``writer(tmp)`` and rename ``tmp`` to ``path`` only if it returned normally.
 
     ``tmp`` is a hidden file in the same folder (so the rename is atomic) and keeps ``path``'s
     suffix (writers that pick the format from it, or append it, still work). On failure ``tmp`` is
-    removed and ``path`` is left as it was. The parent folder is created. Returns ``path``.
+    removed and ``path`` is left as it was; an I/O failure (an unwritable folder, a full disk — also as
+    torch's "unexpected pos" error) is raised as :class:`ArtifactWriteError` naming the file and the
+    reason. The parent folder is created. Returns ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         writer(tmp)
         os.replace(tmp, path)
+    except ArtifactWriteError:
+        raise
+    except OSError as exc:
+        raise _write_failure(path, exc) from exc
+    except RuntimeError as exc:
+        if "unexpected pos" not in str(exc) and "write" not in str(exc).lower():
+            raise
+        raise _write_failure(path, exc) from exc
     finally:
         if tmp.exists():
             tmp.unlink()
