@@ -123,3 +123,22 @@ def test_check_fields_leaves_other_fields_and_good_values_alone():
         check_fields(Example(), allow_inf=("nope",))
     with pytest.raises(TypeError, match="dataclass"):
         check_fields(object())
+
+
+@pytest.mark.parametrize("make", [
+    lambda: __import__("quadmppi.data.dataset", fromlist=["x"]).DatasetConfig(exploration_noise=float("nan")),
+    lambda: __import__("quadmppi.data.dataset", fromlist=["x"]).DatasetConfig(spacing=float("inf")),
+    lambda: __import__("quadmppi.learning.training", fromlist=["x"]).TrainConfig(lr=float("nan")),
+    lambda: __import__("quadmppi.learning.training", fromlist=["x"]).TrainConfig(weight_decay="0.1"),
+    lambda: __import__("quadmppi.models.learned", fromlist=["x"]).MLPConfig(hidden=True),
+    lambda: __import__("quadmppi.tasks.families", fromlist=["x"]).TaskSpec("line", float("nan"), 1.0, 1.0, 0.0),
+])
+def test_every_config_dataclass_refuses_nan_inf_and_wrong_types(make):
+    with pytest.raises(ConfigError, match=r"\w+Config\.\w+=|TaskSpec\.\w+="):
+        make()
+
+
+def test_training_safety_cap_may_be_infinite():
+    from quadmppi.learning.training import TrainConfig
+
+    assert TrainConfig(max_seconds=float("inf")).max_seconds == float("inf")

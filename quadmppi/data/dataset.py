@@ -23,6 +23,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_commit
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
+from quadmppi.core.validation import check_fields
 from quadmppi.sim import PHYSICS_NAMES, Simulator, get_physics, make_sim
 from quadmppi.sim.rollout import Flight, fly
 from quadmppi.tasks.families import TaskSpec, sample_tasks
@@ -67,6 +68,7 @@ class DatasetConfig:
     test_fraction: float = 0.1
 
     def __post_init__(self) -> None:
+        check_fields(self)  # every number finite and a number (NaN, inf, bools, strings refused)
         if self.physics not in PHYSICS_NAMES:
             raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_NAMES}")
         if self.low_altitude_fraction is None:

@@ -22,6 +22,7 @@ import torch
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL
+from quadmppi.core.validation import check_fields
 from quadmppi.data.dataset import RPM_COLS, STATE_COLS, Dataset
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.learned import LEARNED_MODELS, LearnedModel, MLPConfig, build_learned
@@ -79,6 +80,7 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_fields(self, allow_inf=("max_seconds",))  # max_seconds=inf: no safety cap
         if self.optimizer not in ("rmsprop", "adam"):
             raise ConfigError(f"optimizer={self.optimizer!r} unknown; allowed: ('rmsprop', 'adam')")
         for name in ("batch_size", "epochs", "patience", "rollout_batch"):

@@ -11,6 +11,7 @@ from torch import nn
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import QuadParams, cf2x
+from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
 
@@ -33,6 +34,7 @@ class MLPConfig:
     """Integration steps per control step of the analytical part (mlp-residual only)."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.kind not in LEARNED_MODELS:
             raise ConfigError(f"kind={self.kind!r} unknown; allowed: {LEARNED_MODELS}")
         for name in ("hidden", "layers", "substeps"):

@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.validation import check_fields
 from quadmppi.tasks.trajectories import Figure8, Line, Trajectory, TrajectorySample
 
 TASK_KINDS = ("line", "figure8")
@@ -42,6 +43,11 @@ class TaskSpec:
     """Direction of the line / orientation of the figure-8 in the horizontal plane (rad)."""
     laps: float = 1.0
     """Figure-8 laps (figure-8 only)."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.kind not in TASK_KINDS:
+            raise ConfigError(f"TaskSpec.kind={self.kind!r} unknown; allowed: {TASK_KINDS}")
 
     def trajectory(self, offset: npt.ArrayLike = (0.0, 0.0, 0.0), yaw: float = 0.0) -> Trajectory:
         """The task as a trajectory starting at ``offset`` + (0, 0, height) (m)."""
