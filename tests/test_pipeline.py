@@ -130,6 +130,11 @@ if die == "kill-once" and not (out / "killed-once").exists():
     (out / "killed-once").write_text("")
     os.kill(os.getppid(), signal.SIGKILL)  # kill -9 of the stage's runner (the kernel's parent)
     os._exit(9)
+if die == "sigint-once" and not (out / "killed-once").exists():
+    import time
+    (out / "killed-once").write_text("")
+    os.kill(os.getppid(), signal.SIGINT)  # Ctrl-C of the stage's runner
+    time.sleep(30)
 (out / "second.txt").write_text("second artifact")
 '''
 
@@ -169,15 +174,16 @@ def test_declared_artifact_missing_means_no_stamp(tmp_path):
     assert not done.exists()
 
 
-def test_stage_killed_in_the_gap_is_rerun_by_make(tmp_path):
-    """kill -9 of the stage after it wrote its first artifact (the old Make target): make must not
-    consider the stage done; the next make reruns it and only then is it up to date."""
+@pytest.mark.parametrize("die", ["kill-once", "sigint-once"])
+def test_stage_killed_in_the_gap_is_rerun_by_make(tmp_path, die):
+    """kill -9 (or Ctrl-C) of the stage after it wrote its first artifact (the old Make target): make
+    must not consider the stage done; the next make reruns it and only then is it up to date."""
     nb = _tiny_notebook(tmp_path / "tiny.ipynb")
     out, build = tmp_path / "out", tmp_path / "build"
     (tmp_path / "Makefile").write_text(
         f"{build}/tiny.done: {nb}\n"
         f"\t{sys.executable} -m quadmppi.pipeline {nb} {build}/tiny.ipynb --html {tmp_path}/tiny.html --stage tiny "
-        f"--done $@ --artifact {out}/first.txt --artifact {out}/second.txt -p out_dir {out} -p die kill-once\n")
+        f"--done $@ --artifact {out}/first.txt --artifact {out}/second.txt -p out_dir {out} -p die {die}\n")
 
     def make(*args):
         return subprocess.run(["make", "-C", str(tmp_path), *args], capture_output=True, text=True)
@@ -190,7 +196,7 @@ def test_stage_killed_in_the_gap_is_rerun_by_make(tmp_path):
     second = make()
     assert second.returncode == 0, second.stderr
     stamp = stamps.read_done(build / "tiny.done")
-    assert stamp["stage"] == "tiny" and stamp["parameters"] == {"out_dir": str(out), "die": "kill-once"}
+    assert stamp["stage"] == "tiny" and stamp["parameters"] == {"out_dir": str(out), "die": die}
     assert stamp["outputs"][f"{out}/second.txt"] == file_hash(out / "second.txt")
     assert set(stamp["outputs"]) == {f"{out}/first.txt", f"{out}/second.txt", f"{tmp_path}/tiny.html",
                                      f"{build}/tiny.ipynb"}
