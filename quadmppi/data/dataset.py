@@ -68,7 +68,6 @@ class DatasetConfig:
     test_fraction: float = 0.1
 
     def __post_init__(self) -> None:
-        check_fields(self)  # every number finite and a number (NaN, inf, bools, strings refused)
         if self.physics not in PHYSICS_NAMES:
             raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_NAMES}")
         if self.low_altitude_fraction is None:
@@ -81,6 +80,7 @@ class DatasetConfig:
             raise ConfigError(f"n_drones={self.n_drones} must be ≤ 27 (the 3×3×3 formation)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
             raise ConfigError(f"seed={self.seed!r} must be an integer ≥ 0")
+        check_fields(self)  # every other number finite and a number (NaN, inf, bools, strings refused)
         for name in ("exploration_noise", "noisy_fraction", "low_altitude_fraction", "val_fraction", "test_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
