@@ -1,17 +1,38 @@
 """Crazyflie simulators: the paper's explicit physics and a PyBullet rigid-body world."""
 
 from quadmppi.sim.base import Simulator
+from quadmppi.sim.effects import (
+    Battery,
+    DrydenGust,
+    Effects,
+    EstimateNoise,
+    Latency,
+    MotorLag,
+    ParamSpread,
+    RandomEffects,
+    Wind,
+)
 from quadmppi.sim.explicit import ExplicitSim
-from quadmppi.sim.physics import AERO_EFFECTS, PHYSICS, PHYSICS_NAMES, Physics, get_physics
+from quadmppi.sim.physics import (
+    AERO_EFFECTS,
+    PHYSICS,
+    PHYSICS_NAMES,
+    STAGED_PHYSICS,
+    STAGED_PHYSICS_NAMES,
+    Physics,
+    get_physics,
+)
 
 
 def make_sim(physics: str | Physics, n_drones: int, **kwargs: object) -> Simulator:
     """Simulator of ``n_drones`` for a registered physics (see :data:`PHYSICS`).
 
-    Keyword arguments go to the backend (``params``, ``damping``, …), which validates them; ``aero``
-    defaults to the physics' own effects.
+    Keyword arguments go to the backend (``params``, ``damping``, ``seed``, …), which validates them;
+    ``aero`` and ``effects`` default to the physics' own.
     """
     spec = get_physics(physics)
+    if spec.effects is not None:
+        kwargs.setdefault("effects", spec.effects)
     if spec.backend == "explicit":
         return ExplicitSim(n_drones, **kwargs)
     from quadmppi.sim.pybullet import PyBulletSim
@@ -20,5 +41,6 @@ def make_sim(physics: str | Physics, n_drones: int, **kwargs: object) -> Simulat
     return PyBulletSim(n_drones, **kwargs)
 
 
-__all__ = ["AERO_EFFECTS", "PHYSICS", "PHYSICS_NAMES", "ExplicitSim", "Physics", "Simulator", "get_physics",
-           "make_sim"]
+__all__ = ["AERO_EFFECTS", "PHYSICS", "PHYSICS_NAMES", "STAGED_PHYSICS", "STAGED_PHYSICS_NAMES", "Battery",
+           "DrydenGust", "Effects", "EstimateNoise", "ExplicitSim", "Latency", "MotorLag", "ParamSpread", "Physics",
+           "RandomEffects", "Simulator", "Wind", "get_physics", "make_sim"]

@@ -11,6 +11,7 @@ import numpy.typing as npt
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.state import DroneState, crash_flags
+from quadmppi.sim.effects import Effects, EffectsSpec, EffectState, describe, resolve
 
 
 class Simulator(ABC):
@@ -19,6 +20,12 @@ class Simulator(ABC):
     ``step`` clips RPM to [0, MAX_RPM]. A drone that touches the ground (the bottom of its
     collision cylinder below z = 0), flips past 90° or becomes non-finite is flagged ``crashed``
     and frozen where it crashed; the rest of the batch flies on.
+
+    ``effects`` (``quadmppi.sim.effects``: motor lag, latency, battery sag, parameter spread, wind,
+    estimate noise) are off by default, and then every step is exactly the ideal world's. Episode e
+    (the e-th ``reset``, or ``reset(..., episode=e)``) draws a random family's drones from
+    ``default_rng([seed, e, 0])``, its gusts from ``[seed, e, 1]`` and its estimate noise from
+    ``[seed, e, 2]``, so an episode replays bit-identically; :attr:`draws` records every episode's drones.
     """
 
     physics_hz: int = PHYSICS_HZ
@@ -26,35 +33,165 @@ class Simulator(ABC):
     substeps: int = SUBSTEPS
     dt: float = DT_PHYSICS
 
-    def __init__(self, n_drones: int, params: QuadParams | None = None) -> None:
+    def __init__(self, n_drones: int, params: QuadParams | None = None, effects: EffectsSpec = None,
+                 seed: int = 0) -> None:
         if isinstance(n_drones, bool) or not isinstance(n_drones, (int, np.integer)) or n_drones < 1:
             raise ConfigError(f"n_drones={n_drones!r} must be a positive integer")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigError(f"seed={seed!r} must be an integer ≥ 0 (it seeds the effects' draws and noise)")
         self.n_drones = int(n_drones)
         self.params = params or cf2x()
         self.time = 0.0
         self._crashed = np.zeros(self.n_drones, dtype=bool)
         self._frozen: np.ndarray | None = None  # flat (N, 13) states at the moment of crash
+        self.effects = effects
+        self.seed = int(seed)
+        self._episode = 0
+        self._draws: list[dict[str, float]] = []
+        self._fx: EffectState | None = None
+        self._start_episode(0)  # the drones the first episode will fly (the backend builds them)
+        self._motor = np.tile(self.hover_rpm[:, None], (1, 4))
+        self._substep_motor = np.tile(self._motor, (self.substeps, 1, 1))
 
     # -- public interface ---------------------------------------------------------------------
-    def reset(self, states: DroneState) -> DroneState:
-        """Place the drones at ``states`` (N drones) and clear crash flags; returns the state."""
+    def reset(self, states: DroneState, motor_rpm: npt.ArrayLike | None = None,
+              episode: int | None = None) -> DroneState:
+        """Place the drones at ``states`` (N drones) and clear crash flags; returns the state.
+
+        Args:
+            states: the start states of the N drones.
+            motor_rpm: motor speeds (N, 4) (RPM) at the start; default each simulated drone's own hover
+                speed √(m g / 4 kf) (the latency buffer holds the commands that keep them there).
+            episode: the episode index e ≥ 0 whose draws and noise to use (default: one more than the last).
+        """
         if not isinstance(states, DroneState):
             raise ConfigError(f"states must be a DroneState, got {type(states).__name__}")
         if states.n != self.n_drones:
             raise ConfigError(f"states holds {states.n} drones; this simulator has n_drones={self.n_drones}")
+        if episode is None:
+            episode = self._episode
+        elif isinstance(episode, bool) or not isinstance(episode, (int, np.integer)) or episode < 0:
+            raise ConfigError(f"episode={episode!r} must be an integer ≥ 0 (or None: the next one)")
+        self._start_episode(int(episode))
+        self._episode = int(episode) + 1
+        if self._fx is not None:
+            self._draws += [{"episode": int(episode), "drone": i, **describe(e)} for i, e in enumerate(self._fx.drones)]
+        motor = self._check_motor_rpm(motor_rpm)
+        self._motor = motor
+        self._substep_motor = np.tile(motor, (self.substeps, 1, 1))
+        if self._fx is not None:
+            self._fx.reset(motor)
+        self._rebuild()
         self.time = 0.0
         self._crashed = np.zeros(self.n_drones, dtype=bool)
         self._frozen = states.as_array().copy()
         self._set_state(self._frozen)
         return self.state()
 
+    def _check_motor_rpm(self, motor_rpm: npt.ArrayLike | None) -> np.ndarray:
+        if motor_rpm is None:
+            return np.tile(self.hover_rpm[:, None], (1, 4))
+        arr = np.asarray(motor_rpm, dtype=float)
+        if arr.shape == (4,):
+            arr = np.tile(arr, (self.n_drones, 1))
+        if arr.shape != (self.n_drones, 4) or not np.isfinite(arr).all() or (arr < 0).any():
+            raise ConfigError(f"motor_rpm={motor_rpm!r:.80} must be ({self.n_drones}, 4) finite motor speeds ≥ 0 "
+                              "(RPM), or None (each drone's hover speed)")
+        return arr.copy()
+
+    def _start_episode(self, episode: int) -> None:
+        """Resolve the effects of ``episode`` (a random family draws its drones) into :attr:`_fx`."""
+        if self.effects is None:
+            return
+        rngs = [np.random.default_rng([self.seed, episode, k]) for k in range(3)]
+        drones = resolve(self.effects, self.n_drones, rngs[0], self.params)
+        self._fx = None if drones is None else EffectState(drones, self.params, rngs[1], rngs[2], self.dt)
+
+    @property
+    def hover_rpm(self) -> np.ndarray:
+        """Each simulated drone's hover speed √(m g / 4 kf) (RPM), shape (N,): nominal unless parameters spread."""
+        if self._fx is not None:
+            return self._fx.hover_rpm()
+        return np.full(self.n_drones, self.params.hover_rpm)
+
+    @property
+    def drone_params(self) -> list[QuadParams]:
+        """The parameters each drone is simulated with (``params`` scaled by its spread), length N."""
+        return list(self._fx.drone_params) if self._fx is not None else [self.params] * self.n_drones
+
+    @property
+    def drone_effects(self) -> list[object]:
+        """The effects of each drone in the current episode (``quadmppi.sim.effects.Effects``; empty when off)."""
+        return list(self._fx.drones) if self._fx is not None else []
+
+    @property
+    def motor_rpm(self) -> np.ndarray:
+        """Motor speeds now (the last substep's), shape (N, 4) (RPM): with lag, part of the simulator state."""
+        return self._motor.copy()
+
+    @property
+    def substep_motor_rpm(self) -> np.ndarray:
+        """Motor speeds in each physics substep of the last control step, shape (substeps, N, 4) (RPM)."""
+        return self._substep_motor.copy()
+
+    @property
+    def battery_voltage(self) -> np.ndarray:
+        """Loaded pack voltage at the last substep, shape (N,) (V); NaN where battery sag is off."""
+        if self._fx is None or not self._fx.battery:
+            return np.full(self.n_drones, np.nan)
+        return self._fx.voltage.copy()
+
+    @property
+    def charge_drawn(self) -> np.ndarray:
+        """Charge drawn from each pack since full, shape (N,) (C); 0 where battery sag is off."""
+        return self._fx.drawn.copy() if self._fx is not None else np.zeros(self.n_drones)
+
+    @property
+    def wind(self) -> np.ndarray:
+        """Wind velocity (steady + gust) at each drone at the last substep, world frame, shape (N, 3) (m/s)."""
+        return self._fx.wind.copy() if self._fx is not None and self._fx.has_wind else np.zeros((self.n_drones, 3))
+
+    @property
+    def has_effects(self) -> bool:
+        """Whether any effect is on in the current episode."""
+        return self._fx is not None
+
+    @property
+    def draws(self) -> object:
+        """Every reset episode's drones, one row per episode × drone (a pandas DataFrame).
+
+        Columns ``episode, drone`` and the values of ``quadmppi.sim.effects.describe`` (NaN where an effect is off).
+        """
+        import pandas as pd
+
+        return pd.DataFrame(self._draws, columns=["episode", "drone", *describe(Effects())])
+
+    def observe(self, state: DroneState) -> DroneState:
+        """The state the controller sees: ``state`` plus estimate noise (the same object when that is off)."""
+        if self._fx is None or not self._fx.estimate:
+            return state
+        x = self._fx.observe(state.as_array())
+        return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], state.crashed.copy())
+
     def step(self, rpm: npt.ArrayLike) -> DroneState:
-        """Apply motor speeds ``rpm`` (N, 4) (RPM) for one control step (1/48 s)."""
+        """Apply motor speeds ``rpm`` (N, 4) (RPM) for one control step (1/48 s).
+
+        With effects on, ``rpm`` is the command: the motors reach it late (latency), slowly (lag) and at
+        the battery's voltage; :attr:`substep_motor_rpm` holds the speeds each substep flew.
+        """
         rpm = self.check_rpm(rpm)
-        for _ in range(self.substeps):
-            self._physics_step(rpm)
+        fx = self._fx
+        for j in range(self.substeps):
+            if fx is None:
+                self._physics_step(rpm)
+                self._substep_motor[j] = rpm
+            else:
+                motor = fx.substep(rpm)
+                self._physics_step(motor)
+                self._substep_motor[j] = motor
             if self._crashed.any():
                 self._set_state(self._frozen, self._crashed)
+        self._motor = self._substep_motor[-1].copy()
         self.time += self.substeps * self.dt
         x = self._get_state()
         new = self._detect_crash(x) & ~self._crashed
@@ -97,6 +234,9 @@ class Simulator(ABC):
         self.close()
 
     # -- backend hooks ------------------------------------------------------------------------
+    def _rebuild(self) -> None:  # noqa: B027 (optional hook, not abstract)
+        """Rebuild the backend's world for a new episode (its drones: :attr:`drone_params`); no-op by default."""
+
     @abstractmethod
     def _set_state(self, x: np.ndarray, mask: np.ndarray | None = None) -> None:
         """Set flat states (N, 13) of the drones selected by ``mask`` (all when None)."""

@@ -18,6 +18,11 @@ class HoverEnv(gym.Env):
     vel (world, m/s), ang_vel (body, rad/s)]. Reward: −‖pos − target‖ (m) per step. The episode
     terminates on a crash and is truncated after ``max_steps``. ``reset`` starts hovering at
     ``start`` plus a uniform offset of up to ``start_noise`` (m) per axis.
+
+    Any registered physics, staged ones included (``realistic``, ``realistic-random``): there the
+    observation is the noisy estimate (``Simulator.observe``) while reward and termination use the true
+    state (``info["state"]``), and each ``reset`` picks the simulator episode (its drawn drone, gusts and
+    noise) from the env's ``np_random``, so ``reset(seed=s)`` replays.
     """
 
     metadata = {"render_modes": []}
@@ -57,22 +62,28 @@ class HoverEnv(gym.Env):
         """
         super().reset(seed=seed)
         offset = self.np_random.uniform(-self.start_noise, self.start_noise, size=3)
-        state = self.sim.reset(DroneState.hover(self.start + offset))
+        episode = int(self.np_random.integers(2**31)) if self.sim.effects is not None else None
+        state = self.sim.reset(DroneState.hover(self.start + offset), episode=episode)
         self._steps = 0
-        return self._obs(state), {}
+        return self._obs(self.sim.observe(state)), {}
 
-    def step(self, action: npt.ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, bool]]:
+    def step(self, action: npt.ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, object]]:
         """Apply motor speeds ``action`` (4,) (RPM) for one 48 Hz control step.
 
         Returns (observation, reward −‖pos − target‖ (m), terminated on a crash, truncated after
-        ``max_steps``, info ``{"crashed": terminated}``).
+        ``max_steps``, info ``{"crashed": terminated}``, plus ``"state"``, the true (13,) state, where the
+        observation is a noisy estimate).
         """
         state = self.sim.step(np.asarray(action, dtype=float)[None])
         self._steps += 1
         reward = -float(np.linalg.norm(state.pos[0] - self.target))
         terminated = bool(state.crashed[0])
         truncated = self._steps >= self.max_steps
-        return self._obs(state), reward, terminated, truncated, {"crashed": terminated}
+        seen = self.sim.observe(state)
+        info: dict[str, object] = {"crashed": terminated}
+        if seen is not state:
+            info["state"] = self._obs(state)
+        return self._obs(seen), reward, terminated, truncated, info
 
     def close(self) -> None:
         """Close the simulator."""

@@ -1,9 +1,12 @@
 """The named worlds ("physics") of every file name and table: one registry entry each.
 
-A :class:`Physics` says which backend simulates it, which aerodynamic extras are on, whether its
-tasks are flown near the ground, and which extra effects its exact ("oracle") model needs. Adding a
-physics is one entry in :data:`PHYSICS`; the Makefile, the notebooks and the evaluation read it.
-This module holds data only: the simulator layer knows nothing of models.
+A :class:`Physics` says which backend simulates it, which aerodynamic extras and realistic effects
+are on, whether its tasks are flown near the ground, and which extra effects its exact ("oracle")
+model needs. Adding a physics is one entry in :data:`PHYSICS`; the Makefile, the notebooks and the
+evaluation read it. Worlds not yet in the pipeline (no datasets, models or Table 1 rows) go into
+:data:`STAGED_PHYSICS`: :func:`get_physics`, ``make_sim`` and the Gymnasium env accept them, the
+pipeline's :data:`PHYSICS_NAMES` and the Makefile do not list them. This module holds data only: the
+simulator layer knows nothing of models.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.sim.effects import Effects, RandomEffects
 
 BACKENDS = ("explicit", "pybullet")
 """Simulator backends: the paper's explicit physics (numpy) and the PyBullet rigid-body world."""
@@ -36,6 +40,9 @@ class Physics:
     """Effects the analytical model adds to become this world's exact model (None: no oracle row)."""
     description: str = ""
     """One line for the report."""
+    effects: Effects | RandomEffects | None = None
+    """Realistic effects of the simulated drones (``quadmppi.sim.effects``): one Effects for every drone, a
+    RandomEffects family drawn per episode and drone, or None (the ideal rigid body)."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -45,6 +52,9 @@ class Physics:
             raise ConfigError(f"Physics {self.name!r}: aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
         if self.aero and self.backend != "pybullet":
             raise ConfigError(f"Physics {self.name!r}: aero effects need the 'pybullet' backend")
+        if self.effects is not None and not isinstance(self.effects, Effects | RandomEffects):
+            raise ConfigError(f"Physics {self.name!r}: effects={self.effects!r:.80} must be an Effects, a "
+                              "RandomEffects or None")
 
     @property
     def has_oracle(self) -> bool:
@@ -67,15 +77,36 @@ PHYSICS: dict[str, Physics] = {
                 description="PyBullet with drag and ground effect, flown at 5–30 cm"),
     )
 }
-"""Every physics by name."""
+"""Every physics of the pipeline by name (the Makefile greps these entries' ``Physics("name"`` lines)."""
 PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
-"""The allowed physics names, in table order."""
+"""The pipeline's physics names, in table order (datasets, trainings and Table 1 rows for each)."""
+
+# Staged worlds: simulated, not yet in the pipeline. Written ``Physics(name=...)`` so that the Makefile's
+# grep (`^ +Physics."name"`) skips them; tests/test_registry.py checks that `make names` = PHYSICS_NAMES.
+# Move an entry up into PHYSICS (as ``Physics("name", ...)``) when its datasets and models exist.
+STAGED_PHYSICS: dict[str, Physics] = {
+    p.name: p
+    for p in (
+        Physics(name="realistic", backend="pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
+                description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
+                            "estimate noise (../shared/DESIGN.md §8)"),
+        Physics(name="realistic-random", backend="pybullet", aero=("ground_effect", "drag"),
+                effects=RandomEffects(),
+                description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
+    )
+}
+"""Physics simulated but not yet in the pipeline (no datasets, models or Table 1 rows), by name."""
+STAGED_PHYSICS_NAMES: tuple[str, ...] = tuple(STAGED_PHYSICS)
+"""The staged physics names."""
 
 
 def get_physics(name: str | Physics) -> Physics:
-    """The registry entry of a physics name; unknown names raise ConfigError listing the allowed ones."""
+    """The registry entry of a physics name (pipeline or staged); unknown names raise ConfigError listing both."""
     if isinstance(name, Physics):
         return name
-    if not isinstance(name, str) or name not in PHYSICS:
-        raise ConfigError(f"physics={name!r} is unknown; allowed: {PHYSICS_NAMES}")
-    return PHYSICS[name]
+    if isinstance(name, str) and name in PHYSICS:
+        return PHYSICS[name]
+    if isinstance(name, str) and name in STAGED_PHYSICS:
+        return STAGED_PHYSICS[name]
+    raise ConfigError(f"physics={name!r} is unknown; allowed: {PHYSICS_NAMES}; staged (simulator and env "
+                      f"only, not in the pipeline): {STAGED_PHYSICS_NAMES}")

@@ -20,8 +20,8 @@ from quadmppi.core import aero, rotations
 from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import URDF_PATH, QuadParams
-from quadmppi.core.state import DroneState
 from quadmppi.sim.base import Simulator
+from quadmppi.sim.effects import EffectsSpec, wind_force_body
 from quadmppi.sim.explicit import motor_wrench
 from quadmppi.sim.physics import AERO_EFFECTS
 
@@ -59,6 +59,9 @@ class PyBulletSim(Simulator):
         aero: aerodynamic extras to switch on, any of ``AERO_EFFECTS``.
         damping: PyBullet's linear and angular damping coefficient (1/s); PyBullet's default 0.04
             slows a 1 s free fall by ~13 %. 0 makes the backend agree with the explicit physics.
+        effects: the realistic effects (``quadmppi.sim.effects``; off by default); with a parameter
+            spread each drone's body has its own mass and inertia (:func:`params_urdf` of its params).
+        seed: seeds the effects' draws and noise (see :class:`~quadmppi.sim.base.Simulator`).
     """
 
     def __init__(
@@ -67,8 +70,10 @@ class PyBulletSim(Simulator):
         params: QuadParams | None = None,
         aero: tuple[str, ...] | list[str] = (),
         damping: float = PYBULLET_DEFAULT_DAMPING,
+        effects: EffectsSpec = None,
+        seed: int = 0,
     ) -> None:
-        super().__init__(n_drones, params)
+        super().__init__(n_drones, params, effects, seed)
         if not isinstance(aero, tuple | list):
             raise ConfigError(f"aero={aero!r} must be a tuple or list of effect names (e.g. ('drag',)), "
                               f"each one of {AERO_EFFECTS}")
@@ -96,25 +101,29 @@ class PyBulletSim(Simulator):
         self._ids = []
         # The body is built from self.params (mass, inertia, collision cylinder, prop positions), not
         # from the packaged URDF's numbers: PyBullet only loads files, so write one for these params.
-        fd, urdf = tempfile.mkstemp(suffix=".urdf", prefix="quadmppi-")
+        texts = ([self._urdf_text] * self.n_drones if self._fx is None or not self._fx.spread
+                 else [params_urdf(prm) for prm in self._fx.drone_params])
+        files: dict[str, str] = {}
         try:
-            with os.fdopen(fd, "w") as f:
-                f.write(self._urdf_text)
-            bodies = [p.loadURDF(urdf, [0, 0, 1 + i], flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
-                      for i in range(self.n_drones)]
+            for text in texts:
+                if text not in files:
+                    fd, files[text] = tempfile.mkstemp(suffix=".urdf", prefix="quadmppi-")
+                    with os.fdopen(fd, "w") as f:
+                        f.write(text)
+            bodies = [p.loadURDF(files[text], [0, 0, 1 + i], flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+                      for i, text in enumerate(texts)]
         finally:
-            os.unlink(urdf)
+            for urdf in files.values():
+                os.unlink(urdf)
         for body in bodies:
             for link in range(-1, p.getNumJoints(body, physicsClientId=c)):
                 p.changeDynamics(body, link, linearDamping=self.damping, angularDamping=self.damping, physicsClientId=c)
                 p.setCollisionFilterGroupMask(body, link, 2, 1, physicsClientId=c)
             self._ids.append(body)
 
-    def reset(self, states: DroneState) -> DroneState:
-        """Rebuild the world, then place the drones at ``states`` (see :meth:`Simulator.reset`)."""
+    def _rebuild(self) -> None:
         # A fresh world per episode makes reruns bit-identical (no solver warm start carried over).
         self._build_world()
-        return super().reset(states)
 
     def close(self) -> None:
         """Disconnect from PyBullet (safe to call more than once)."""
@@ -159,19 +168,25 @@ class PyBulletSim(Simulator):
         x = self._read()
         pos, q, vel = x[:, 0:3], x[:, 3:7], x[:, 7:10]
         rot = rotations.quat_to_matrix(q)
-        thrust, tau = motor_wrench(prm, rpm)
+        fx = self._fx
+        spread = fx is not None and fx.spread
+        thrust, tau = motor_wrench(prm, rpm, fx.kf, fx.km) if spread else motor_wrench(prm, rpm)
         force_body = np.zeros((self.n_drones, 3))
         force_body[:, 2] = thrust
         if "ground_effect" in self.aero:
             prop_z = pos[:, None, 2] + np.einsum("nj,ij->ni", rot[:, 2, :], prm.motor_positions)
             upright = rotations.upright_parts(q[:, 0], q[:, 1])
             extra = aero.ground_effect(prm, rpm, prop_z, upright.astype(float))
+            if spread:
+                extra = extra * fx.kf_factor[:, None]  # ΔF ∝ kf·ω²
             force_body[:, 2] += extra.sum(axis=1)
             r = prm.motor_positions
             tau = tau + np.stack([extra @ r[:, 1], -(extra @ r[:, 0]), np.zeros(self.n_drones)], axis=-1)
         if "drag" in self.aero:
             vel_body = np.einsum("nji,nj->ni", rot, vel)
             force_body += aero.drag_body(prm, rpm, vel_body)
+        if fx is not None and fx.has_wind:
+            force_body += wind_force_body(prm, rpm, rot, fx.wind)  # + drag above = drag of the airspeed v − w
         force = np.einsum("nij,nj->ni", rot, force_body)
         if "downwash" in self.aero and self.n_drones > 1:
             force[:, 2] += aero.downwash_z(prm, pos)

@@ -13,7 +13,8 @@ from quadmppi.core.state import DroneState
 from quadmppi.sim.base import Simulator
 
 Policy = Callable[[int, DroneState], np.ndarray]
-"""policy(step, state) -> RPM (N, 4) to apply from time step·DT_CTRL to (step+1)·DT_CTRL."""
+"""policy(step, state) -> RPM (N, 4) to apply from time step·DT_CTRL to (step+1)·DT_CTRL; ``state`` is what
+the controller sees (``Simulator.observe``: the true state, plus noise where the estimate effect is on)."""
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,10 @@ class Flight:
     """Motor speeds applied from t[k] to t[k+1] (after clipping), shape (S, N, 4) (RPM)."""
     crashed: np.ndarray
     """Crash flag after each sample, shape (S+1, N)."""
+    observed: np.ndarray | None = None
+    """The states the policy saw (with estimate noise), shape (S+1, N, 13); None where the estimate is exact."""
+    motor_rpm: np.ndarray | None = None
+    """Motor speeds at each sample (after lag, latency and sag), shape (S+1, N, 4) (RPM); None without effects."""
 
     @property
     def pos(self) -> np.ndarray:
@@ -42,7 +47,12 @@ def fly(
     n_steps: int,
     progress: bool = False,
 ) -> Flight:
-    """Reset ``sim`` to ``start`` and fly ``n_steps`` control steps with ``policy``."""
+    """Reset ``sim`` to ``start`` and fly ``n_steps`` control steps with ``policy``.
+
+    The policy gets ``sim.observe(state)`` (the true state unless the simulator's estimate noise is on);
+    the flight records the true states (``states``, for every metric) and, where they differ, the
+    observed ones.
+    """
     if n_steps < 1:
         raise ConfigError(f"n_steps={n_steps} must be ≥ 1")
     state = sim.reset(start)
@@ -51,13 +61,26 @@ def fly(
     rpms = np.empty((n_steps, n, 4))
     crashed = np.zeros((n_steps + 1, n), dtype=bool)
     states[0], crashed[0] = state.as_array(), state.crashed
+    effects = getattr(sim, "has_effects", False)
+    observed = np.empty((n_steps + 1, n, 13)) if effects else None
+    motor = np.empty((n_steps + 1, n, 4)) if effects else None
+    if motor is not None:
+        motor[0] = sim.motor_rpm
     steps = range(n_steps)
     if progress:
         from tqdm.auto import tqdm
 
         steps = tqdm(steps, desc="flight", leave=False)
+    seen = sim.observe(state) if effects else state
+    if observed is not None:
+        observed[0] = seen.as_array()
     for k in steps:
-        rpm = sim.check_rpm(policy(k, state))
+        rpm = sim.check_rpm(policy(k, seen))
         state = sim.step(rpm)
         rpms[k], states[k + 1], crashed[k + 1] = rpm, state.as_array(), state.crashed
-    return Flight(np.arange(n_steps + 1) * DT_CTRL, states, rpms, crashed)
+        seen = sim.observe(state) if effects else state
+        if effects:
+            observed[k + 1], motor[k + 1] = seen.as_array(), sim.motor_rpm
+    if observed is not None and (observed == states).all():
+        observed = None  # no estimate noise: the policy saw the true states
+    return Flight(np.arange(n_steps + 1) * DT_CTRL, states, rpms, crashed, observed, motor)
