@@ -4,7 +4,7 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "quadmppi"
-LAYERS = ["core", "sim", "tasks", "models", "control", "data", "learning", "evaluation", "pipeline",
+LAYERS = ["core", "sim", "tasks", "models", "control", "data", "learning", "real", "evaluation", "tune", "pipeline",
           "report", "bench"]
 """Bottom to top: a subpackage may import from itself and from the ones before it only."""
 

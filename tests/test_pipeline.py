@@ -236,7 +236,7 @@ def test_stage_targets_are_completion_stamps(tmp_path):
 def test_make_reruns_exactly_the_stages_that_changed(tmp_path):
     art = tmp_path
     cmds = _dry(art, "-B", "report")  # writes the parameter stamps
-    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3}
+    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3, "05": 0}
 
     def finish_all():
         """Pretend every stage ran, in order: outputs, then stamps (all newer than the sources)."""

@@ -30,6 +30,7 @@ SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("02_train", ("training", "prediction error")),
     ("03_evaluate", ("Table 1", "Tuning sweep")),
     ("04_report", ("Abstract", "Provenance")),
+    ("05_real_flights", ("Real flights",)),
 )
 """Per stage-name prefix, the words that must appear in a section heading (<h2>) of the report page
 once that stage has run (matched case-insensitively against the heading's text)."""
