@@ -36,7 +36,14 @@ EVAL_SECONDS ?= 1.5
 EVAL_COMPILE ?= False
 SWEEP_EPISODES ?= 0
 PRESET_EPISODES ?= 2
+PLAIN_EPISODES ?= 1
+GEN_EPISODES ?= 4
 VIDEO_FRAMES ?= 12
+REAL_PER_FAMILY ?= 1
+REAL_PAPER_EPOCHS ?= 1
+REAL_RESIDUAL_EPOCHS ?= 1
+REAL_ROLLOUT_ITERS ?= 5
+REAL_BOOT ?= 5
 else
 ART ?= .
 OUT ?= report
@@ -52,7 +59,16 @@ EVAL_SECONDS ?= 0.0
 EVAL_COMPILE ?= True
 SWEEP_EPISODES ?= 10
 PRESET_EPISODES ?= 20
+# rows flown with the paper's plain MPPI, and the report half of the generalisation set (docs/DESIGN.md §5)
+PLAIN_EPISODES ?= 20
+GEN_EPISODES ?= 50
 VIDEO_FRAMES ?= 120
+# notebook 05 (real flights): flights per family (0: all), epochs, rollout steps, bootstrap resamples
+REAL_PER_FAMILY ?= 0
+REAL_PAPER_EPOCHS ?= 12
+REAL_RESIDUAL_EPOCHS ?= 30
+REAL_ROLLOUT_ITERS ?= 300
+REAL_BOOT ?= 200
 endif
 
 DATA := $(ART)/data
@@ -167,28 +183,47 @@ TRAINED := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(BUILD)/02_train-$(p)-
 
 # ---- 03: evaluation ---------------------------------------------------------------------------------
 P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
-	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) \
-	-p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
+	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) -p plain_episodes $(PLAIN_EPISODES) \
+	-p gen_episodes $(GEN_EPISODES) -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
 # `make PHYSICS="explicit"` restricts every stage to those physics (make verify does); the evaluation
 # is then told the list (by default it evaluates every registered physics).
 ifeq ($(origin PHYSICS),command line)
 P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
 endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
-	$(RESULTS)/sweep.csv
+	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
+	$(RESULTS)/gen_episodes.parquet
+# Where the evaluation's setups run (README: 'Running on a cluster'): `make report EXECUTOR=ray` on a local
+# Ray, plus RAY_ADDRESS=host:port for a running cluster; passed as notebook 03's parameter `executor`
+# (unset: the notebook's default, serial). Not part of the stage's stamp: the numbers are the same either way.
+EXECUTOR ?=
+RAY_ADDRESS ?=
+P03_EXEC := $(if $(EXECUTOR),-p executor $(EXECUTOR))
 $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(call stamp,03,$(P03)) \
 		$(call need,$(A03) $(OUT)/03_evaluate.html) | $(STAMP)
-	$(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html --stage 03_evaluate $(TIMINGS) \
-		--done $@ $(call artifacts,$(A03)) $(P03)
+	$(if $(RAY_ADDRESS),RAY_ADDRESS=$(RAY_ADDRESS)) $(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html \
+		--stage 03_evaluate $(TIMINGS) --done $@ $(call artifacts,$(A03)) $(P03) $(P03_EXEC)
 
 # ---- 04: report ---------------------------------------------------------------------------------------
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
-$(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) \
+$(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done \
+		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) \
 		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
-report: $(BUILD)/04_report.done
+# ---- 05: real flights (NanoBench subset shipped in quadmppi/real/data; nothing is downloaded) ------------------
+REAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/real/*.py $(Q)/real/data/*) $(Q)/report/real.py
+P05 := -p per_family $(REAL_PER_FAMILY) -p paper_epochs $(REAL_PAPER_EPOCHS) -p residual_epochs $(REAL_RESIDUAL_EPOCHS) \
+	-p rollout_iters $(REAL_ROLLOUT_ITERS) -p n_boot $(REAL_BOOT) -p results_dir $(RESULTS)
+A05 := $(foreach f,split fitted_params fit_grid prediction_error vertical_acc_rmse replay training_history targets,\
+	$(RESULTS)/real/$(f).csv)
+$(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(call stamp,05,$(P05)) \
+		$(call need,$(A05) $(OUT)/05_real_flights.html) | $(STAMP)
+	$(RUN) $< $(BUILD)/05_real_flights.ipynb --html $(OUT)/05_real_flights.html --stage 05_real_flights $(TIMINGS) \
+		--done $@ $(call artifacts,$(A05)) $(P05)
+
+report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done
 	@echo "report written to $(OUT)/index.html"
 
 smoke: $(STAMP)

@@ -1,20 +1,46 @@
 """The benchmark scripts run and write their documented columns (no assertion on timings)."""
 
+import pandas as pd
+import pytest
+
 from quadmppi.bench import mppi as bench_mppi
 from quadmppi.bench import sim as bench
+from quadmppi.core.errors import ConfigError
 
 
 def test_mppi_benchmark_writes_the_design_columns(tmp_path):
     out = tmp_path / "bench.csv"
     df = bench_mppi.bench(models=("analytical", "mlp-paper"), kt=((16, 4),), episodes=(1, 2), repeats=2,
-                          compile_ours=False, out=out)
-    for col in ("impl", "model", "K", "T", "episodes", "device", "ms_per_step", "ms_per_episode"):
+                          compile_ours=False, out=out, peers=("pytorch_mppi",))
+    for col in ("impl", "model", "K", "T", "episodes", "device", "ms_per_step", "ms_per_episode", "faster_peer"):
         assert col in df.columns
     assert set(df.impl) == {"quadmppi", "pytorch_mppi"}
     assert out.exists()
     ours = df[df.impl == "quadmppi"]
     assert ours.peer_over_ours.notna().all() and (ours.ms_per_step > 0).all()
+    assert set(ours.faster_peer) == {"pytorch_mppi"}
     assert df[df.model == "mlp-paper"].mlp_gflops.notna().all()
+
+
+@pytest.mark.slow
+def test_mppi_benchmark_has_the_compiled_peer_in_every_row_and_the_ratio_against_the_faster(tmp_path):
+    """pytorch_mppi's own MPPI.compile(), for MPPI (E = 1) and MPPI_Batched (E = 2); ~1 min (two compilations)."""
+    df = bench_mppi.bench(models=("analytical",), kt=((16, 4),), episodes=(1, 2), repeats=2, compile_ours=False)
+    assert set(df.impl) == {"quadmppi", "pytorch_mppi", "pytorch_mppi-compiled"}
+    for impl in ("quadmppi", "pytorch_mppi", "pytorch_mppi-compiled"):  # every implementation in every row
+        assert sorted(df[df.impl == impl].episodes) == [1, 2]
+    ours = df[df.impl == "quadmppi"]
+    for r in ours.itertuples():  # every ratio is against the faster peer of the same row
+        peers = df[(df.model == r.model) & (df.K == r.K) & (df["T"] == r.T) & (df.episodes == r.episodes)
+                   & df.impl.isin(bench_mppi.PEERS)].set_index("impl").ms_per_step
+        assert r.faster_peer == peers.idxmin()
+        assert r.peer_over_ours == pytest.approx(peers.min() / r.ms_per_step)
+    assert df[df.impl != "quadmppi"].peer_over_ours.isna().all()
+
+
+def test_mppi_benchmark_rejects_an_unknown_peer():
+    with pytest.raises(ConfigError, match=r"peers=\('acados',\) must be a non-empty subset"):
+        bench_mppi.bench(peers=("acados",))
 
 
 def test_sim_benchmark_reports_both_backends():
@@ -29,3 +55,20 @@ def test_bench_main_passes_its_argv_to_the_mppi_benchmark(monkeypatch):
     monkeypatch.setattr("sys.argv", ["python", "sim", "--ignored"])
     assert bench.main(["mppi", "--repeats", "3", "--quick"]) == 0
     assert got == [["--repeats", "3", "--quick"]]
+
+
+def test_faster_peer_skips_untimed_rows():
+    df = pd.DataFrame({"impl": ["pytorch_mppi", "pytorch_mppi-compiled", "pytorch_mppi", "pytorch_mppi-compiled"],
+                       "model": ["a"] * 4, "K": [8, 8, 16, 16], "T": [2] * 4, "episodes": [1] * 4,
+                       "ms_per_step": [3.0, 2.0, 5.0, float("nan")]})
+    assert bench_mppi.faster_peer(df) == {("a", 8, 2, 1): ("pytorch_mppi-compiled", 2.0),
+                                          ("a", 16, 2, 1): ("pytorch_mppi", 5.0)}
+
+
+def test_bench_main_passes_its_argv_to_the_executor_benchmark(monkeypatch):
+    from quadmppi.bench import executor as bench_executor
+
+    got = []
+    monkeypatch.setattr(bench_executor, "main", lambda argv: got.append(argv) or 0)
+    assert bench.main(["executor", "--episodes", "2"]) == 0
+    assert got == [["--episodes", "2"]]

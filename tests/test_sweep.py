@@ -14,9 +14,10 @@ from quadmppi.models.analytical import AnalyticalModel
 
 
 def test_sweep_grid_one_knob_at_a_time():
-    assert sweep_grid(512) == [("K", 256), ("K", 512), ("K", 1024), ("T", 8), ("T", 20), ("sigma", 0.03),
-                               ("sigma", 0.08), ("ess", 5.0), ("ess", 50.0)]
-    assert sweep_grid(64, T=(4,), sigma=(), ess=()) == [("K", 32), ("K", 64), ("K", 128), ("T", 4)]
+    assert sweep_grid(512) == [("K", 256), ("K", 512), ("K", 1024), ("T", 8), ("T", 24), ("sigma", 0.005),
+                               ("sigma", 0.02), ("ess", 5.0), ("ess", 50.0), ("noise_rho", 0.0), ("du_weight", 0.0)]
+    assert sweep_grid(64, T=(4,), sigma=(), ess=(), noise_rho=(), du_weight=()) == \
+        [("K", 32), ("K", 64), ("K", 128), ("T", 4)]
     for bad in (1, 0, 2.5, True):
         with pytest.raises(ConfigError, match="K="):
             sweep_grid(bad)

@@ -22,6 +22,9 @@ from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.validation import check_fields
 
+NOMINALS = ("plain", "feedforward")
+"""Allowed ``MPPIConfig.nominal`` values."""
+
 
 @dataclass(frozen=True)
 class MPPIConfig:
@@ -41,6 +44,19 @@ class MPPIConfig:
     (scalar or one per channel): for the quadcopter 0.05 = 5 % of HOVER_RPM."""
     smoothing: float = 0.0
     """Exponential smoothing of the nominal update along the horizon, in [0, 1) (0: none)."""
+    noise_rho: float = 0.0
+    """Time correlation of the sampling noise along the horizon, in [0, 1): AR(1) (low-pass, "coloured")
+    noise ε_t = ρ·ε_{t−1} + √(1 − ρ²)·n_t with white n, so every step keeps the std σ and the
+    autocorrelation at lag l is ρ^l (0: white noise, the paper's)."""
+    du_weight: float = 0.0
+    """Weight of the control-rate cost added to every sample: du_weight·Σ_t Σ_i ((δ_t,i − δ_{t−1,i})/scale_i)²
+    over the horizon, δ_t = u_t − u_ff,t the departure from the feed-forward ('plain': from 0, so
+    δ = u), δ_{−1} that of the command applied last (cost units; scale = the noise scale; 0: none).
+    The feed-forward's own changes are not penalised."""
+    nominal: str = "plain"
+    """'plain': the paper's form, the shifted nominal sequence is filled with ``u_init`` (hover);
+    'feedforward': the nominal is the feed-forward ``u_ff`` passed to ``command`` plus MPPI's
+    correction, which is carried (shifted) from step to step."""
     include_nominal: bool = True
     """Sample 0 of every episode is the unperturbed nominal sequence."""
     seed: int = 0
@@ -61,6 +77,12 @@ class MPPIConfig:
                               "|u_init| by default), a scalar or one value per control channel")
         if not 0.0 <= self.smoothing < 1.0:
             raise ConfigError(f"MPPIConfig.smoothing={self.smoothing!r} must be in [0, 1)")
+        if not 0.0 <= self.noise_rho < 1.0:
+            raise ConfigError(f"MPPIConfig.noise_rho={self.noise_rho!r} must be in [0, 1) (0: white noise)")
+        if not self.du_weight >= 0.0:
+            raise ConfigError(f"MPPIConfig.du_weight={self.du_weight!r} must be ≥ 0 (0: no control-rate cost)")
+        if self.nominal not in NOMINALS:
+            raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
 
 
 def _per_channel(name: str, value: npt.ArrayLike | torch.Tensor, allow_inf: bool = False) -> np.ndarray:
@@ -206,6 +228,8 @@ class MPPI:
         # the noise std σ·scale, and the bounds / fill value on the device (float32); float64 copies
         # clip the returned controls exactly
         self.sigma = torch.as_tensor(sig * scale, dtype=self.dtype, device=self.device)
+        # the control-rate cost measures Δu in units of the noise scale (1 where a channel's scale is 0)
+        self._du_scale = torch.as_tensor(np.where(scale > 0, scale, 1.0), dtype=self.dtype, device=self.device)
         self.u_min = torch.as_tensor(lo, dtype=self.dtype, device=self.device)
         self.u_max = torch.as_tensor(hi, dtype=self.dtype, device=self.device)
         self.u_init = torch.as_tensor(init, dtype=self.dtype, device=self.device)
@@ -229,7 +253,12 @@ class MPPI:
         if len(seeds) != self.E:
             raise ConfigError(f"{len(seeds)} seeds given for n_episodes={self.E}")
         self.gens = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
-        self.U = self.u_init[None, :, None].repeat(self.cfg.T, 1, self.E)
+        # plain: U is the nominal sequence (T, n_u, E); feedforward: U is the correction added to u_ff
+        fill = self.u_init if self.cfg.nominal == "plain" else torch.zeros_like(self.u_init)
+        self.U = fill[None, :, None].repeat(self.cfg.T, 1, self.E)
+        # the last command's departure from its feed-forward (n_u, E); 'plain': the command itself
+        self.dev_last = (self.u_init if self.cfg.nominal == "plain" else torch.zeros_like(self.u_init))[:, None] \
+            .repeat(1, self.E)
         self.last_ess = torch.zeros(self.E)
         self.nonfinite = torch.zeros(self.E, dtype=torch.int64)
 
@@ -243,6 +272,7 @@ class MPPI:
             raise ConfigError(f"keep({idx}) needs distinct indices in [0, {self.E})")
         sel = torch.as_tensor(idx, device=self.device)
         self.U = self.U[:, :, sel].contiguous()
+        self.dev_last = self.dev_last[:, sel].contiguous()
         self.gens = [self.gens[i] for i in idx]
         self.last_ess = self.last_ess[sel.cpu()]
         self.nonfinite = self.nonfinite[sel.cpu()]
@@ -250,7 +280,7 @@ class MPPI:
 
     @property
     def nominal(self) -> torch.Tensor:
-        """The nominal control sequence (E, T, n_u)."""
+        """The nominal control sequence (E, T, n_u) ('feedforward': the correction added to u_ff)."""
         return self.U.permute(2, 0, 1)
 
     def sample_noise(self) -> torch.Tensor:
@@ -258,6 +288,11 @@ class MPPI:
         K, T = self.cfg.K, self.cfg.T
         eps = torch.stack([torch.randn(T, self.nu, K, generator=g, device=self.device, dtype=self.dtype)
                            for g in self.gens], dim=2)
+        rho = self.cfg.noise_rho
+        if rho:  # AR(1) along the horizon: stationary, unit variance at every step
+            c = float(np.sqrt(1.0 - rho * rho))
+            for t in range(1, T):
+                eps[t] = rho * eps[t - 1] + c * eps[t]
         eps.mul_(self.sigma[None, :, None, None])
         if self.cfg.include_nominal:
             eps[..., 0] = 0.0
@@ -300,6 +335,19 @@ class MPPI:
         self.nonfinite += (~finite).sum(-1).cpu()
         return torch.where(finite, S, torch.full_like(S, 1e30))
 
+    def _total_cost(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        """Rollout cost plus the control-rate cost of the departures v − base (T, n_u, E, K)."""
+        S = self.rollout_costs(x0, v, ref)
+        if self.cfg.du_weight:
+            S = S + self.rate_cost(v - base[..., None])
+        return S
+
+    def rate_cost(self, dev: torch.Tensor) -> torch.Tensor:
+        """du_weight·Σ_t Σ_i (Δδ_t,i / scale_i)² (E, K) of departures δ = dev (T, n_u, E, K), Δδ_0 from the last one."""
+        prev = torch.cat([self.dev_last[None, :, :, None].expand(1, -1, -1, dev.shape[-1]), dev[:-1]], 0)
+        d = (dev - prev) / self._du_scale[None, :, None, None]
+        return self.cfg.du_weight * (d * d).sum((0, 1))
+
     def weights(self, S: torch.Tensor) -> torch.Tensor:
         """softmax(−(S − min S)/λ) per episode (E, K); λ from the ESS target when set."""
         S = S - S.amin(-1, keepdim=True)
@@ -312,18 +360,34 @@ class MPPI:
         return w
 
     @torch.inference_mode()
-    def command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor) -> np.ndarray:
+    def command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor,
+                u_ff: np.ndarray | torch.Tensor | None = None) -> np.ndarray:
         """Controls (E, n_u) for states x (E, n_x) and references ref (E, T, n_ref) of the next T steps.
 
-        Runs with float32 subnormals flushed to zero (restored afterwards): a poorly trained network's
-        subnormal activations made an eager rollout 18× slower without it (docs/DESIGN.md §7).
+        ``u_ff`` (E, T, n_u): the feed-forward controls of the next T steps, required with
+        ``cfg.nominal='feedforward'`` (the samples are drawn around u_ff + the carried correction) and
+        refused otherwise. Runs with float32 subnormals flushed to zero (restored afterwards): a
+        poorly trained network's subnormal activations made an eager rollout 18× slower without it
+        (docs/DESIGN.md §7).
         """
         with flush_denormal():
-            return self._command(x, ref)
+            return self._command(x, ref, u_ff)
 
-    def _command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor) -> np.ndarray:
+    def _command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor,
+                 u_ff: np.ndarray | torch.Tensor | None) -> np.ndarray:
         x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
         ref = torch.as_tensor(ref, dtype=self.dtype, device=self.device)
+        feedforward = self.cfg.nominal == "feedforward"
+        if feedforward != (u_ff is not None):
+            raise ConfigError(f"u_ff {'is required' if feedforward else 'is only used'} with "
+                              f"MPPIConfig.nominal='feedforward' (this controller's nominal is {self.cfg.nominal!r})")
+        base = torch.zeros_like(self.U)
+        if feedforward:
+            u_ff = torch.as_tensor(u_ff, dtype=self.dtype, device=self.device)
+            if u_ff.shape != (self.E, self.cfg.T, self.nu) or not torch.isfinite(u_ff).all():
+                raise ConfigError(f"u_ff {tuple(u_ff.shape)} must be finite, of shape "
+                                  f"({self.E}, {self.cfg.T}, {self.nu})")
+            base = u_ff.permute(1, 2, 0)  # (T, n_u, E)
         nx, nr = getattr(self.cost, "state_dim", None), getattr(self.cost, "ref_dim", None)
         if (x.ndim != 2 or ref.ndim != 3 or x.shape[0] != self.E or ref.shape[:2] != (self.E, self.cfg.T)
                 or (nx is not None and x.shape[1] != nx) or (nr is not None and ref.shape[2] != nr)):
@@ -332,17 +396,19 @@ class MPPI:
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
         lo, hi = self.u_min[:, None], self.u_max[:, None]
+        U = self.U + base if feedforward else self.U
         eps = self.sample_noise()
-        v = torch.clamp(self.U[..., None] + eps, lo[..., None], hi[..., None])
-        S = self.rollout_costs(x, v, ref)
+        v = torch.clamp(U[..., None] + eps, lo[..., None], hi[..., None])
+        S = self._total_cost(x, v, ref, base)
         w = self.weights(S)
-        du = torch.einsum("ek,tiek->tie", w, v - self.U[..., None])
+        du = torch.einsum("ek,tiek->tie", w, v - U[..., None])
         if self.cfg.smoothing:
             a = self.cfg.smoothing
             for t in range(1, self.cfg.T):
                 du[t] = a * du[t - 1] + (1 - a) * du[t]
-        self.U = torch.clamp(self.U + du, lo, hi)
-        action = self.U[0].T.clone()
-        self.U = torch.roll(self.U, -1, dims=0)
-        self.U[-1] = self.u_init[:, None]
+        U = torch.clamp(U + du, lo, hi)
+        action = U[0].T.clone()
+        self.dev_last = U[0] - base[0]
+        self.U = torch.roll(U - base if feedforward else U, -1, dims=0)
+        self.U[-1] = 0.0 if feedforward else self.u_init[:, None]
         return np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)

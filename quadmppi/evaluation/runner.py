@@ -6,12 +6,14 @@ import time
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 import torch
 
+from quadmppi.control.feedforward import feedforward_rpm
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.pid import PIDController
 from quadmppi.control.quad import quad_mppi
@@ -26,6 +28,9 @@ from quadmppi.sim import get_physics, make_sim
 from quadmppi.sim.rollout import Flight, fly
 from quadmppi.tasks.families import TaskSpec, sample_tasks
 from quadmppi.tasks.trajectories import Trajectory, reference, stack_samples
+
+if TYPE_CHECKING:
+    from quadmppi.evaluation.executor import Executor
 
 EVAL_SEED = 12345
 """Seed of the evaluation task draw (the dataset uses 0)."""
@@ -153,6 +158,10 @@ def evaluate(
     else:
         mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile)
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
+        ff_t = None  # feed-forward RPM of every control step (E, S+T, 4), for cfg.nominal='feedforward'
+        if cfg.nominal == "feedforward":
+            ff = feedforward_rpm(trajectories, times[:-1], sim.params)
+            ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
         hover = np.full((E, 4), sim.params.hover_rpm)
         active = np.arange(E)  # the episodes MPPI still controls, in batch order
         nonfinite = np.zeros(E, dtype=np.int64)  # rollout samples with a NaN/inf cost, per episode
@@ -171,7 +180,9 @@ def evaluate(
             if len(active):
                 t0 = time.perf_counter()
                 x = torch.as_tensor(state.as_array()[active], dtype=torch.float32)
-                rpm[active] = mppi.command(x, ref_t[torch.as_tensor(active), k + 1:k + 1 + horizon])
+                sel = torch.as_tensor(active)
+                u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
+                rpm[active] = mppi.command(x, ref_t[sel, k + 1:k + 1 + horizon], u_ff)
                 if len(active) == E:
                     step_ms.append((time.perf_counter() - t0) * 1e3)
             return rpm
@@ -277,9 +288,34 @@ def table_setups(physics_list: Iterable[str], presets: Sequence[str], learned: I
     return out
 
 
+def generalisation_setups(setups: Iterable[Setup], models: Collection[str]) -> list[Setup]:
+    """The setups flown on the generalisation set: every PID row and the MPPI rows with a model in ``models``."""
+    return [s for s in setups if s.controller == "pid" or s.model in models]
+
+
 def first_figure8(tasks: list[TaskSpec]) -> int:
     """Index of the first figure-8 task (the episode whose trace is plotted)."""
     return next((i for i, t in enumerate(tasks) if t.kind == "figure8"), 0)
+
+
+TASK_SETS = ("eval", "gen-tune", "gen-report")
+"""Task sets of :func:`run_table`: the evaluation set (Table 1) and the two halves of the generalisation set."""
+
+
+def _task_set(name: str, n: int, seed: int, physics: str) -> tuple[list[Trajectory], dict[str, list]]:
+    """The trajectories of a task set and the per-episode columns describing them."""
+    if name == "eval":
+        tasks = eval_tasks(n, seed, low_altitude=get_physics(physics).low_altitude)
+        cols = {"task": [t.kind for t in tasks], "speed": [t.speed for t in tasks], "height": [t.height for t in tasks]}
+        return [t.trajectory() for t in tasks], cols
+    if name not in TASK_SETS:
+        raise ConfigError(f"task_set={name!r} unknown; allowed: {TASK_SETS}")
+    from quadmppi.tasks.generalisation import gen_tasks
+
+    gen = gen_tasks(n, name.removeprefix("gen-"))
+    cols = {"task": [t.shape for t in gen], "start": [t.start for t in gen], "speed": [t.speed for t in gen],
+            "height": [t.height for t in gen]}
+    return [t.trajectory() for t in gen], cols
 
 
 def run_table(
@@ -293,34 +329,63 @@ def run_table(
     progress: bool = True,
     max_duration_s: float | None = None,
     compile: bool = False,
+    task_set: str = "eval",
+    executor: str | Executor = "serial",
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Evaluate every setup on the seeded task set (at low altitude where the physics says so).
+    """Evaluate every setup on a seeded task set.
 
+    ``task_set``: 'eval' (Table 1's set, drawn with ``seed``, at low altitude where the physics says
+    so) or a half of the generalisation set ('gen-tune', 'gen-report'; ``seed`` unused).
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
+    ``executor``: where the setups run, one task each (``evaluation.executor``: 'serial', 'ray' or an
+    Executor; the same numbers either way); results, the printed lines and traces come back here in
+    setup order. A setup that raises: the serial default stops there; with 'ray' the others complete
+    and ``TasksFailed`` names the failed setups, its ``episodes`` / ``times`` holding the others.
     """
     from dataclasses import asdict
 
-    frames, times = [], []
-    for s in setups:
-        tasks = eval_tasks(n_episodes, seed, low_altitude=get_physics(s.physics).low_altitude)
-        trajs = [t.trajectory() for t in tasks]
+    from quadmppi.evaluation.executor import TasksFailed, get_executor
+
+    if task_set not in TASK_SETS:
+        raise ConfigError(f"task_set={task_set!r} unknown; allowed: {TASK_SETS}")
+
+    def one(s: Setup) -> tuple[pd.DataFrame, float, dict[str, list], dict | None]:
+        trajs, cols = _task_set(task_set, n_episodes, seed, s.physics)
         model = None if s.controller == "pid" else load_model(s.physics, s.model)
         q = s.q_preset if s.controller == "mppi" else "controlled"  # the MPPI cost's Q preset
         res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=mppi_cfg, q=q, device=device,
                        progress=progress, max_duration_s=max_duration_s, compile=compile)
-        df = res.episodes.assign(**asdict(s), task=[t.kind for t in tasks], speed=[t.speed for t in tasks],
-                                 height=[t.height for t in tasks])
-        frames.append(df)
-        times.append({**asdict(s), "wall_s": res.wall_s, "n_episodes": n_episodes})
-        print(f"{s.physics:14s} {s.controller:4s} {s.model:12s} {s.q_preset:10s} pos {df.pos_err.mean():.4f} m  "
-              f"rot {df.rot_err.mean():.4f} rad  crash {df.crashed.mean():.2f}  {res.wall_s:6.1f} s", flush=True)
+        trace = None
         if trace_dir is not None:
-            i = first_figure8(tasks)
-            path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
+            i = cols["task"].index("figure8") if "figure8" in cols["task"] else 0
             n = int(np.sum(res.flight.t <= res.episodes.duration_s[i] + 1e-9))  # the metrics window
             trace = {"t": res.flight.t[:n], "states": res.flight.states[:n, i], "rpm": res.flight.rpm[:n - 1, i],
                      "ref": res.ref[:n, i], "duration": trajs[i].duration}
+        return res.episodes, res.wall_s, cols, trace
+
+    frames, times = [], []
+
+    def collect(k: int, out: tuple[pd.DataFrame, float, dict[str, list], dict | None]) -> None:
+        s, (episodes, wall_s, cols, trace) = setups[k], out
+        df = episodes.assign(**asdict(s), **cols)
+        frames.append(df)
+        times.append({**asdict(s), "wall_s": wall_s, "n_episodes": n_episodes})
+        print(f"{s.physics:14s} {s.controller:4s} {s.model:12s} {s.q_preset:10s} pos {df.pos_err.mean():.4f} m  "
+              f"rot {df.rot_err.mean():.4f} rad  crash {df.crashed.mean():.2f}  {wall_s:6.1f} s", flush=True)
+        if trace is not None:
+            path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
             atomic_write(path, lambda tmp, trace=trace: np.savez_compressed(tmp, **trace))
+
+    ex = get_executor(executor)
+    try:
+        ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect)
+    except TasksFailed as e:  # the other setups completed: their rows go with the error
+        e.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        e.times = pd.DataFrame(times)
+        raise
+    finally:
+        if ex is not executor:  # made here from its name: release what it started
+            ex.close()
     return pd.concat(frames, ignore_index=True), pd.DataFrame(times)

@@ -17,7 +17,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.base import DynamicsModel
 
-KNOBS = ("K", "T", "sigma", "ess")
+KNOBS = ("K", "T", "sigma", "ess", "noise_rho", "du_weight")
 """The MPPIConfig fields the sweep varies."""
 SWEEP_SETUP = Setup("explicit", "analytical", "mppi", "controlled")
 """The setup the sweep flies."""
@@ -26,13 +26,18 @@ SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", 
 """The columns of ``results/sweep.csv`` (docs/DESIGN.md §4.2)."""
 
 
-def sweep_grid(K: int, T: Iterable[int] = (8, 20), sigma: Iterable[float] = (0.03, 0.08),
-               ess: Iterable[float] = (5.0, 50.0)) -> list[tuple[str, int | float]]:
-    """(knob, value) pairs: K halved, as chosen and doubled, then the given T, sigma and ess values."""
+def sweep_grid(K: int, T: Iterable[int] = (8, 24), sigma: Iterable[float] = (0.005, 0.02),
+               ess: Iterable[float] = (5.0, 50.0), noise_rho: Iterable[float] = (0.0,),
+               du_weight: Iterable[float] = (0.0,)) -> list[tuple[str, int | float]]:
+    """(knob, value) pairs: K halved, as chosen and doubled, then the given T, sigma, ess, noise_rho, du_weight.
+
+    The defaults bracket notebook 03's setting and switch the coloured noise and the rate cost off.
+    """
     if isinstance(K, bool) or not isinstance(K, int) or K < 2:
         raise ConfigError(f"K={K!r} must be an integer ≥ 2 (the grid halves it)")
     return ([("K", v) for v in (K // 2, K, 2 * K)] + [("T", v) for v in T] + [("sigma", v) for v in sigma]
-            + [("ess", v) for v in ess])
+            + [("ess", v) for v in ess] + [("noise_rho", v) for v in noise_rho]
+            + [("du_weight", v) for v in du_weight])
 
 
 def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str, str], DynamicsModel],

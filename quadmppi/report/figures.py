@@ -444,3 +444,35 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
         buf.write(path.read_bytes())
     plt.close(fig)
     return buf.getvalue()
+
+
+def generalisation_bars(families: pd.DataFrame, physics: str) -> Figure:
+    """Mean position error per shape family and start of every setup of one physics (log scale, ✕: crashes).
+
+    From ``results/gen_families.csv``: one group of bars per (family, start), one bar per setup.
+    """
+    d = families[families["physics"] == physics]
+    if d.empty:
+        raise ConfigError(f"no generalisation rows for physics={physics!r}; the frame has "
+                          f"{sorted(families['physics'].unique())}")
+    plt = _plt()
+    groups = list(dict.fromkeys(zip(d["task"], d["start"], strict=True)))
+    setups = list(dict.fromkeys(d["model"]))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(groups) + 2), 3.6))
+    w = 0.8 / len(setups)
+    for j, m in enumerate(setups):
+        rows = d[d["model"] == m].set_index(["task", "start"])
+        x = np.arange(len(groups)) + (j - (len(setups) - 1) / 2) * w
+        y = [rows.loc[g, "pos_err_mean"] if g in rows.index else np.nan for g in groups]
+        ax.bar(x, y, w, color=COLORS.get(m, "0.5"), label="PID" if m == "none" else f"MPPI-{m}")
+        crash = [rows.loc[g, "crash_rate"] if g in rows.index else 0.0 for g in groups]
+        for xi, yi, c in zip(x, y, crash, strict=True):
+            if c > 0 and np.isfinite(yi):
+                ax.text(xi, yi, f"✕{c:.0%}", ha="center", va="bottom", fontsize=7, color="C3")
+    ax.set_xticks(np.arange(len(groups)), [f"{t}\n{s}" for t, s in groups], fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("mean position error (m)")
+    ax.set_title(f"{physics}: generalisation set (shapes and speeds never in the data; ✕: crash rate)", fontsize=9)
+    ax.legend(fontsize=8, ncol=len(setups))
+    fig.tight_layout()
+    return fig

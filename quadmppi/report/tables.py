@@ -626,3 +626,55 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# -- the generalisation set and the paper's plain MPPI (issue: MPPI that beats a tuned PID) ---------------
+
+
+def plain_vs_ours(table1: pd.DataFrame, plain: pd.DataFrame) -> pd.DataFrame:
+    """The paper's plain MPPI beside ours on the same episodes: errors, crash rate and mean |Δu| per row.
+
+    ``plain`` is ``results/table1_plain.csv`` (its rows fly the first ``n_episodes`` of Table 1's episodes;
+    ours are Table 1's rows, over all of its episodes).
+    """
+    keys = ["physics", "model"]
+    cols = ["n_episodes", "pos_err_mean", "rot_err_mean", "crash_rate", "du_mean"]
+    ours = table1[(table1.controller == "mppi") & (table1.q_preset == "controlled")][keys + cols]
+    out = plain[keys + cols].merge(ours, on=keys, suffixes=(" plain", " ours"))
+    return out.set_index(keys)
+
+
+def generalisation_families(families: pd.DataFrame, metric: str = "pos_err_mean") -> pd.DataFrame:
+    """``metric`` per setup (rows) and shape family × start (columns), from ``results/gen_families.csv``."""
+    f = families.assign(setup=[_row_label(m) for m in families["model"]])
+    return f.pivot_table(index=["physics", "setup"], columns=["task", "start"], values=metric, sort=False)
+
+
+def generalisation_statements(families: pd.DataFrame, gen_table: pd.DataFrame, model: str = "analytical") -> list[str]:
+    """Per physics: MPPI-``model`` against the PID on every shape family, and the ratio of their set means.
+
+    A family's mean is over its episodes (both starts); a crash keeps its error counting (the drone
+    is frozen where it crashed), so it shows in the means.
+    """
+    from quadmppi.models.registry import NO_MODEL
+
+    out = []
+    for ph in gen_table["physics"].unique():
+        g = gen_table[gen_table.physics == ph].set_index("model")
+        if NO_MODEL not in g.index or model not in g.index:
+            continue
+        fam = families[families.physics == ph]
+        n = fam.groupby(["model", "task"])["n_episodes"].sum()
+        mean = (fam.assign(w=fam.pos_err_mean * fam.n_episodes).groupby(["model", "task"])["w"].sum() / n)
+        tasks = list(dict.fromkeys(fam["task"]))
+        wins = [t for t in tasks if mean[(model, t)] <= mean[(NO_MODEL, t)]]
+        ratio = g.loc[model, "pos_err_mean"] / g.loc[NO_MODEL, "pos_err_mean"]
+        crash = {m: g.loc[m, "crash_rate"] for m in g.index}
+        per = ", ".join(f"{t} {mean[(model, t)]:.3g} vs {mean[(NO_MODEL, t)]:.3g} m" for t in tasks)
+        out.append(
+            f"**{ph}**: MPPI-{model} {'≤' if len(wins) == len(tasks) else 'is not ≤'} PID on "
+            f"{len(wins)} of {len(tasks)} families ({per}); "
+            f"set mean {g.loc[model, 'pos_err_mean']:.3g} vs {g.loc[NO_MODEL, 'pos_err_mean']:.3g} m "
+            f"(ratio {ratio:.2f}); crash rate "
+            + ", ".join(f"{_row_label(m)} {c:.0%}" for m, c in crash.items()))
+    return out

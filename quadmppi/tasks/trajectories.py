@@ -202,6 +202,26 @@ class Line:
         return _const_sample(pos, vel, acc, jerk, self.yaw)
 
 
+def ramped_phase(t: np.ndarray, w: float, r: float, D: float, ramp_in: bool = True) -> list[np.ndarray]:
+    """Phase φ(t) and its first three time derivatives for cruise rate ``w`` (rad/s) ramped over ``r`` s.
+
+    The rate φ̇ = w·σ(u)·σ(d) rises over [0, r] (u = t/r; with ``ramp_in`` False it is w from t = 0 on:
+    an immediate start) and falls over [D − r, D] (d = (D − t)/r) by the C² smoothstep σ; φ(0) = 0
+    and φ is constant before 0 and after the duration D (s).
+    """
+    d = np.clip((D - t) / r, 0, 1)  # ramp-out progress
+    b0, b1, b2 = (_smooth5(d, n) for n in range(3))
+    if ramp_in:
+        u = np.clip(t / r, 0, 1)
+        a0, a1, a2 = (_smooth5(u, n) for n in range(3))
+        phi = w * (r * _smooth5(u, -1) + np.clip(t, r, D - r) - r + r * (0.5 - _smooth5(d, -1)))
+    else:
+        a0, a1, a2 = (t >= 0).astype(float), 0.0, 0.0
+        phi = w * (np.clip(t, 0.0, D - r) + r * (0.5 - _smooth5(d, -1)))
+    # φ̇ = w·σ(u)·σ(d): the ramps never overlap, so one factor is 1 wherever the other varies.
+    return [phi, w * a0 * b0, w / r * (a1 * b0 - a0 * b1), w / r**2 * (a2 * b0 - 2 * a1 * b1 + a0 * b2)]
+
+
 def _gerono(phi: np.ndarray, n: int) -> np.ndarray:
     """n-th φ-derivative of the lemniscate of Gerono u(φ) = (sin φ, ½ sin 2φ), shape (M, 2)."""
     return np.stack([np.sin(phi + n * np.pi / 2), 2.0 ** (n - 1) * np.sin(2 * phi + n * np.pi / 2)], axis=-1)
@@ -266,12 +286,7 @@ class Figure8:
 
     def _phase(self, t: np.ndarray) -> list[np.ndarray]:
         """φ and its first three time derivatives (rad, rad/s, rad/s², rad/s³)."""
-        w, r, D = self.rate, self.ramp, self.duration
-        u, d = np.clip(t / r, 0, 1), np.clip((D - t) / r, 0, 1)  # ramp-in / ramp-out progress
-        (a0, a1, a2), (b0, b1, b2) = ([_smooth5(x, n) for n in range(3)] for x in (u, d))
-        phi = w * (r * _smooth5(u, -1) + np.clip(t, r, D - r) - r + r * (0.5 - _smooth5(d, -1)))
-        # φ̇ = ω·σ(u)·σ(d): the ramps never overlap, so one factor is 1 wherever the other varies.
-        return [phi, w * a0 * b0, w / r * (a1 * b0 - a0 * b1), w / r**2 * (a2 * b0 - 2 * a1 * b1 + a0 * b2)]
+        return ramped_phase(t, self.rate, self.ramp, self.duration)
 
     def sample(self, t: npt.ArrayLike) -> TrajectorySample:
         """Flat outputs at times t, shape (M,) (s); t < 0 holds the start, t > duration the end."""
@@ -444,3 +459,95 @@ def stack_samples(trajs: Iterable[Trajectory], t: np.ndarray) -> TrajectorySampl
         raise ConfigError("stack_samples needs at least one trajectory")
     return TrajectorySample(*(np.stack([getattr(s, f) for s in samples], axis=1)
                               for f in ("pos", "vel", "acc", "jerk", "yaw", "yaw_rate")))
+
+
+# --------------------------------------------------------------------------- sums of sinusoids
+
+
+@dataclass(frozen=True)
+class SineCurve:
+    """A closed or climbing curve that is a sum of sinusoids in its phase, flown at a mean speed.
+
+    p(φ) = start + R_z(heading)·(c(φ) − c(0)), c_i(φ) = Σ_h amp[h][i]·sin(freq[h]·φ + phase[h][i])
+    + climb[i]·φ/2π: circles, helices and Lissajous curves. The phase follows :func:`ramped_phase`
+    at the cruise rate ω that makes the mean path speed over a lap equal ``speed``; with ``ramp_in``
+    False the reference starts at cruise speed (an immediate manoeuvre from hover), otherwise from
+    rest. It always ends at rest.
+    """
+
+    start: tuple[float, float, float]
+    """Start point, world frame (m)."""
+    amp: tuple[tuple[float, float, float], ...]
+    """Amplitude of each harmonic along world x, y, z before the heading rotation, shape (H, 3) (m)."""
+    freq: tuple[float, ...]
+    """Phase multiplier of each harmonic, shape (H,) (dimensionless, > 0)."""
+    phase: tuple[tuple[float, float, float], ...]
+    """Phase offset of each harmonic per axis, shape (H, 3) (rad)."""
+    speed: float
+    """Mean path speed during cruise (m/s), > 0."""
+    climb: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Drift per lap of 2π phase along x, y, z (m): a helix climbs along z."""
+    laps: float = 1.0
+    """Laps of phase 2π flown, ramps included, > 0."""
+    ramp: float = 1.0
+    """Ramp time of the phase rate at the end (and the start with ``ramp_in``) (s), > 0."""
+    ramp_in: bool = True
+    """True: start from rest; False: the reference starts at cruise speed."""
+    heading: float = 0.0
+    """Rotation of the curve about the vertical through ``start`` (rad)."""
+    yaw: float = 0.0
+    """Constant heading of the drone (rad)."""
+    rate: float = field(init=False, repr=False)
+    """Cruise phase rate ω (rad/s), derived."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _vec3("start", self.start))
+        amp, phase = _points("amp", self.amp, 2), _points("phase", self.phase, 2)
+        freq = np.asarray(self.freq, dtype=float).reshape(-1)
+        if amp.shape[1] != 3 or phase.shape != amp.shape or freq.shape != (amp.shape[0],) or not np.all(freq > 0):
+            raise ConfigError(f"amp {amp.shape}, phase {phase.shape}, freq {freq.shape}: allowed (H, 3), (H, 3) and "
+                              "(H,) with every freq > 0")
+        object.__setattr__(self, "amp", tuple(map(tuple, amp.tolist())))
+        object.__setattr__(self, "phase", tuple(map(tuple, phase.tolist())))
+        object.__setattr__(self, "freq", tuple(freq.tolist()))
+        object.__setattr__(self, "climb", _vec3("climb", self.climb))
+        for name in ("speed", "laps", "ramp"):
+            object.__setattr__(self, name, _scalar(name, getattr(self, name), 0.0))
+        for name in ("heading", "yaw"):
+            object.__setattr__(self, name, _scalar(name, getattr(self, name)))
+        mean_speed = float(np.mean(np.linalg.norm(self._curve(_PHI, 1), axis=-1)))
+        if not mean_speed > 0:
+            raise ConfigError("amp and climb are all zero: the curve does not move")
+        object.__setattr__(self, "rate", self.speed / mean_speed)
+        if self.ramp * (2 if self.ramp_in else 1) > self.duration:
+            raise ConfigError(f"ramp = {self.ramp!r} s leaves no time to cruise; lower it or raise laps")
+
+    def _curve(self, phi: np.ndarray, n: int) -> np.ndarray:
+        """n-th φ-derivative of c(φ), shape (M, 3), in the curve's frame (before the heading rotation)."""
+        amp, freq, phase = np.asarray(self.amp), np.asarray(self.freq), np.asarray(self.phase)
+        arg = freq[None, :, None] * phi[:, None, None] + phase[None] + n * np.pi / 2
+        out = (amp * freq[:, None] ** n * np.sin(arg)).sum(1)
+        if n <= 1:
+            out = out + np.asarray(self.climb) * (phi[:, None] if n == 0 else 1.0) / (2 * np.pi)
+        return out
+
+    @property
+    def duration(self) -> float:
+        """Total time (s): laps × 2π/ω plus the ramp-out's and ramp-in's half ramps."""
+        return self.laps * 2 * np.pi / self.rate + self.ramp * (1.0 if self.ramp_in else 0.5)
+
+    def sample(self, t: npt.ArrayLike) -> TrajectorySample:
+        """Flat outputs at times t, shape (M,) (s); t < 0 holds the start, t > duration the end."""
+        t = _times(t)
+        phi, f1, f2, f3 = ramped_phase(t, self.rate, self.ramp, self.duration, self.ramp_in)
+        c = [self._curve(phi, n) for n in range(4)]
+        derivs = [
+            c[0] - self._curve(np.zeros(1), 0),
+            c[1] * f1[:, None],
+            c[2] * f1[:, None] ** 2 + c[1] * f2[:, None],
+            c[3] * f1[:, None] ** 3 + 3 * c[2] * (f1 * f2)[:, None] + c[1] * f3[:, None],
+        ]
+        ch, sh = np.cos(self.heading), np.sin(self.heading)
+        rot = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
+        pos, vel, acc, jerk = (x @ rot.T for x in derivs)
+        return _const_sample(pos + np.asarray(self.start), vel, acc, jerk, self.yaw)

@@ -1,0 +1,293 @@
+"""Where the evaluation's independent tasks run: in this process (``serial``) or on Ray (``ray``).
+
+An executor maps a function over items (one Table 1 setup each in
+:func:`~quadmppi.evaluation.runner.run_table`) and hands every result back to the caller, in item order,
+in this process. Both give bit-identical results for the same seeds: a task computes exactly what it
+would compute here, and a Ray task first takes on this process's numeric settings (torch's intra-op
+thread count and the flush-subnormals flag: :func:`numeric_settings`), because the thread count
+changes how torch's kernels split their sums (``core/threads.py``).
+
+``ray``: each item is one Ray task reserving ``cpus_per_task`` CPUs and running torch with
+``threads_per_task`` threads (default: this process's thread count, so the numbers equal serial's).
+``ray.init()`` without an address starts a local Ray on this machine (``num_cpus`` CPUs, default all);
+an ``address`` (or the ``RAY_ADDRESS`` environment variable, e.g. ``127.0.0.1:6379`` or ``auto``)
+connects to a running cluster started with ``ray start --head``. The nodes must have the same
+environment (this project installed from ``environment.lock``); a task changes into the driver's
+working directory where that exists on its node, so relative paths (``models/``) mean the same on one
+machine or on a shared filesystem.
+
+Failures: a task that raises is reported with its label (the setup) and the other tasks still run to
+the end; then :class:`TasksFailed` is raised, listing every failed task, holding the results of the
+others (``results``, None where failed) — those were already handed to ``on_result``. The serial
+executor does the same with ``keep_going=True``; by default it stops at the first error (today's
+behaviour) and re-raises it unchanged, with a note naming the task.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any, TypeVar
+
+from quadmppi.core.errors import ConfigError
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+EXECUTORS = ("serial", "ray")
+"""The executor names :func:`get_executor` accepts."""
+ADDRESS_ENV = "RAY_ADDRESS"
+"""The environment variable naming a running Ray cluster (Ray's own)."""
+FORWARDED_ENV = ("OMP_WAIT_POLICY", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_",
+                 "QUADMPPI_THREADS")
+"""Variables of this process that a local Ray's workers get too (Makefile's ENVVARS: set before torch starts)."""
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """One task that raised."""
+
+    index: int
+    label: str
+    error: str
+    """``ExceptionType: message``."""
+    traceback: str
+
+
+class TasksFailed(RuntimeError):
+    """Some tasks raised; the others completed. ``failures`` names each, ``results`` holds the rest."""
+
+    def __init__(self, failures: Sequence[TaskFailure], results: list[Any]) -> None:
+        """Message: how many failed, then one line per failed task (its label and error)."""
+        self.failures = list(failures)
+        self.results = results
+        lines = [f"  {f.label}: {f.error}" for f in self.failures]
+        super().__init__(f"{len(self.failures)} of {len(results)} tasks failed (the others completed):\n"
+                         + "\n".join(lines))
+
+    @property
+    def labels(self) -> list[str]:
+        """The labels of the failed tasks."""
+        return [f.label for f in self.failures]
+
+
+def numeric_settings() -> dict[str, Any]:
+    """This process's torch settings that change results: intra-op threads and the flush-subnormals flag."""
+    import torch
+
+    return {"threads": torch.get_num_threads(),
+            # torch has no getter for the flag: 1e-39 (a subnormal) reads 0 when flushing is on
+            "flush_denormal": torch.tensor([1e-37]).mul_(0.01).item() == 0.0}
+
+
+def apply_numeric_settings(settings: dict[str, Any]) -> None:
+    """Take on settings from :func:`numeric_settings` (in a worker, before the task)."""
+    import torch
+
+    torch.set_num_threads(int(settings["threads"]))
+    torch.set_flush_denormal(bool(settings["flush_denormal"]))
+
+
+def _labels(items: Sequence[Any], labels: Sequence[str] | None) -> list[str]:
+    if labels is None:
+        return [str(it) for it in items]
+    if len(labels) != len(items):
+        raise ConfigError(f"{len(labels)} labels given for {len(items)} items; give one label per item")
+    return [str(x) for x in labels]
+
+
+def _failure(index: int, label: str, exc: BaseException) -> TaskFailure:
+    tb = "".join(traceback.format_exception(exc))
+    return TaskFailure(index, label, f"{type(exc).__name__}: {exc}".strip(), tb)
+
+
+class Executor:
+    """Runs ``fn`` over items; subclasses say where. Use as a context manager to release what it started."""
+
+    name = "base"
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
+            on_result: Callable[[int, R], None] | None = None) -> list[R]:
+        """``[fn(item) for item in items]``; each result also goes to ``on_result(index, result)`` in item order."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what this executor started (nothing for serial)."""
+
+    def __enter__(self) -> Executor:
+        """The executor itself."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """:meth:`close`."""
+        self.close()
+
+
+class SerialExecutor(Executor):
+    """Every task in this process, one after the other (today's behaviour).
+
+    ``keep_going=False``: the first error propagates unchanged (with a note naming its task);
+    ``True``: every task runs, then :class:`TasksFailed`.
+    """
+
+    name = "serial"
+
+    def __init__(self, keep_going: bool = False) -> None:
+        """See the class."""
+        self.keep_going = keep_going
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
+            on_result: Callable[[int, R], None] | None = None) -> list[R]:
+        """See :meth:`Executor.map`."""
+        names = _labels(items, labels)
+        results: list[Any] = []
+        failures = []
+        for i, item in enumerate(items):
+            try:
+                r = fn(item)
+            except Exception as exc:
+                if not self.keep_going:
+                    exc.add_note(f"(in task {names[i]!r})")
+                    raise
+                failures.append(_failure(i, names[i], exc))
+                results.append(None)
+                continue
+            results.append(r)
+            if on_result is not None:
+                on_result(i, r)
+        if failures:
+            raise TasksFailed(failures, results)
+        return results
+
+
+def _run_in_worker(fn: Callable[[T], R], item: T, settings: dict[str, Any], cwd: str) -> R:
+    """A Ray task's body: the driver's numeric settings and working directory, then ``fn(item)``."""
+    if os.path.isdir(cwd):
+        os.chdir(cwd)
+    apply_numeric_settings(settings)
+    return fn(item)
+
+
+class RayExecutor(Executor):
+    """Each item one Ray task with ``cpus_per_task`` CPUs and ``threads_per_task`` torch threads.
+
+    ``address``: a running cluster (default ``$RAY_ADDRESS``; neither: a local Ray with ``num_cpus``
+    CPUs, started on first use and shut down by :meth:`close`). A Ray that is already initialised in
+    this process is used as it is (and left running). ``threads_per_task`` None: this process's thread
+    count when :meth:`map` is called (bit-identical to serial); ``cpus_per_task`` None: the thread count.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, cpus_per_task: float | None = None,
+                 threads_per_task: int | None = None, init_kwargs: dict[str, Any] | None = None) -> None:
+        """See the class."""
+        for what, v in (("num_cpus", num_cpus), ("threads_per_task", threads_per_task)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ConfigError(f"{what}={v!r} must be an integer ≥ 1 (or None)")
+        if cpus_per_task is not None and (isinstance(cpus_per_task, bool)
+                                          or not isinstance(cpus_per_task, int | float) or not cpus_per_task > 0):
+            raise ConfigError(f"cpus_per_task={cpus_per_task!r} must be a number > 0 (or None: the thread count)")
+        if address is not None and not (isinstance(address, str) and address.strip()):
+            raise ConfigError(f"address={address!r} must be a Ray address such as '127.0.0.1:6379' or 'auto' "
+                              f"(or None: ${ADDRESS_ENV}, else a local Ray)")
+        self.address = address or os.environ.get(ADDRESS_ENV) or None
+        self.num_cpus = num_cpus
+        self.cpus_per_task = cpus_per_task
+        self.threads_per_task = threads_per_task
+        self.init_kwargs = dict(init_kwargs or {})
+        self._started = False
+
+    def start(self) -> ModuleType:
+        """Initialise Ray unless it is (see the class); return the ``ray`` module."""
+        try:
+            import ray
+        except ImportError as e:  # pragma: no cover - ray is in environment.lock
+            raise ConfigError("executor='ray' needs the ray package (pinned in environment.lock): "
+                              "pip install -r environment.lock") from e
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True, **self.init_kwargs}
+            kw["address"] = self.address or "local"  # 'local': a new Ray, never one a `ray start` left here
+            if not self.address:
+                if self.num_cpus is not None:
+                    kw["num_cpus"] = self.num_cpus
+                env = {k: os.environ[k] for k in FORWARDED_ENV if k in os.environ}
+                if env:
+                    kw.setdefault("runtime_env", {"env_vars": env})
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
+            ray.init(**kw)
+            self._started = True
+        return ray
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
+            on_result: Callable[[int, R], None] | None = None) -> list[R]:
+        """See :meth:`Executor.map`; every task is submitted first, results are taken in item order."""
+        names = _labels(items, labels)
+        if not items:
+            return []
+        ray = self.start()
+        settings = numeric_settings()
+        if self.threads_per_task is not None:
+            settings["threads"] = self.threads_per_task
+        cpus = float(self.cpus_per_task if self.cpus_per_task is not None else settings["threads"])
+        remote = ray.remote(num_cpus=cpus, max_retries=0)(_run_in_worker)
+        fn_ref = ray.put(fn)  # one copy of the function (and what it closes over) for all tasks
+        cwd = os.getcwd()
+        refs = [remote.options(name=f"quadmppi:{n}"[:100]).remote(fn_ref, it, settings, cwd)
+                for it, n in zip(items, names, strict=True)]
+        results: list[Any] = []
+        failures = []
+        for i, ref in enumerate(refs):
+            try:
+                r = ray.get(ref)
+            except Exception as exc:  # RayTaskError (the task's own exception as its cause) or a lost worker
+                cause = getattr(exc, "cause", None)
+                failures.append(_failure(i, names[i], cause if isinstance(cause, BaseException) else exc))
+                results.append(None)
+                continue
+            results.append(r)
+            if on_result is not None:
+                on_result(i, r)
+        if failures:
+            raise TasksFailed(failures, results)
+        return results
+
+    def close(self) -> None:
+        """Shut down the Ray this executor started (a cluster's nodes stay; this driver disconnects)."""
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+
+
+def get_executor(executor: str | Executor | None = "serial", address: str | None = None) -> Executor:
+    """An executor from its name (``EXECUTORS``) or itself; ``address`` only for 'ray'.
+
+    ``None`` or ``''`` mean 'serial'. Raises ConfigError naming a bad name and the allowed ones.
+    """
+    if isinstance(executor, Executor):
+        return executor
+    name = "serial" if executor in (None, "") else executor
+    if name == "serial":
+        if address:
+            raise ConfigError(f"address={address!r} is only for executor='ray' (executor={name!r})")
+        return SerialExecutor()
+    if name == "ray":
+        return RayExecutor(address=address)
+    raise ConfigError(f"executor={executor!r} unknown; allowed: {EXECUTORS} or an Executor instance")
+
+
+def timed(fn: Callable[[T], R]) -> Callable[[T], tuple[R, float]]:
+    """``fn`` returning (result, wall seconds inside the task) — for measuring an executor's overhead."""
+
+    def run(item: T) -> tuple[R, float]:
+        t0 = time.perf_counter()
+        r = fn(item)
+        return r, time.perf_counter() - t0
+
+    return run

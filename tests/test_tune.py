@@ -1,0 +1,72 @@
+"""The MPPI search (quadmppi.tune): its space, its Q, a tiny Ray Tune + Optuna run on a local Ray."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+
+import pytest
+
+from quadmppi.control.cost import Q_PRESETS
+from quadmppi.core.errors import ConfigError
+from quadmppi.models.base import DynamicsModel
+from quadmppi.tune import search
+
+pytest.importorskip("ray")
+pytest.importorskip("optuna")
+
+
+def _loader() -> Callable[[str, str], DynamicsModel]:
+    def load(physics: str, name: str) -> DynamicsModel:  # nested: Ray ships it by value
+        from quadmppi.models.analytical import AnalyticalModel
+
+        return AnalyticalModel()
+
+    return load
+
+
+def test_q_diagonal_scales_each_block_of_the_base_preset():
+    cfg = {"q_pos": 2.0, "q_rpy": 0.5, "q_vel": 1.0, "q_rate": 4.0}
+    base = Q_PRESETS["tuned"]
+    q = search.q_diagonal(cfg, "tuned")
+    assert q == [2 * v for v in base[:3]] + [0.5 * v for v in base[3:6]] + list(base[6:9]) + [4 * v for v in base[9:]]
+    with pytest.raises(ConfigError, match=r"base='wild' unknown; allowed"):
+        search.q_diagonal(cfg, "wild")
+
+
+def test_chunks_grow_and_cover_every_episode():
+    assert search._chunks(8) == [2, 2, 4] and search._chunks(2) == [1, 1] and sum(search._chunks(11)) == 11
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ConfigError, match="n_trials=0 must be an integer ≥ 1"):
+        search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=0)
+    with pytest.raises(ConfigError, match=r"k_choices=\(0,\) must be integers ≥ 1"):
+        search.search_space(k_choices=(0,))
+
+
+def test_over_budget_trial_is_not_flown():
+    got = []
+    out = search.trial({"K": 64, "T": 10}, "explicit", "analytical", _loader(), 2, 0.2, 0.1, budget=100,
+                       base="tuned", report=got.append)
+    assert out["over_budget"] and out["objective"] == search.OVER_BUDGET and got == [out]
+
+
+@pytest.mark.slow
+def test_tiny_search_writes_the_best_config_with_provenance(tmp_path):
+    r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=2, n_episodes=2,
+                         max_duration_s=0.3, k_choices=(16,), t_range=(3, 4), budget=64, num_cpus=2,
+                         out_dir=tmp_path)
+    import ray
+
+    assert not ray.is_initialized()  # the search shut down the Ray it started
+    saved = json.loads((tmp_path / "explicit-analytical.json").read_text())
+    assert saved["best"]["K"] == 16 and saved["best"]["T"] in (3, 4) and len(saved["best"]["q_diag"]) == 12
+    assert len(saved["trials"]) == 2
+    for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step"):
+        assert saved["metrics"][k] is not None
+    assert saved["metrics"]["objective"] == pytest.approx(saved["metrics"]["pos_err"]
+                                                          + 0.1 * saved["metrics"]["rot_err"])
+    assert {"git_commit", "ray", "optuna", "torch", "created_utc"} <= set(saved["provenance"])
+    assert saved["search"]["task_set"] == f"eval_tasks(seed={search.TUNE_SEED})"
+    assert r["best"] == saved["best"]
