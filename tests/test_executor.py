@@ -40,6 +40,8 @@ SETUPS = [Setup("explicit", "none", "pid", "none"), Setup("explicit", "analytica
           Setup("explicit", "analytical", "mppi", "aggressive")]
 CFG = MPPIConfig(K=32, T=5)
 RUN = {"n_episodes": 2, "mppi_cfg": CFG, "progress": False, "max_duration_s": 0.5}
+LIMIT_S = 300.0
+"""A Ray map that is not done by then fails the test instead of hanging it."""
 WALL_CLOCK = ("ms_per_step",)
 """Columns that are wall time, not results (everything else must be bit-identical)."""
 
@@ -70,9 +72,9 @@ def serial_table() -> pd.DataFrame:
 
 
 @pytest.fixture
-def no_ray_left() -> Iterator[None]:
-    """Ray is shut down after the test, whatever happened."""
-    os.environ.pop("RAY_ADDRESS", None)
+def no_ray_left(monkeypatch) -> Iterator[None]:
+    """Ray is shut down after the test, whatever happened (and no RAY_ADDRESS of the caller's is used)."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
     try:
         yield
     finally:
@@ -95,7 +97,8 @@ def test_get_executor_names_the_bad_value():
     for kw, pat in (({"num_cpus": 0}, "num_cpus=0 must be an integer ≥ 1"),
                     ({"threads_per_task": 1.5}, "threads_per_task=1.5 must be an integer ≥ 1"),
                     ({"cpus_per_task": -1}, "cpus_per_task=-1 must be a number > 0"),
-                    ({"address": " "}, "address=' ' must be a Ray address")):
+                    ({"address": " "}, "address=' ' must be a Ray address"),
+                    ({"timeout_s": 0}, "timeout_s=0 must be a number of seconds > 0")):
         with pytest.raises(ConfigError, match=pat):
             RayExecutor(**kw)
 
@@ -103,6 +106,8 @@ def test_get_executor_names_the_bad_value():
 def test_ray_address_comes_from_the_environment(monkeypatch):
     monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:6399")
     assert RayExecutor().address == "127.0.0.1:6399"
+    with pytest.raises(ConfigError, match="num_cpus=2 is for a local Ray only"):
+        RayExecutor(num_cpus=2)
     assert RayExecutor(address="127.0.0.1:7000").address == "127.0.0.1:7000"
 
 
@@ -139,10 +144,12 @@ def test_serial_executor_is_todays_run_table(serial_table):
 @pytest.mark.slow
 def test_ray_local_gives_the_serial_table_bit_for_bit(serial_table, no_ray_left, tmp_path):
     settings = numeric_settings()
-    with RayExecutor(num_cpus=2, cpus_per_task=1) as ex:
+    with RayExecutor(num_cpus=2, cpus_per_task=1, timeout_s=LIMIT_S) as ex:
         episodes, times = run_table(SETUPS, make_loader(), executor=ex, trace_dir=tmp_path, **RUN)
         assert ray.is_initialized()
         assert ray.cluster_resources()["CPU"] == 2
+        with pytest.raises(ConfigError, match="cpus_per_task=3 is more than any Ray node has"):
+            RayExecutor(cpus_per_task=3).map(str, [1])  # would wait for ever: refused
     assert not ray.is_initialized()  # the executor shut down the Ray it started
     pd.testing.assert_frame_equal(results_only(episodes), results_only(serial_table), check_exact=True)
     assert list(times.model) == [s.model for s in SETUPS] and (times.wall_s > 0).all()
@@ -153,8 +160,11 @@ def test_ray_local_gives_the_serial_table_bit_for_bit(serial_table, no_ray_left,
 @pytest.mark.slow
 def test_ray_failed_setup_is_named_and_the_others_complete(no_ray_left, capsys):
     setups = [*SETUPS[:2], Setup("explicit", "mlp-paper", "mppi", "controlled"), SETUPS[2]]
-    with RayExecutor(num_cpus=2, cpus_per_task=1) as ex, pytest.raises(TasksFailed) as e:
-        run_table(setups, make_loader(fail="mlp-paper"), executor=ex, **RUN)
+    with RayExecutor(num_cpus=2, cpus_per_task=1, timeout_s=LIMIT_S) as ex:
+        with pytest.raises(TasksFailed) as e:
+            run_table(setups, make_loader(fail="mlp-paper"), executor=ex, **RUN)
+        with pytest.raises(TasksFailed, match="sleeper: not done within timeout_s=1 s"):  # a hung task
+            RayExecutor(cpus_per_task=1, timeout_s=1).map(time.sleep, [60], labels=["sleeper"])
     err = e.value
     assert err.labels == ["explicit mlp-paper mppi controlled"]  # physics model controller q_preset
     assert "1 of 4 tasks failed" in str(err) and "RuntimeError: no checkpoint for explicit-mlp-paper" in str(err)
@@ -222,7 +232,7 @@ def ray_head(no_ray_left) -> Iterator[str]:
 def test_ray_cluster_started_by_ray_start_head_gives_the_serial_table(serial_table, ray_head, monkeypatch):
     # Ray turns 127.0.0.1 into this node's interface address unless clusters are off: keep to loopback
     monkeypatch.setattr("ray._private.ray_constants.ENABLE_RAY_CLUSTER", False)
-    with RayExecutor(address=ray_head, cpus_per_task=1) as ex:
+    with RayExecutor(address=ray_head, cpus_per_task=1, timeout_s=LIMIT_S) as ex:
         episodes, _ = run_table(SETUPS, make_loader(), executor=ex, **RUN)
         assert ray.is_initialized()
         assert ray.get_runtime_context().gcs_address == ray_head

@@ -53,7 +53,8 @@ def test_over_budget_trial_is_not_flown():
 
 
 @pytest.mark.slow
-def test_tiny_search_writes_the_best_config_with_provenance(tmp_path):
+def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # a local Ray of its own
     r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=2, n_episodes=2,
                          max_duration_s=0.3, k_choices=(16,), t_range=(3, 4), budget=64, num_cpus=2,
                          out_dir=tmp_path)

@@ -1,15 +1,19 @@
 """MPPI benchmark: quadmppi's MPPI vs pytorch_mppi (``MPPI``, ``MPPI_Batched``), same dynamics and cost.
 
 ``python -m quadmppi.bench mppi [--quick] [--device cuda]`` prints ms per control step, ms per
-episode, the ratio peer/ours and the fraction of the 20.8 ms real-time budget at 48 Hz, and writes
+episode, the ratio peer/ours — against the *faster* of pytorch_mppi eager and pytorch_mppi compiled with
+its own ``MPPI.compile()`` (``peer_over_ours``; which one in ``faster_peer``) — and the fraction of the
+20.8 ms real-time budget at 48 Hz, and writes
 ``results/bench_mppi.csv``. Both run float32 under ``torch.inference_mode()`` with
 the threads of ``configure_threads(reproducible=False)`` (the available cores, or ``QUADMPPI_THREADS``;
 recorded in the ``threads`` column); each figure is the median of ``repeats`` calls after warm-up. The
 peer gets our model's ``step`` on (K, 13) states as its dynamics and our eq. (3) cost as its running
 cost (crash term included) plus the same terminal cost φ = TERMINAL_WEIGHT·q(x_T), added at the last
 horizon step through pytorch_mppi's step-dependent cost (``MPPI_Batched`` 0.9.1 has no
-``terminal_state_cost``), for ``MPPI`` (E = 1) and ``MPPI_Batched`` (E > 1) alike — the same cost in
-every row and the same work per sample.
+``terminal_state_cost``; a per-step factor 1, …, 1, 1 + TERMINAL_WEIGHT indexed by t, so that its
+compiled form needs no Python branch), for ``MPPI`` (E = 1) and ``MPPI_Batched`` (E > 1) alike, eager
+(``pytorch_mppi``) and compiled (``pytorch_mppi-compiled``) — the same cost in every row and the same
+work per sample.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from quadmppi.models.learned import LearnedModel, MLPConfig, build_learned
 
 BUDGET_MS = 1000 * DT_CTRL
 MLP_FLOP_PER_SAMPLE_STEP = 2 * (16 * 64 + 64 * 64 + 64 * 6)
+PEERS = ("pytorch_mppi", "pytorch_mppi-compiled")
+"""pytorch_mppi run eagerly and with its own ``MPPI.compile()``; ratios are taken against the faster one."""
 Q_PRESET = "controlled"
 """The Q of both controllers' cost."""
 TERMINAL_WEIGHT = 1.0
@@ -75,8 +81,15 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
           kt: tuple[tuple[int, int], ...] = ((1024, 30), (4096, 50)),
           episodes: tuple[int, ...] = (1, 8, 32, 100),
           repeats: int = 20, device: str = "cpu", compile_ours: bool = True, out: str | Path | None = None,
-          max_samples: int = 1 << 17) -> pd.DataFrame:
-    """Run the grid (skipping E·K·T·substep work above ``max_samples``·T for the eager peers)."""
+          max_samples: int = 1 << 17, peers: tuple[str, ...] = PEERS) -> pd.DataFrame:
+    """Run the grid (skipping E·K·T·substep work above ``max_samples``·T for the eager peers).
+
+    ``peers``: which of :data:`PEERS` to time (default both: every ratio is against the faster one).
+    """
+    from quadmppi.core.errors import ConfigError
+
+    if not peers or any(x not in PEERS for x in peers):
+        raise ConfigError(f"peers={peers!r} must be a non-empty subset of {PEERS}")
     from pytorch_mppi import MPPI as PeerMPPI
     from pytorch_mppi import MPPI_Batched as PeerBatched
 
@@ -125,32 +138,42 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                 u_max = torch.full((4,), p.max_rpm, device=dev)
                 u_init = torch.full((4,), p.hover_rpm, device=dev)
                 if big:
-                    rows.append(_row("pytorch_mppi", mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
+                    for impl in peers:
+                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
                     continue
-                def peer_cost(x: torch.Tensor, u: torch.Tensor, t: int, T: int = T) -> torch.Tensor:
-                    # running cost, and at the last step also the terminal cost φ(x_T), as ours
-                    c = running_cost(x, u)
-                    return c + TERMINAL_WEIGHT * c if t == T - 1 else c
+                # running cost, and at the last step also the terminal cost φ(x_T) = TERMINAL_WEIGHT·q(x_T),
+                # as ours: a per-step factor indexed by t (no Python branch, so torch.compile keeps one graph)
+                step_factor = torch.ones(T, device=dev)
+                step_factor[-1] += TERMINAL_WEIGHT
+
+                def peer_cost(x: torch.Tensor, u: torch.Tensor, t: int, f: torch.Tensor = step_factor) -> torch.Tensor:
+                    return running_cost(x, u) * f[t]
 
                 peer_kw = {"horizon": T, "device": dev, "lambda_": 1.0, "u_min": u_min, "u_max": u_max,
                            "u_init": u_init, "step_dependent_dynamics": True}
-                with torch.inference_mode():
-                    if E == 1:
-                        peer = PeerMPPI(dynamics, peer_cost, 13, sigma, num_samples=K, **peer_kw)
-                        fn = lambda peer=peer, x0=x0: peer.command(x0[0])  # noqa: E731
-                    else:
-                        peer = PeerBatched(dynamics, peer_cost, 13, sigma, num_envs=E, num_samples=K, **peer_kw)
-                        fn = lambda peer=peer, x0=x0: peer.command(x0)  # noqa: E731
-                    t0 = time.perf_counter()
-                    fn()
-                    first = time.perf_counter() - t0
-                    ms, n = _time(fn, repeats)
-                rows.append(_row("pytorch_mppi", mname, K, T, E, gpu, ms, n, first))
-                print(_fmt(rows[-1]), flush=True)
+                for impl in peers:
+                    with torch.inference_mode():
+                        if E == 1:
+                            peer = PeerMPPI(dynamics, peer_cost, 13, sigma, num_samples=K, **peer_kw)
+                            fn = lambda peer=peer, x0=x0: peer.command(x0[0])  # noqa: E731
+                        else:
+                            peer = PeerBatched(dynamics, peer_cost, 13, sigma, num_envs=E, num_samples=K, **peer_kw)
+                            fn = lambda peer=peer, x0=x0: peer.command(x0)  # noqa: E731
+                        if impl == "pytorch_mppi-compiled":
+                            peer.compile()  # pytorch_mppi's own: torch.compile of its dynamics and cost calls
+                        t0 = time.perf_counter()
+                        fn()
+                        first = time.perf_counter() - t0
+                        ms, n = _time(fn, repeats)
+                    rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
+                    print(_fmt(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
-    peer = df[df.impl == "pytorch_mppi"].set_index(["model", "K", "T", "episodes"])["ms_per_step"]
-    df["peer_over_ours"] = [peer.get((r.model, r.K, r.T, r.episodes), np.nan) / r.ms_per_step
-                            if r.impl != "pytorch_mppi" else np.nan for r in df.itertuples()]
+    best = faster_peer(df)
+    ours = [impl not in PEERS for impl in df.impl]
+    keys = list(zip(df.model, df.K, df["T"], df.episodes, strict=True))
+    df["peer_over_ours"] = [best[k][1] / ms if o and k in best else np.nan
+                            for k, ms, o in zip(keys, df.ms_per_step, ours, strict=True)]
+    df["faster_peer"] = [best[k][0] if o and k in best else "" for k, o in zip(keys, ours, strict=True)]
     mlp = df.model == "mlp-paper"
     flop = df["K"] * df["T"] * df["episodes"] * MLP_FLOP_PER_SAMPLE_STEP
     df["mlp_gflops"] = np.where(mlp, flop / (df.ms_per_step / 1e3) / 1e9, np.nan)
@@ -159,6 +182,16 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
     if out is not None:
         atomic_write(Path(out), lambda t: df.to_csv(t, index=False))
     return df
+
+
+def faster_peer(df: pd.DataFrame) -> dict[tuple[str, int, int, int], tuple[str, float]]:
+    """(model, K, T, episodes) → (the faster peer's impl, its ms/step), over the rows that were timed."""
+    best: dict[tuple[str, int, int, int], tuple[str, float]] = {}
+    for r in df[df.impl.isin(PEERS)].itertuples():
+        k = (r.model, int(r.K), int(r.T), int(r.episodes))
+        if np.isfinite(r.ms_per_step) and (k not in best or r.ms_per_step < best[k][1]):
+            best[k] = (str(r.impl), float(r.ms_per_step))
+    return best
 
 
 def _row(impl: str, model: str, K: int, T: int, E: int, device: str, ms: float, n: int, first_s: float,
@@ -195,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         df = pd.concat([pd.read_csv(args.out), df], ignore_index=True)
     atomic_write(Path(args.out), lambda t: df.to_csv(t, index=False))
     show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
-               "budget_fraction", "mlp_gflops"]]
+               "faster_peer", "budget_fraction", "mlp_gflops"]]
     print(show.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"machine matmul rate: {df.machine_matmul_gflops.iloc[0]:.1f} GFLOP/s")
     return 0

@@ -1,4 +1,4 @@
-"""Benchmarks (scripts, not tests): ``python -m quadmppi.bench sim`` or ``... bench mppi``.
+"""Benchmarks (scripts, not tests): ``python -m quadmppi.bench sim``, ``... bench mppi`` or ``... bench executor``.
 
 Each figure is the median over repeats; ratios compare peers measured in the same run.
 """
@@ -40,13 +40,19 @@ def bench_sim(repeats: int = 5, control_steps: int = 24) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m quadmppi.bench sim|mppi`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
+    """``python -m quadmppi.bench sim|mppi|executor`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["sim", "mppi"])
+    ap.add_argument("what", choices=["sim", "mppi", "executor"])
     ap.add_argument("--repeats", type=int, default=5)
     args, _ = ap.parse_known_args(argv)
     if args.what == "sim":
         bench_sim(args.repeats)
+    elif args.what == "executor":
+        from quadmppi.bench.executor import main as executor_main
+
+        rest = list(sys.argv[1:] if argv is None else argv)
+        rest.remove("executor")
+        return executor_main(rest)
     else:
         from quadmppi.bench.mppi import main as mppi_main
 

@@ -34,6 +34,7 @@ from types import ModuleType
 from typing import Any, TypeVar
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.threads import available_cores
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -82,6 +83,13 @@ def numeric_settings() -> dict[str, Any]:
     return {"threads": torch.get_num_threads(),
             # torch has no getter for the flag: 1e-39 (a subnormal) reads 0 when flushing is on
             "flush_denormal": torch.tensor([1e-37]).mul_(0.01).item() == 0.0}
+
+
+def torch_threads() -> int:
+    """The intra-op thread count of torch in this process."""
+    import torch
+
+    return torch.get_num_threads()
 
 
 def apply_numeric_settings(settings: dict[str, Any]) -> None:
@@ -179,13 +187,20 @@ class RayExecutor(Executor):
     CPUs, started on first use and shut down by :meth:`close`). A Ray that is already initialised in
     this process is used as it is (and left running). ``threads_per_task`` None: this process's thread
     count when :meth:`map` is called (bit-identical to serial); ``cpus_per_task`` None: the thread count.
+    ``timeout_s``: a limit on one :meth:`map` call; tasks not done by then are cancelled and reported as
+    failed (None: no limit).
     """
 
     name = "ray"
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, cpus_per_task: float | None = None,
-                 threads_per_task: int | None = None, init_kwargs: dict[str, Any] | None = None) -> None:
+                 threads_per_task: int | None = None, init_kwargs: dict[str, Any] | None = None,
+                 timeout_s: float | None = None) -> None:
         """See the class."""
+        if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float)
+                                      or not timeout_s > 0):
+            raise ConfigError(f"timeout_s={timeout_s!r} must be a number of seconds > 0 (or None: no limit)")
+        self.timeout_s = timeout_s
         for what, v in (("num_cpus", num_cpus), ("threads_per_task", threads_per_task)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ConfigError(f"{what}={v!r} must be an integer ≥ 1 (or None)")
@@ -196,6 +211,9 @@ class RayExecutor(Executor):
             raise ConfigError(f"address={address!r} must be a Ray address such as '127.0.0.1:6379' or 'auto' "
                               f"(or None: ${ADDRESS_ENV}, else a local Ray)")
         self.address = address or os.environ.get(ADDRESS_ENV) or None
+        if self.address and num_cpus is not None:
+            raise ConfigError(f"num_cpus={num_cpus!r} is for a local Ray only; with a cluster address "
+                              f"({self.address!r}, from address or ${ADDRESS_ENV}) its nodes' CPUs count")
         self.num_cpus = num_cpus
         self.cpus_per_task = cpus_per_task
         self.threads_per_task = threads_per_task
@@ -213,8 +231,8 @@ class RayExecutor(Executor):
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True, **self.init_kwargs}
             kw["address"] = self.address or "local"  # 'local': a new Ray, never one a `ray start` left here
             if not self.address:
-                if self.num_cpus is not None:
-                    kw["num_cpus"] = self.num_cpus
+                # at least this process's thread count, so that a default task fits on a 1-core machine
+                kw["num_cpus"] = self.num_cpus or max(available_cores(), torch_threads())
                 env = {k: os.environ[k] for k in FORWARDED_ENV if k in os.environ}
                 if env:
                     kw.setdefault("runtime_env", {"env_vars": env})
@@ -234,6 +252,10 @@ class RayExecutor(Executor):
         if self.threads_per_task is not None:
             settings["threads"] = self.threads_per_task
         cpus = float(self.cpus_per_task if self.cpus_per_task is not None else settings["threads"])
+        biggest = max((n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0)
+        if cpus > biggest:  # such a task would wait for ever
+            raise ConfigError(f"cpus_per_task={cpus:g} is more than any Ray node has (largest: {biggest:g} CPUs); "
+                              f"give cpus_per_task ≤ {biggest:g} (and threads_per_task to match)")
         remote = ray.remote(num_cpus=cpus, max_retries=0)(_run_in_worker)
         fn_ref = ray.put(fn)  # one copy of the function (and what it closes over) for all tasks
         cwd = os.getcwd()
@@ -241,9 +263,16 @@ class RayExecutor(Executor):
                 for it, n in zip(items, names, strict=True)]
         results: list[Any] = []
         failures = []
+        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
         for i, ref in enumerate(refs):
             try:
-                r = ray.get(ref)
+                r = ray.get(ref, timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
+            except ray.exceptions.GetTimeoutError:
+                ray.cancel(ref, force=True)
+                failures.append(TaskFailure(i, names[i], f"not done within timeout_s={self.timeout_s:g} s "
+                                            "(of the whole map); cancelled", ""))
+                results.append(None)
+                continue
             except Exception as exc:  # RayTaskError (the task's own exception as its cause) or a lost worker
                 cause = getattr(exc, "cause", None)
                 failures.append(_failure(i, names[i], cause if isinstance(cause, BaseException) else exc))
@@ -281,13 +310,3 @@ def get_executor(executor: str | Executor | None = "serial", address: str | None
         return RayExecutor(address=address)
     raise ConfigError(f"executor={executor!r} unknown; allowed: {EXECUTORS} or an Executor instance")
 
-
-def timed(fn: Callable[[T], R]) -> Callable[[T], tuple[R, float]]:
-    """``fn`` returning (result, wall seconds inside the task) — for measuring an executor's overhead."""
-
-    def run(item: T) -> tuple[R, float]:
-        t0 = time.perf_counter()
-        r = fn(item)
-        return r, time.perf_counter() - t0
-
-    return run

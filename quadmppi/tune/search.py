@@ -1,0 +1,278 @@
+"""MPPI tuned by search: Ray Tune + Optuna's TPE over K, T, σ, ESS and a scaling of Q's four blocks.
+
+``python -m quadmppi.tune --physics explicit --model analytical [--trials 16] [--episodes 8]`` searches
+MPPI's settings for one physics × model on a **tuning task set disjoint from the evaluation set**: the
+evaluation's task families drawn with :data:`TUNE_SEED` instead of ``EVAL_SEED`` (at low altitude where
+the physics flies there). The objective, minimised, is mean position error (m) + ``rot_weight`` × mean
+rotation error (rad); each trial also records its crash rate and ms per MPPI step. The compute budget is
+a constraint on the work, not on the clock (the clock of a shared machine is not reproducible): a trial
+with K·T above ``budget`` sample-steps is not flown and gets :data:`OVER_BUDGET` as its objective. The
+Q searched is the ``base`` preset's diagonal with its blocks [pos, rpy, vel, body rates] each scaled by
+a factor in [1/4, 4].
+
+Bad trials stop early: a trial flies its episodes in :data:`RUNGS` growing chunks and reports the running
+objective after each (``episodes`` done), and Tune's ASHA scheduler stops those in the worse half at a
+rung. Each trial is one Ray task with one CPU and one torch thread. The best trial is written to
+``<out_dir>/<physics>-<model>.json`` with all trials and its provenance (commit, versions, seeds, budget).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadmppi.control.cost import Q_PRESETS
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.io import atomic_write
+from quadmppi.evaluation.runner import eval_tasks, evaluate
+from quadmppi.models.base import DynamicsModel
+from quadmppi.sim import get_physics
+
+TUNE_SEED = 54321
+"""Seed of the tuning task draw (the evaluation set uses EVAL_SEED = 12345, the dataset 0)."""
+BLOCKS = ("pos", "rpy", "vel", "rate")
+"""Q's four blocks of three (the 12-vector [pos, rpy, vel, body rates])."""
+RUNGS = 3
+"""Chunks of episodes per trial; the objective is reported after each (ASHA's rungs)."""
+OVER_BUDGET = 1e3
+"""Objective of a trial whose K·T exceeds the budget (it is not flown)."""
+K_CHOICES = (128, 256, 512, 1024)
+T_RANGE = (8, 32)
+
+
+def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE) -> dict[str, Any]:
+    """Tune's search space: K from ``k_choices``, T in ``t_range`` (inclusive), σ, ESS and the Q block scales."""
+    from ray import tune
+
+    if not k_choices or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in k_choices):
+        raise ConfigError(f"k_choices={k_choices!r} must be integers ≥ 1")
+    if len(t_range) != 2 or not 1 <= t_range[0] <= t_range[1]:
+        raise ConfigError(f"t_range={t_range!r} must be (lo, hi) with 1 ≤ lo ≤ hi")
+    space: dict[str, Any] = {"K": tune.choice(list(k_choices)), "T": tune.randint(t_range[0], t_range[1] + 1),
+                             "sigma": tune.loguniform(0.02, 0.15), "ess": tune.loguniform(5.0, 100.0)}
+    space |= {f"q_{b}": tune.loguniform(0.25, 4.0) for b in BLOCKS}
+    return space
+
+
+def q_diagonal(config: dict[str, Any], base: str = "tuned") -> list[float]:
+    """The 12-vector diagonal of Q: the ``base`` preset with block b scaled by ``config['q_<b>']``."""
+    if base not in Q_PRESETS:
+        raise ConfigError(f"base={base!r} unknown; allowed: {tuple(Q_PRESETS)}")
+    q = np.asarray(Q_PRESETS[base], dtype=float).copy()
+    for i, b in enumerate(BLOCKS):
+        q[3 * i:3 * i + 3] *= float(config[f"q_{b}"])
+    return q.tolist()
+
+
+def _chunks(n: int, rungs: int = RUNGS) -> list[int]:
+    """Growing episode counts per rung (about n/4, n/4, n/2), each ≥ 1, summing to n."""
+    if n < rungs:
+        return [1] * n
+    first = max(1, n // 4)
+    return [first, first, n - 2 * first] if rungs == 3 else [n]
+
+
+def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Callable[[str, str], DynamicsModel],
+          n_episodes: int, max_duration_s: float | None, rot_weight: float, budget: int, base: str,
+          report: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """One trial: fly the tuning set in chunks, ``report`` the running metrics after each; returns the last."""
+    import torch
+
+    torch.set_num_threads(1)
+    K, T = int(config["K"]), int(config["T"])
+    if K * T > budget:
+        out = {"objective": OVER_BUDGET, "pos_err": np.nan, "rot_err": np.nan, "crash_rate": np.nan,
+               "ms_per_step": np.nan, "episodes": n_episodes, "over_budget": True}
+        report(out)
+        return out
+    cfg = MPPIConfig(K=K, T=T, sigma=float(config["sigma"]), ess=float(config["ess"]))
+    tasks = eval_tasks(n_episodes, TUNE_SEED, low_altitude=get_physics(physics).low_altitude)
+    trajs = [t.trajectory() for t in tasks]
+    model = load_model(physics, model_name)
+    q = q_diagonal(config, base)
+    frames, ms, done = [], [], 0
+    out: dict[str, Any] = {}
+    for n in _chunks(n_episodes):
+        # the chunk's episodes keep their seeds (cfg.seed + global episode index)
+        chunk_cfg = replace(cfg, seed=cfg.seed + done)
+        res = evaluate(physics, "mppi", trajs[done:done + n], model=model, mppi_cfg=chunk_cfg, q=q,
+                       progress=False, max_duration_s=max_duration_s)
+        done += n
+        frames.append(res.episodes)
+        ms.append(float(res.episodes.ms_per_step.iloc[0]))
+        pos = float(np.concatenate([f.pos_err.to_numpy() for f in frames]).mean())
+        rot = float(np.concatenate([f.rot_err.to_numpy() for f in frames]).mean())
+        crash = float(np.concatenate([f.crashed.to_numpy() for f in frames]).mean())
+        out = {"objective": pos + rot_weight * rot, "pos_err": pos, "rot_err": rot, "crash_rate": crash,
+               "ms_per_step": float(np.nanmedian(ms)), "episodes": done, "over_budget": False}
+        report(out)
+    return out
+
+
+def _tune_trainable(config: dict[str, Any], **kw: Any) -> None:  # noqa: ANN401 - Tune's keyword parameters
+    from ray import tune
+
+    trial(config, report=tune.report, **kw)
+
+
+def _provenance() -> dict[str, Any]:
+    import optuna
+    import ray
+    import torch
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                                cwd=Path(__file__).parent).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True,
+                                    cwd=Path(__file__).parent).stdout.strip())
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "", None
+    return {"created_utc": datetime.now(UTC).isoformat(timespec="seconds"), "git_commit": commit,
+            "git_dirty": dirty, "python": platform.python_version(), "torch": torch.__version__,
+            "ray": ray.__version__, "optuna": optuna.__version__, "host_cores": os.cpu_count()}
+
+
+def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], DynamicsModel] | None = None,
+              n_trials: int = 16, n_episodes: int = 8, max_duration_s: float | None = 4.0, rot_weight: float = 0.1,
+              budget: int = 16384, base: str = "tuned", seed: int = 0, out_dir: str | Path | None = "results/tuned",
+              k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
+              num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
+              data_dir: str = "data") -> dict[str, Any]:
+    """Run the search; return (and write to ``out_dir``/<physics>-<model>.json unless None) the result.
+
+    ``load_model(physics, name)`` default: ``learning.checkpoints.get_model`` from ``models_dir`` /
+    ``data_dir``. ``seed`` seeds Optuna's TPE sampler. Ray: a running cluster at ``address`` (or
+    ``$RAY_ADDRESS``), else a local one with ``num_cpus`` CPUs started here and shut down at the end.
+    Trials run concurrently, so which ones finish first can change what TPE proposes next: with more
+    than one CPU the search is not bit-reproducible (each trial's metrics are).
+    """
+    import optuna
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler
+    from ray.tune.search.optuna import OptunaSearch
+
+    for what, v in (("n_trials", n_trials), ("n_episodes", n_episodes), ("budget", budget)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"{what}={v!r} must be an integer ≥ 1")
+    if not rot_weight >= 0:
+        raise ConfigError(f"rot_weight={rot_weight!r} must be ≥ 0 (the weight of the rotation error)")
+    if max_duration_s is not None and not max_duration_s > 0:
+        raise ConfigError(f"max_duration_s={max_duration_s!r} must be > 0 or None (the whole trajectories)")
+    get_physics(physics)  # ConfigError naming an unknown physics
+    q_diagonal({f"q_{b}": 1.0 for b in BLOCKS}, base)
+    if load_model is None:
+        from functools import partial
+
+        load_model = partial(_load, models_dir=str(Path(models_dir).resolve()), data_dir=str(Path(data_dir).resolve()))
+    load_model(physics, model)  # fails here, naming the model, rather than in every trial
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        addr = address or os.environ.get("RAY_ADDRESS") or "local"
+        local = {"num_cpus": num_cpus} if addr == "local" and num_cpus else {}
+        ray.init(address=addr, include_dashboard=False, **local)
+        started = True
+    storage = tempfile.mkdtemp(prefix="quadmppi-tune-")
+    t0 = time.perf_counter()
+    try:
+        sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(8, max(1, n_trials // 2)))
+        search = OptunaSearch(sampler=sampler, metric="objective", mode="min")
+        scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
+                                  reduction_factor=2)
+        trainable = tune.with_resources(
+            tune.with_parameters(_tune_trainable, physics=physics, model_name=model, load_model=load_model,
+                                 n_episodes=n_episodes, max_duration_s=max_duration_s, rot_weight=rot_weight,
+                                 budget=budget, base=base), {"cpu": 1})
+        tuner = tune.Tuner(trainable, param_space=search_space(k_choices, t_range),
+                           tune_config=tune.TuneConfig(search_alg=search, scheduler=scheduler, num_samples=n_trials,
+                                                       metric="objective", mode="min"),
+                           run_config=tune.RunConfig(storage_path=storage, name="mppi", verbose=0))
+        grid = tuner.fit()
+    finally:
+        if started:
+            ray.shutdown()
+    wall = time.perf_counter() - t0
+    trials = []
+    for r in grid:
+        m = r.metrics or {}
+        trials.append({"config": {k: (v.item() if hasattr(v, "item") else v) for k, v in r.config.items()},
+                       **{k: m.get(k) for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step",
+                                                "episodes", "over_budget")},
+                       "stopped_early": bool(m.get("episodes", 0) < n_episodes), "error": str(r.error or "")})
+    shutil.rmtree(storage, ignore_errors=True)
+    full = [t for t in trials if not t["stopped_early"] and not t["over_budget"] and not t["error"]
+            and t["objective"] is not None]
+    if not full:
+        raise RuntimeError(f"no trial of {physics}-{model} flew all {n_episodes} episodes within the budget "
+                           f"K·T ≤ {budget}; trials: {trials}")
+    best = min(full, key=lambda t: t["objective"])
+    c = best["config"]
+    result = {
+        "physics": physics, "model": model,
+        "best": {"K": int(c["K"]), "T": int(c["T"]), "sigma": float(c["sigma"]), "ess": float(c["ess"]),
+                 "q_scale": {b: float(c[f"q_{b}"]) for b in BLOCKS}, "q_diag": q_diagonal(c, base)},
+        "metrics": {k: best[k] for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step")},
+        "objective": f"pos_err + {rot_weight} * rot_err (mean over episodes)",
+        "search": {"n_trials": n_trials, "n_episodes": n_episodes, "max_duration_s": max_duration_s,
+                   "task_set": f"eval_tasks(seed={TUNE_SEED})", "rot_weight": rot_weight, "budget_K_T": budget,
+                   "base_preset": base, "sampler": f"optuna TPESampler(seed={seed})",
+                   "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "wall_s": wall,
+                   "k_choices": list(k_choices), "t_range": list(t_range)},
+        "provenance": _provenance(),
+        "trials": trials,
+    }
+    if out_dir is not None:
+        path = Path(out_dir) / f"{physics}-{model}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(result, indent=1, default=float)
+        atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+        result["path"] = str(path)
+    return result
+
+
+def _load(physics: str, name: str, models_dir: str, data_dir: str) -> DynamicsModel:
+    from quadmppi.learning.checkpoints import get_model
+
+    return get_model(physics, name, models_dir, data_dir, "cpu")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (``argv`` default: ``sys.argv[1:]``)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--physics", default="explicit")
+    ap.add_argument("--model", default="analytical")
+    ap.add_argument("--trials", type=int, default=16)
+    ap.add_argument("--episodes", type=int, default=8)
+    ap.add_argument("--seconds", type=float, default=4.0, help="episode length cap (0: whole trajectories)")
+    ap.add_argument("--rot-weight", type=float, default=0.1)
+    ap.add_argument("--budget", type=int, default=16384, help="max K·T (sample-steps per control step)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--num-cpus", type=int, default=None)
+    ap.add_argument("--address", default=None, help="a running Ray cluster (default $RAY_ADDRESS, else local)")
+    ap.add_argument("--models-dir", default="models")
+    ap.add_argument("--data-dir", default="data")
+    ap.add_argument("--out-dir", default="results/tuned")
+    a = ap.parse_args(argv)
+    r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
+                  max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed,
+                  out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
+                  data_dir=a.data_dir)
+    print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
+    print(f"written to {r.get('path')}")
+    return 0
