@@ -15,7 +15,8 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
 from quadmppi.evaluation import demo
 from quadmppi.models import registry
-from quadmppi.report import tables
+from quadmppi.report import figures, tables
+from quadmppi.report import tables as report
 
 COLS = ["physics", "model", "controller", "q_preset", "n_episodes", "pos_err_mean", "pos_err_std", "rot_err_mean",
         "rot_err_std", "crash_rate", "ms_per_step"]
@@ -283,3 +284,43 @@ def test_section_comparison_of_two_pages(tmp_path):
     b.write_text("<h2>1 · Table 1</h2>")
     assert compare_sections(a, b) == [f"only in {a}: '2 · Figure-8'"]
     assert main(["sections", str(a), str(b)]) == 1
+
+
+def _gen_families():
+    rows = []
+    for m, base in (("none", 0.02), ("analytical", 0.01)):
+        for t in ("circle", "polygon"):
+            for st, f in (("rest", 1.0), ("moving", 3.0)):
+                if t == "polygon" and st == "moving":
+                    continue
+                rows.append({"physics": "explicit", "model": m, "controller": "pid" if m == "none" else "mppi",
+                             "q_preset": "none" if m == "none" else "controlled", "task": t, "start": st,
+                             "n_episodes": 2, "pos_err_mean": base * f * (2.0 if t == "polygon" else 1.0),
+                             "crash_rate": 0.5 if (m == "none" and st == "moving") else 0.0})
+    return pd.DataFrame(rows)
+
+
+def test_generalisation_statements_by_hand():
+    fam = _gen_families()
+    gen = pd.DataFrame({"physics": ["explicit"] * 2, "model": ["none", "analytical"], "pos_err_mean": [0.04, 0.02],
+                        "crash_rate": [0.25, 0.0]})
+    (line,) = report.generalisation_statements(fam, gen)
+    # circle: (0.01 + 0.03)/2 = 0.02 vs (0.02 + 0.06)/2 = 0.04; polygon 0.02 vs 0.04
+    assert "≤ PID on 2 of 2 families" in line and "circle 0.02 vs 0.04 m" in line and "polygon 0.02 vs 0.04 m" in line
+    assert "ratio 0.50" in line and "PID 25%" in line
+    piv = report.generalisation_families(fam)
+    assert piv.loc[("explicit", "PID"), ("circle", "moving")] == pytest.approx(0.06)
+    fig = figures.generalisation_bars(fam, "explicit")
+    assert len(fig.axes[0].patches) == 6 and fig.axes[0].get_yscale() == "log"
+    with pytest.raises(ConfigError, match="physics='pybullet'"):
+        figures.generalisation_bars(fam, "pybullet")
+
+
+def test_plain_vs_ours_pairs_rows():
+    cols = dict(controller="mppi", q_preset="controlled", n_episodes=20, rot_err_mean=0.1, crash_rate=0.0)
+    key = {"physics": "explicit", "model": "analytical"}
+    t1 = pd.DataFrame([{**key, "pos_err_mean": 0.004, "du_mean": 40.0, **cols}])
+    plain = pd.DataFrame([{**key, "pos_err_mean": 0.03, "du_mean": 560.0, **cols}])
+    out = report.plain_vs_ours(t1, plain)
+    assert out.loc[("explicit", "analytical"), "pos_err_mean plain"] == 0.03
+    assert out.loc[("explicit", "analytical"), "du_mean ours"] == 40.0

@@ -672,8 +672,7 @@ def generalisation_statements(families: pd.DataFrame, gen_table: pd.DataFrame, m
         crash = {m: g.loc[m, "crash_rate"] for m in g.index}
         per = ", ".join(f"{t} {mean[(model, t)]:.3g} vs {mean[(NO_MODEL, t)]:.3g} m" for t in tasks)
         out.append(
-            f"**{ph}**: MPPI-{model} {'≤' if len(wins) == len(tasks) else 'is not ≤'} PID on "
-            f"{len(wins)} of {len(tasks)} families ({per}); "
+            f"**{ph}**: MPPI-{model} ≤ PID on {len(wins)} of {len(tasks)} families ({per}); "
             f"set mean {g.loc[model, 'pos_err_mean']:.3g} vs {g.loc[NO_MODEL, 'pos_err_mean']:.3g} m "
             f"(ratio {ratio:.2f}); crash rate "
             + ", ".join(f"{_row_label(m)} {c:.0%}" for m, c in crash.items()))
