@@ -335,11 +335,12 @@ class MPPI:
         self.nonfinite += (~finite).sum(-1).cpu()
         return torch.where(finite, S, torch.full_like(S, 1e30))
 
-    def _total_cost(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
-        """Rollout cost plus the control-rate cost of the departures v − base (T, n_u, E, K)."""
+    def _total_cost(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor,
+                    base: torch.Tensor | None) -> torch.Tensor:
+        """Rollout cost plus the control-rate cost of the departures v − base (T, n_u, E, K) (base None: v)."""
         S = self.rollout_costs(x0, v, ref)
         if self.cfg.du_weight:
-            S = S + self.rate_cost(v - base[..., None])
+            S = S + self.rate_cost(v if base is None else v - base[..., None])
         return S
 
     def rate_cost(self, dev: torch.Tensor) -> torch.Tensor:
@@ -381,7 +382,7 @@ class MPPI:
         if feedforward != (u_ff is not None):
             raise ConfigError(f"u_ff {'is required' if feedforward else 'is only used'} with "
                               f"MPPIConfig.nominal='feedforward' (this controller's nominal is {self.cfg.nominal!r})")
-        base = torch.zeros_like(self.U)
+        base = None  # the feed-forward (T, n_u, E); None in the plain form
         if feedforward:
             u_ff = torch.as_tensor(u_ff, dtype=self.dtype, device=self.device)
             if u_ff.shape != (self.E, self.cfg.T, self.nu) or not torch.isfinite(u_ff).all():
@@ -396,7 +397,7 @@ class MPPI:
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
         lo, hi = self.u_min[:, None], self.u_max[:, None]
-        U = self.U + base if feedforward else self.U
+        U = self.U if base is None else self.U + base
         eps = self.sample_noise()
         v = torch.clamp(U[..., None] + eps, lo[..., None], hi[..., None])
         S = self._total_cost(x, v, ref, base)
@@ -408,7 +409,7 @@ class MPPI:
                 du[t] = a * du[t - 1] + (1 - a) * du[t]
         U = torch.clamp(U + du, lo, hi)
         action = U[0].T.clone()
-        self.dev_last = U[0] - base[0]
-        self.U = torch.roll(U - base if feedforward else U, -1, dims=0)
+        self.dev_last = U[0].clone() if base is None else U[0] - base[0]
+        self.U = torch.roll(U if base is None else U - base, -1, dims=0)
         self.U[-1] = 0.0 if feedforward else self.u_init[:, None]
         return np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
