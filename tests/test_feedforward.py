@@ -138,7 +138,7 @@ def test_white_noise_default_is_unchanged_by_the_colour_option():
 
 
 def test_rate_cost_by_hand():
-    m = quad_mppi(AnalyticalModel(P), MPPIConfig(K=2, T=3, du_weight=2.0, ess=None))
+    m = quad_mppi(AnalyticalModel(P), MPPIConfig(K=2, T=3, du_weight=2.0, ess=None), q=[1.0] * 3 + [0.0] * 9)
     h = P.hover_rpm
     v = torch.full((3, 4, 1, 2), h)
     v[1, 0, 0, 1] = h * 1.1  # sample 1: motor 0 up by 10 % of hover at step 1, back at step 2

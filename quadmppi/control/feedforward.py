@@ -14,12 +14,19 @@ acceleration of the step (the trajectory's at the midpoint) and the angular acce
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import fields
 
 import numpy as np
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
-from quadmppi.tasks.trajectories import Trajectory, flat_body_rates, stack_samples
+from quadmppi.tasks.trajectories import (
+    Trajectory,
+    TrajectorySample,
+    flat_attitude,
+    flat_body_rates,
+    stack_samples,
+)
 
 
 def wrench_matrix(params: QuadParams) -> np.ndarray:
@@ -41,6 +48,31 @@ def mix(thrust: np.ndarray, torque: np.ndarray, params: QuadParams | None = None
     return np.sqrt(np.clip(w2, 0.0, p.max_rpm**2))
 
 
+def _wrench_rpm(mid: TrajectorySample, start: TrajectorySample, end: TrajectorySample, p: QuadParams,
+                acc_offset: np.ndarray | None = None, ang_acc_offset: np.ndarray | None = None) -> np.ndarray:
+    """Motor speeds (…, 4) of the steps whose midpoint, start and end samples are given (see the module).
+
+    acc_offset (…, 3) (world, m/s²) and ang_acc_offset (…, 3) (body, rad/s²): an acceleration the world
+    adds that the model lacks; the drone then has to produce a − acc_offset and ω̇_d − ang_acc_offset.
+    """
+    da = 0.0 if acc_offset is None else acc_offset
+    w0, w1 = (flat_body_rates(s.acc - da, s.jerk, s.yaw, s.yaw_rate, p.gravity) for s in (start, end))
+    f = mid.acc - da + np.array([0.0, 0.0, p.gravity])
+    thrust = p.mass * np.linalg.norm(f, axis=-1)
+    J = np.asarray(p.inertia, dtype=float)
+    w = 0.5 * (w0 + w1)
+    alpha = (w1 - w0) / DT_CTRL - (0.0 if ang_acc_offset is None else ang_acc_offset)
+    torque = J * alpha + np.cross(w, J * w)
+    return mix(thrust, torque, p)
+
+
+def _check_times(t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise ConfigError(f"t must be a 1-D array of finite times (s), got shape {t.shape}")
+    return t
+
+
 def feedforward_rpm(trajectories: Sequence[Trajectory], t: np.ndarray, params: QuadParams | None = None
                     ) -> np.ndarray:
     """Feed-forward motor speeds (M, N, 4) (RPM) for the control steps starting at times t (M,) (s).
@@ -49,15 +81,49 @@ def feedforward_rpm(trajectories: Sequence[Trajectory], t: np.ndarray, params: Q
     reference at rest gives HOVER_RPM on every motor.
     """
     p = params or cf2x()
-    t = np.asarray(t, dtype=float)
-    if t.ndim != 1 or not np.isfinite(t).all():
-        raise ConfigError(f"t must be a 1-D array of finite times (s), got shape {t.shape}")
-    mid = stack_samples(trajectories, t + 0.5 * DT_CTRL)
-    ends = [stack_samples(trajectories, t + d) for d in (0.0, DT_CTRL)]
-    w0, w1 = (flat_body_rates(s.acc, s.jerk, s.yaw, s.yaw_rate, p.gravity) for s in ends)
-    f = mid.acc + np.array([0.0, 0.0, p.gravity])
-    thrust = p.mass * np.linalg.norm(f, axis=-1)
-    J = np.asarray(p.inertia, dtype=float)
-    w = 0.5 * (w0 + w1)
-    torque = J * (w1 - w0) / DT_CTRL + np.cross(w, J * w)
-    return mix(thrust, torque, p)
+    t = _check_times(t)
+    return _wrench_rpm(*(stack_samples(trajectories, t + d) for d in (0.5 * DT_CTRL, 0.0, DT_CTRL)), p)
+
+
+class FlatPlan:
+    """The cost's reference rows and the feed-forward of a batch of trajectories, re-solved for a model error.
+
+    With an estimated unmodelled acceleration a_d (world) the attitude that tracks the path is the one
+    whose thrust gives a − a_d, not a: :meth:`window` recomputes the reference attitude, body rates and
+    feed-forward RPM of a horizon from the flat outputs with that offset (zero offsets: exactly
+    :func:`~quadmppi.tasks.trajectories.reference` and :func:`feedforward_rpm`). Positions and
+    velocities, and so every metric, keep the original reference.
+
+    Args:
+        trajectories: N trajectories, one per drone.
+        t: sample times (M,) (s), t[k] = k·DT_CTRL: reference rows are at t[k], step k acts from t[k].
+        params: the drone the feed-forward is mixed for (default CF2X).
+    """
+
+    def __init__(self, trajectories: Sequence[Trajectory], t: np.ndarray, params: QuadParams | None = None) -> None:
+        self.p = params or cf2x()
+        t = _check_times(t)
+        self.at, self.mid, self.end = (stack_samples(trajectories, t + d) for d in (0.0, 0.5 * DT_CTRL, DT_CTRL))
+        self.M = len(t)
+
+    def window(self, k: int, T: int, sel: np.ndarray, acc_offset: np.ndarray, ang_acc_offset: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Reference rows (n, T, 12) at t[k+1 … k+T] and feed-forward RPM (n, T, 4) of steps k … k+T−1.
+
+        sel: the n drones (indices into the N trajectories); acc_offset (n, 3) (world, m/s²) and
+        ang_acc_offset (n, 3) (body, rad/s²): the unmodelled accelerations, constant over the horizon.
+        """
+        if k < 0 or k + T + 1 > self.M:
+            raise ConfigError(f"window k={k}, T={T} needs samples up to {k + T + 1}; the plan has {self.M}")
+        sel = np.asarray(sel)
+        da, dw = np.asarray(acc_offset, dtype=float)[None], np.asarray(ang_acc_offset, dtype=float)[None]
+
+        def cut(s: TrajectorySample, lo: int) -> TrajectorySample:
+            return TrajectorySample(*(getattr(s, f.name)[lo:lo + T][:, sel] for f in fields(TrajectorySample)))
+
+        r = cut(self.at, k + 1)
+        _, rpy = flat_attitude(r.acc - da, r.yaw, self.p.gravity)
+        rates = flat_body_rates(r.acc - da, r.jerk, r.yaw, r.yaw_rate, self.p.gravity)
+        ref = np.concatenate([r.pos, rpy, r.vel, rates], axis=-1)
+        ff = _wrench_rpm(cut(self.mid, k), cut(self.at, k), cut(self.end, k), self.p, da, dw)
+        return np.swapaxes(ref, 0, 1), np.swapaxes(ff, 0, 1)

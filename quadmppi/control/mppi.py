@@ -57,6 +57,13 @@ class MPPIConfig:
     """'plain': the paper's form, the shifted nominal sequence is filled with ``u_init`` (hover);
     'feedforward': the nominal is the feed-forward ``u_ff`` passed to ``command`` plus MPPI's
     correction, which is carried (shifted) from step to step."""
+    observer_gain: float = 0.0
+    """Gain β ∈ [0, 1) of the model-error estimate ("offset-free" MPPI; 0: none). After each step the
+    observed components (``MPPI(observe=...)``) of the measured state are compared with the model's
+    one-step prediction from the last state and command, d ← (1 − β)·d + β·(x − f(x_prev, u_prev)),
+    and every rollout step adds d to them: a constant or slowly varying model error (an unmodelled
+    drag, a wrong mass) is then cancelled the way a PID's integral cancels it. Time constant
+    ≈ dt/β (β = 0.2 at 48 Hz: 0.1 s)."""
     include_nominal: bool = True
     """Sample 0 of every episode is the unperturbed nominal sequence."""
     seed: int = 0
@@ -81,6 +88,9 @@ class MPPIConfig:
             raise ConfigError(f"MPPIConfig.noise_rho={self.noise_rho!r} must be in [0, 1) (0: white noise)")
         if not self.du_weight >= 0.0:
             raise ConfigError(f"MPPIConfig.du_weight={self.du_weight!r} must be ≥ 0 (0: no control-rate cost)")
+        if not 0.0 <= self.observer_gain < 1.0:
+            raise ConfigError(f"MPPIConfig.observer_gain={self.observer_gain!r} must be in [0, 1) (0: no model-error "
+                              "estimate)")
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
 
@@ -170,6 +180,9 @@ class MPPI:
         compile / chunk: see below.
         noise_scale: what ``cfg.sigma`` is a fraction of, scalar or per channel (default |u_init|):
             the noise std is ``cfg.sigma · noise_scale``.
+        observe: the state components (indices into n_x) whose model error is estimated and added
+            in the rollouts when ``cfg.observer_gain`` > 0 (for the quadcopter: the velocities and
+            body rates); required then.
 
     The number of control channels n_u is the length of whichever of u_min, u_max, u_init,
     noise_scale and cfg.sigma is per channel (they must agree; at least one must be).
@@ -196,6 +209,7 @@ class MPPI:
         compile: bool = False,
         chunk: int = 1,
         noise_scale: float | Sequence[float] | np.ndarray | torch.Tensor | None = None,
+        observe: Sequence[int] | None = None,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
@@ -203,6 +217,11 @@ class MPPI:
             raise ConfigError(f"chunk={chunk!r} must be an integer ≥ 1 (horizon steps per compiled call)")
         if not isinstance(cfg, MPPIConfig):
             raise ConfigError(f"cfg={cfg!r} must be an MPPIConfig")
+        obs = [] if observe is None else [int(i) for i in observe]
+        if cfg.observer_gain and (not obs or len(set(obs)) != len(obs) or min(obs) < 0):
+            raise ConfigError(f"MPPIConfig.observer_gain={cfg.observer_gain} needs observe= distinct state indices "
+                              f"≥ 0 (the components whose model error is estimated); got {observe!r}")
+        self.observe = obs
         if not isinstance(cost, RolloutCost):
             raise ConfigError(f"cost={cost!r} must implement RolloutCost (step(s, ref, dead) and terminal(last, dead))")
         lo, hi = _per_channel("u_min", u_min, allow_inf=True), _per_channel("u_max", u_max, allow_inf=True)
@@ -261,6 +280,11 @@ class MPPI:
             .repeat(1, self.E)
         self.last_ess = torch.zeros(self.E)
         self.nonfinite = torch.zeros(self.E, dtype=torch.int64)
+        # the model-error estimate d (n_obs, E) and the last state and command it is measured from
+        self.d = torch.zeros(len(self.observe), self.E, dtype=self.dtype, device=self.device)
+        self._x_prev: torch.Tensor | None = None
+        self._u_prev: torch.Tensor | None = None
+        self._estimated = False  # update_estimate() has already seen this step's state
 
     def keep(self, idx: Sequence[int] | np.ndarray | torch.Tensor) -> None:
         """Go on with the episodes ``idx`` (indices into the current batch) only.
@@ -276,6 +300,9 @@ class MPPI:
         self.gens = [self.gens[i] for i in idx]
         self.last_ess = self.last_ess[sel.cpu()]
         self.nonfinite = self.nonfinite[sel.cpu()]
+        self.d = self.d[:, sel].contiguous()
+        if self._x_prev is not None:
+            self._x_prev, self._u_prev = self._x_prev[sel], self._u_prev[sel]
         self.E = len(idx)
 
     @property
@@ -299,16 +326,21 @@ class MPPI:
         return eps
 
     def _horizon_steps(self, x: torch.Tensor, v: torch.Tensor, refs: torch.Tensor, dead: torch.Tensor,
-                       S: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                       S: torch.Tensor, d: torch.Tensor | None
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``len(v)`` consecutive horizon steps (the unit ``torch.compile`` fuses).
 
         The steps start from states x (n_x, E, K) under v (n, n_u, E, K) with refs (n, n_ref, E, 1);
-        few, stacked arguments keep the per-call guard cost small. Returns the states, the cost's flags, the
-        accumulated cost and the last terminal candidate.
+        d (n_obs, E, 1) is the model-error estimate added to the observed components after every model
+        step (None: none). Few, stacked arguments keep the per-call guard cost small. Returns the states,
+        the cost's flags, the accumulated cost and the last terminal candidate.
         """
         s, c = list(x.unbind(0)), S
         for t in range(v.shape[0]):
             s = self.model.step_soa(s, list(v[t].unbind(0)))
+            if d is not None:
+                for j, i in enumerate(self.observe):
+                    s[i] = s[i] + d[j]
             step_cost, dead, c = self.cost.step(s, list(refs[t].unbind(0)), dead)
             S = S + step_cost
         return torch.stack(s, 0), dead, S, c
@@ -326,8 +358,9 @@ class MPPI:
         refs = ref.permute(1, 2, 0).unsqueeze(-1).contiguous()  # (T, n_ref, E, 1)
         dead = torch.zeros(E, K, dtype=torch.bool, device=self.device)
         S = torch.zeros(E, K, dtype=self.dtype, device=self.device)
+        d = self.d[:, :, None].contiguous() if self.cfg.observer_gain else None
         for t in range(0, T, self.chunk):
-            s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S)
+            s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
         terminal = self.cost.terminal(c, dead)
         if terminal is not None:
             S = S + terminal
@@ -396,6 +429,9 @@ class MPPI:
                               f"({self.E}, {self.cfg.T}, {nr or 'n_ref'})")
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
+        if self.cfg.observer_gain and not self._estimated:
+            self._observe(x)
+        self._estimated = False
         lo, hi = self.u_min[:, None], self.u_max[:, None]
         U = self.U if base is None else self.U + base
         eps = self.sample_noise()
@@ -411,5 +447,38 @@ class MPPI:
         action = U[0].T.clone()
         self.dev_last = U[0].clone() if base is None else U[0] - base[0]
         self.U = torch.roll(U if base is None else U - base, -1, dims=0)
-        self.U[-1] = 0.0 if feedforward else self.u_init[:, None]
-        return np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
+        if feedforward:  # the correction is held at its last value (a persistent model error needs a persistent one)
+            self.U[-1] = self.U[-2] if self.cfg.T > 1 else 0.0
+        else:
+            self.U[-1] = self.u_init[:, None]
+        out = np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
+        if self.cfg.observer_gain:
+            self._x_prev = x.clone()
+            self._u_prev = torch.as_tensor(out, dtype=self.dtype, device=self.device)
+        return out
+
+    def update_estimate(self, x: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Update the model-error estimate from this step's measured states x (E, n_x) and return it (n_obs, E).
+
+        For a caller that shapes this step's reference or feed-forward by the estimate; the ``command``
+        that follows uses it without updating it again. Needs ``cfg.observer_gain`` > 0.
+        """
+        if not self.cfg.observer_gain:
+            raise ConfigError("update_estimate needs MPPIConfig.observer_gain > 0 (the model-error estimate is off)")
+        x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
+        if x.ndim != 2 or x.shape[0] != self.E or not torch.isfinite(x).all():
+            raise ConfigError(f"x {tuple(x.shape)} must be finite, of shape ({self.E}, n_x)")
+        self._observe(x)
+        self._estimated = True
+        return self.d
+
+    def _observe(self, x: torch.Tensor) -> None:
+        """Update the model-error estimate d from the measured state x (E, n_x) (see ``observer_gain``)."""
+        if self._x_prev is None:
+            return
+        pred = self.model.step_soa([c[:, None] for c in self._x_prev.unbind(1)],
+                                   [c[:, None] for c in self._u_prev.unbind(1)])
+        err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)  # (n_obs, E)
+        b = self.cfg.observer_gain
+        # an episode whose prediction is not finite (a crashed drone, a diverging model) keeps its estimate
+        self.d = torch.where(torch.isfinite(err).all(0), (1.0 - b) * self.d + b * err, self.d)

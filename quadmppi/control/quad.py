@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 import torch
 
-from quadmppi.control.cost import CRASH_COST, TrackingCost
+from quadmppi.control.cost import CRASH_COST, TrackingCost, resolve_q
 from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
+
+OBSERVED = (7, 8, 9, 10, 11, 12)
+"""State components whose model error ``MPPIConfig.observer_gain`` estimates: the velocity (world, m/s)
+and the body rates (rad/s) of the 13-state [pos, quat, vel, ang_vel]."""
+
+
+def position_weight(q: str | Sequence[float] | Sequence[Sequence[float]] | np.ndarray) -> float:
+    """Mean of Q's three position weights (the diagonal's first three entries; cost units per m²)."""
+    return float(np.mean(np.diag(resolve_q(q))[:3]))
 
 
 def quad_mppi(
@@ -28,10 +38,17 @@ def quad_mppi(
     params.hover_rpm on all 4 motors (so ``cfg.sigma`` is a fraction of HOVER_RPM) and the crash
     height is params.collision_height / 2.
 
+    ``cfg.du_weight`` is relative here: the control-rate cost's weight is cfg.du_weight × Q's mean
+    position weight (:func:`position_weight`; 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
+    so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones.
     ``params`` default to the CF2X; ``kw`` go to :class:`MPPI` (n_episodes, device, seeds, compile,
-    chunk, noise_scale).
+    chunk, noise_scale, observe: default :data:`OBSERVED`).
     """
     p = params or cf2x()
+    cfg = cfg or MPPIConfig()
+    if cfg.du_weight:  # relative to the tracking cost, so that one setting fits every Q
+        cfg = replace(cfg, du_weight=cfg.du_weight * position_weight(q))
     cost = TrackingCost(q, crash_cost, terminal_weight, collision_half_height=0.5 * p.collision_height,
                         device=kw.get("device", "cpu"))
-    return MPPI(model, cost, cfg or MPPIConfig(), 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)
+    kw.setdefault("observe", OBSERVED)
+    return MPPI(model, cost, cfg, 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)

@@ -13,7 +13,7 @@ import numpy.typing as npt
 import pandas as pd
 import torch
 
-from quadmppi.control.feedforward import feedforward_rpm
+from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.pid import PIDController
 from quadmppi.control.quad import quad_mppi
@@ -159,7 +159,10 @@ def evaluate(
         mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile)
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
         ff_t = None  # feed-forward RPM of every control step (E, S+T, 4), for cfg.nominal='feedforward'
-        if cfg.nominal == "feedforward":
+        plan = None  # with the model-error estimate on: reference attitude and feed-forward re-solved per step
+        if cfg.nominal == "feedforward" and cfg.observer_gain:
+            plan = FlatPlan(trajectories, times, sim.params)
+        elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(trajectories, times[:-1], sim.params)
             ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
         hover = np.full((E, 4), sim.params.hover_rpm)
@@ -181,8 +184,14 @@ def evaluate(
                 t0 = time.perf_counter()
                 x = torch.as_tensor(state.as_array()[active], dtype=torch.float32)
                 sel = torch.as_tensor(active)
-                u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
-                rpm[active] = mppi.command(x, ref_t[sel, k + 1:k + 1 + horizon], u_ff)
+                if plan is not None:
+                    d = mppi.update_estimate(x).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
+                    r_np, ff_np = plan.window(k, horizon, active, d[:, :3], d[:, 3:])
+                    r_k, u_ff = (torch.as_tensor(a, dtype=torch.float32, device=device) for a in (r_np, ff_np))
+                else:
+                    r_k = ref_t[sel, k + 1:k + 1 + horizon]
+                    u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
+                rpm[active] = mppi.command(x, r_k, u_ff)
                 if len(active) == E:
                     step_ms.append((time.perf_counter() - t0) * 1e3)
             return rpm

@@ -196,7 +196,8 @@ def abstract_lines(table1: pd.DataFrame, profile: str, commit: str,
 
     if ea is not None:
         lines.append(f"With the paper's \"controlled\" gains, our MPPI (sampling around a flatness feed-forward, "
-                     f"§4; the paper's plain form is in §4 too) with the analytical model tracks with "
+                     f"with an online estimate of the model's error; §4, where the paper's plain form "
+                     f"is too) with the analytical model tracks with "
                      f"**{ea.pos_err_mean:.3f} m / {ea.rot_err_mean:.3f} rad** mean error on the explicit physics"
                      f"{paren('explicit', 'analytical')}.")
     if ep is not None:
