@@ -241,6 +241,8 @@ class MPPI:
         if (scale < 0).any():
             raise ConfigError(f"noise_scale={noise_scale!r} must be ≥ 0")
         self.model = model.for_inference() if hasattr(model, "for_inference") else model
+        # state components the model carries after the measured ones (models.history)
+        self.extra_dim = int(getattr(self.model, "extra_dim", 0))
         self.cost, self.cfg, self.E, self.nu = cost, cfg, int(n_episodes), nu
         self.device = resolve_device(device)
         self.dtype = torch.float32
@@ -280,11 +282,12 @@ class MPPI:
             .repeat(1, self.E)
         self.last_ess = torch.zeros(self.E)
         self.nonfinite = torch.zeros(self.E, dtype=torch.int64)
-        # the model-error estimate d (n_obs, E) and the last state and command it is measured from
+        # the model-error estimate d (n_obs, E); the last rollout state (E, n_x + extra) and command (E, n_u)
+        # that it and the model's carried extra state (``extra_dim``) are predicted from
         self.d = torch.zeros(len(self.observe), self.E, dtype=self.dtype, device=self.device)
         self._x_prev: torch.Tensor | None = None
         self._u_prev: torch.Tensor | None = None
-        self._estimated = False  # update_estimate() has already seen this step's state
+        self._x_now: torch.Tensor | None = None  # this step's rollout start state, once _advance has built it
 
     def keep(self, idx: Sequence[int] | np.ndarray | torch.Tensor) -> None:
         """Go on with the episodes ``idx`` (indices into the current batch) only.
@@ -303,6 +306,8 @@ class MPPI:
         self.d = self.d[:, sel].contiguous()
         if self._x_prev is not None:
             self._x_prev, self._u_prev = self._x_prev[sel], self._u_prev[sel]
+        if self._x_now is not None:
+            self._x_now = self._x_now[sel]
         self.E = len(idx)
 
     @property
@@ -429,9 +434,8 @@ class MPPI:
                               f"({self.E}, {self.cfg.T}, {nr or 'n_ref'})")
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
-        if self.cfg.observer_gain and not self._estimated:
-            self._observe(x)
-        self._estimated = False
+        x = self._x_now if self._x_now is not None else self._advance(x)
+        self._x_now = None
         lo, hi = self.u_min[:, None], self.u_max[:, None]
         U = self.U if base is None else self.U + base
         eps = self.sample_noise()
@@ -452,7 +456,7 @@ class MPPI:
         else:
             self.U[-1] = self.u_init[:, None]
         out = np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
-        if self.cfg.observer_gain:
+        if self.cfg.observer_gain or self.extra_dim:
             self._x_prev = x.clone()
             self._u_prev = torch.as_tensor(out, dtype=self.dtype, device=self.device)
         return out
@@ -468,17 +472,26 @@ class MPPI:
         x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
         if x.ndim != 2 or x.shape[0] != self.E or not torch.isfinite(x).all():
             raise ConfigError(f"x {tuple(x.shape)} must be finite, of shape ({self.E}, n_x)")
-        self._observe(x)
-        self._estimated = True
+        self._x_now = self._advance(x)
         return self.d
 
-    def _observe(self, x: torch.Tensor) -> None:
-        """Update the model-error estimate d from the measured state x (E, n_x) (see ``observer_gain``)."""
+    def _advance(self, x: torch.Tensor) -> torch.Tensor:
+        """This step's rollout start state from the measured x (E, n_x).
+
+        The model's one-step prediction from the last state and command gives the carried extra state
+        (``models.history``) and the model error that the estimate d is updated with (``observer_gain``).
+        """
+        if not (self.cfg.observer_gain or self.extra_dim):
+            return x
         if self._x_prev is None:
-            return
+            return torch.cat([x, self.model.initial_extra(x)], -1) if self.extra_dim else x
         pred = self.model.step_soa([c[:, None] for c in self._x_prev.unbind(1)],
                                    [c[:, None] for c in self._u_prev.unbind(1)])
-        err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)  # (n_obs, E)
-        b = self.cfg.observer_gain
-        # an episode whose prediction is not finite (a crashed drone, a diverging model) keeps its estimate
-        self.d = torch.where(torch.isfinite(err).all(0), (1.0 - b) * self.d + b * err, self.d)
+        if self.cfg.observer_gain:
+            err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)  # (n_obs, E)
+            b = self.cfg.observer_gain
+            # an episode whose prediction is not finite (a crashed drone, a diverging model) keeps its estimate
+            self.d = torch.where(torch.isfinite(err).all(0), (1.0 - b) * self.d + b * err, self.d)
+        if self.extra_dim:
+            x = torch.cat([x, torch.stack([c[:, 0] for c in pred[x.shape[1]:]], -1)], -1)
+        return x

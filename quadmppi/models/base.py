@@ -12,10 +12,10 @@ Components = list
 """A structure-of-arrays state: 13 tensors of shape (N,) in the order of the flat state."""
 
 
-def check_inputs(x: torch.Tensor, rpm: torch.Tensor) -> None:
-    """Raise ConfigError for states (…, 13) / RPM (…, 4) of the wrong shape or with NaN/inf."""
-    if x.shape[-1] != 13 or rpm.shape[-1] != 4 or x.shape[:-1] != rpm.shape[:-1]:
-        raise ConfigError(f"states {tuple(x.shape)} and rpm {tuple(rpm.shape)} must be (..., 13) and (..., 4)")
+def check_inputs(x: torch.Tensor, rpm: torch.Tensor, width: int = 13) -> None:
+    """Raise ConfigError for states (…, width) / RPM (…, 4) of the wrong shape or with NaN/inf."""
+    if x.shape[-1] != width or rpm.shape[-1] != 4 or x.shape[:-1] != rpm.shape[:-1]:
+        raise ConfigError(f"states {tuple(x.shape)} and rpm {tuple(rpm.shape)} must be (..., {width}) and (..., 4)")
     if not (torch.isfinite(x).all() and torch.isfinite(rpm).all()):
         raise ConfigError("states or rpm contain NaN or inf; every input to a dynamics model must be finite")
 
@@ -29,6 +29,19 @@ class DynamicsModel(nn.Module):
 
     name: str = "model"
     dt: float = DT_CTRL
+    extra_dim: int = 0
+    """Components the model's state holds after the 13 kinematic values (motor speeds, past commands, …);
+    0: a Markov model. ``step`` / ``step_soa`` then take and return (…, 13 + extra_dim) states, and the
+    extra part is carried by the model itself (``models.history``: from a log, and inside MPPI)."""
+
+    @property
+    def state_dim(self) -> int:
+        """Width of the state the model steps: 13 + ``extra_dim``."""
+        return 13 + self.extra_dim
+
+    def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
+        """The extra state (…, extra_dim) of a drone at rest in hover at kinematic states x (…, 13)."""
+        return x.new_zeros((*x.shape[:-1], self.extra_dim))
 
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13); no input checks (the MPPI hot path)."""
@@ -43,8 +56,8 @@ class DynamicsModel(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
-        """Next state (…, 13) after checking shapes and finiteness."""
-        check_inputs(x, rpm)
+        """Next state (…, state_dim) after checking shapes and finiteness."""
+        check_inputs(x, rpm, self.state_dim)
         return self.step(x, rpm)
 
     def accelerations(self, x: torch.Tensor, rpm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,8 +70,8 @@ class DynamicsModel(nn.Module):
         return (nxt[..., 7:10] - x[..., 7:10]) / self.dt, (nxt[..., 10:13] - x[..., 10:13]) / self.dt
 
     def rollout(self, x0: torch.Tensor, rpm_seq: torch.Tensor) -> torch.Tensor:
-        """Open-loop states (…, T+1, 13) from x0 (…, 13) under RPM (…, T, 4)."""
-        check_inputs(x0, rpm_seq[..., 0, :])
+        """Open-loop states (…, T+1, state_dim) from x0 (…, state_dim) under RPM (…, T, 4)."""
+        check_inputs(x0, rpm_seq[..., 0, :], self.state_dim)
         xs = [x0]
         for k in range(rpm_seq.shape[-2]):
             xs.append(self.step(xs[-1], rpm_seq[..., k, :]))

@@ -1,0 +1,94 @@
+"""Models whose state holds more than the 13 kinematic values, and the one recursion that builds that state.
+
+A model declares ``extra_dim`` components after [pos, quat, vel, ang_vel] (``DynamicsModel``). The
+kinematic part is measured; the extra part (motor speeds, the commands still in a latency buffer, …)
+is not, so it is *carried*: from a hover start ``initial_extra``, then at every step the extra part of
+the model's own one-step prediction from the last state and the command applied. :func:`augmented_states`
+runs that recursion over a logged flight (the one place a state with history is built from data) and
+:class:`~quadmppi.control.mppi.MPPI` runs the same recursion online, so both give the same states (tested).
+
+:class:`MotorLagModel` is such a model: the analytical model with first-order motors and a command
+latency of whole 240 Hz substeps, exactly as ``sim.effects`` simulates them; with the simulated drone's
+τ_m, latency and parameters it is the exact model of that drone (the core of the realistic oracle).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams
+from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.base import Components, DynamicsModel
+
+
+def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+    """The model's states (S+1, …, state_dim) along a logged flight: states (S+1, …, 13), commands (S, …, 4).
+
+    x̃_0 = [x_0, initial_extra(x_0)], x̃_{k+1} = [x_{k+1}, extra part of model.step(x̃_k, u_k)]: the
+    measured kinematics, the carried history. A Markov model gets its states back unchanged.
+    """
+    if states.shape[-1] != 13 or rpm.shape[-1] != 4 or states.shape[0] != rpm.shape[0] + 1 \
+            or states.shape[1:-1] != rpm.shape[1:-1]:
+        raise ConfigError(f"states {tuple(states.shape)} and rpm {tuple(rpm.shape)} must be (S+1, …, 13) and "
+                          "(S, …, 4)")
+    if not model.extra_dim:
+        return states
+    with torch.no_grad():
+        xs = [torch.cat([states[0], model.initial_extra(states[0])], -1)]
+        for k in range(rpm.shape[0]):
+            nxt = model.step(xs[-1], rpm[k])
+            xs.append(torch.cat([states[k + 1], nxt[..., 13:]], -1))
+    return torch.stack(xs, 0)
+
+
+class MotorLagModel(AnalyticalModel):
+    """The analytical model with first-order motors ω̇ = (u − ω)/τ_m and a command latency of d substeps.
+
+    State: the 13 kinematic values, then the four motor speeds (RPM), then the last ⌈d/5⌉ commands
+    (RPM, most recent first) that the latency buffer still feeds. In substep j of a control step the
+    motors get the command of substep 5k + j − d (docs/DESIGN.md §5.9), the motor speeds follow it by
+    the exact first-order decay over the substep and the wrench comes from the motor speeds.
+
+    Args:
+        params: the drone's parameters (the simulated drone's own, spread included, for an oracle).
+        tau_s: τ_m (s), ≥ 0 (0: the motors follow at once).
+        latency_substeps: d, an integer ≥ 0.
+        kw: to :class:`AnalyticalModel` (effects, damping, device, name); ``substeps`` is fixed at
+            the simulator's 5 (the latency is counted in them).
+    """
+
+    def __init__(self, params: QuadParams | None = None, tau_s: float = 0.072, latency_substeps: int = 4,
+                 **kw: object) -> None:
+        if "substeps" in kw:
+            raise ConfigError("MotorLagModel integrates at the simulator's 5 substeps; substeps is not a parameter")
+        if isinstance(tau_s, bool) or not isinstance(tau_s, int | float) or not math.isfinite(tau_s) or tau_s < 0:
+            raise ConfigError(f"tau_s={tau_s!r} must be a finite number ≥ 0 (s)")
+        if isinstance(latency_substeps, bool) or not isinstance(latency_substeps, int) or latency_substeps < 0:
+            raise ConfigError(f"latency_substeps={latency_substeps!r} must be an integer ≥ 0 (240 Hz substeps)")
+        kw.setdefault("name", "motor-lag")
+        super().__init__(params, substeps=SUBSTEPS, **kw)
+        self.tau_s, self.latency = float(tau_s), latency_substeps
+        self.decay = math.exp(-DT_CTRL / SUBSTEPS / tau_s) if tau_s > 0 else 0.0
+        self.n_past = -(-latency_substeps // SUBSTEPS)
+        self.extra_dim = 4 + 4 * self.n_past
+
+    def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
+        """Motors at this drone's hover speed and every buffered command equal to it."""
+        return x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
+
+    def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
+        """One control step on 13 + extra_dim state and 4 RPM tensors (N,)."""
+        kin, motor, past = s[:13], s[13:17], [s[17 + 4 * i:21 + 4 * i] for i in range(self.n_past)]
+        dt, d, a = DT_CTRL / SUBSTEPS, self.latency, self.decay
+        for j in range(SUBSTEPS):
+            cmd = u if j >= d else past[(d - j - 1) // SUBSTEPS]
+            motor = [c + (m - c) * a for c, m in zip(cmd, motor, strict=True)]
+            thrust, tau, w2 = self.motor_accelerations(motor)
+            kin = self.substep_soa(kin, thrust, tau, w2, dt, extra)
+        out = kin + motor
+        for c in ([u, *past][:self.n_past]):
+            out = out + list(c)
+        return out

@@ -1,0 +1,105 @@
+"""Models with a history in their state: the contract (built from a log = carried by MPPI) and the motor-lag model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from quadmppi.control import quad_mppi
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL, cf2x
+from quadmppi.core.state import DroneState
+from quadmppi.evaluation.runner import evaluate
+from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.history import MotorLagModel, augmented_states
+from quadmppi.sim import make_sim
+from quadmppi.sim.effects import Effects, Latency, MotorLag
+from quadmppi.sim.rollout import fly
+from quadmppi.tasks.trajectories import Figure8
+
+P = cf2x()
+
+
+def _logged_flight(effects: Effects, n_steps: int = 40, seed: int = 0):
+    """A 2-drone explicit flight under random commands around hover: states (S+1, 2, 13), rpm (S, 2, 4)."""
+    sim = make_sim("explicit", 2, effects=effects)
+    rng = np.random.default_rng(seed)
+    cmds = P.hover_rpm * (1 + 0.02 * rng.standard_normal((n_steps, 2, 4)))
+    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.5]])), lambda k, s: cmds[k], n_steps)
+    assert not f.crashed.any()  # a crash freezes the state, which no model predicts
+    return f
+
+
+@pytest.mark.parametrize("tau, lat", [(0.072, 4), (0.03, 6), (0.12, 0), (0.0, 3)])
+def test_motor_lag_model_is_exact_for_the_drone_it_describes(tau, lat):
+    f = _logged_flight(Effects(motor=MotorLag(tau), latency=Latency(lat)))
+    model = MotorLagModel(P, tau_s=tau, latency_substeps=lat)
+    assert model.extra_dim == 4 + 4 * (-(-lat // 5))
+    xs = augmented_states(model, torch.as_tensor(f.states), torch.as_tensor(f.rpm))
+    nxt = model.step(xs[:-1], torch.as_tensor(f.rpm))
+    # float64 through the same arithmetic as the simulator: one-step kinematics and the carried motor speeds
+    np.testing.assert_allclose(nxt[..., :13].numpy(), f.states[1:], atol=1e-9)
+    np.testing.assert_allclose(xs[1:, :, 13:17].numpy(), f.motor_rpm[1:], rtol=1e-9)
+    # the Markov analytical model misses the lag: its one-step velocity error is much larger
+    if tau > 0:
+        markov = AnalyticalModel(P).step(torch.as_tensor(f.states[:-1]), torch.as_tensor(f.rpm))
+        err_m = np.abs(markov[..., 7:10].numpy() - f.states[1:, :, 7:10]).max()
+        err_h = np.abs(nxt[..., 7:10].numpy() - f.states[1:, :, 7:10]).max()
+        assert err_h < 1e-6 * err_m + 1e-12
+
+
+def test_markov_models_keep_their_states():
+    f = _logged_flight(Effects())
+    x = torch.as_tensor(f.states)
+    assert augmented_states(AnalyticalModel(P), x, torch.as_tensor(f.rpm)) is x
+    assert AnalyticalModel(P).extra_dim == 0 and AnalyticalModel(P).state_dim == 13
+    with pytest.raises(ConfigError, match="must be"):
+        augmented_states(AnalyticalModel(P), x, torch.as_tensor(f.rpm[:-2]))
+
+
+def test_the_history_mppi_carries_is_the_one_built_from_the_log():
+    # MPPI flies a motor-lag drone with the motor-lag model; the extra state it carries at every step
+    # equals augmented_states over the logged flight
+    fx = Effects(motor=MotorLag(0.05), latency=Latency(6))
+    model = MotorLagModel(P, tau_s=0.05, latency_substeps=6)
+    sim = make_sim("explicit", 1, effects=fx)
+    m = quad_mppi(model, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
+    ref = torch.zeros(1, 6, 12)
+    ref[..., 2] = 1.0
+    carried = []
+
+    def policy(k, state):
+        u = m.command(state.as_array(), ref)
+        carried.append(m._x_prev[0, 13:].clone())
+        return u
+
+    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 12)
+    xs = augmented_states(model, torch.as_tensor(f.states, dtype=torch.float32),
+                          torch.as_tensor(f.rpm, dtype=torch.float32))
+    np.testing.assert_allclose(torch.stack(carried).numpy(), xs[:-1, 0, 13:].numpy(), rtol=1e-5)
+
+
+def test_motor_lag_mppi_tracks_a_lagged_drone_better_than_the_markov_model():
+    # explicit physics with slow motors and latency: the model that knows them flies the figure-8 better
+    from quadmppi.sim.physics import Physics
+
+    lagged = Physics("explicit-lag", "explicit", effects=Effects(motor=MotorLag(0.1), latency=Latency(6)))
+    tr = [Figure8((0.0, 0.0, 1.0), 0.8, 1.2)]
+    cfg = MPPIConfig(K=128, T=16, sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4)
+    eps = [evaluate(lagged, "mppi", tr, model=m, mppi_cfg=cfg, progress=False, max_duration_s=4.0).episodes
+           for m in (AnalyticalModel(P), MotorLagModel(P, tau_s=0.1, latency_substeps=6))]
+    # measured: the Markov model crashes (0.72 m), the one with the motors in its state flies 0.054 m
+    assert not eps[1].crashed[0] and eps[1].pos_err[0] < 0.1, eps[1]
+    assert eps[1].pos_err[0] < 0.3 * eps[0].pos_err[0], (eps[0].pos_err[0], eps[1].pos_err[0])
+
+
+def test_motor_lag_options_are_checked():
+    with pytest.raises(ConfigError, match="tau_s"):
+        MotorLagModel(P, tau_s=-1.0)
+    with pytest.raises(ConfigError, match="latency_substeps"):
+        MotorLagModel(P, latency_substeps=1.5)
+    with pytest.raises(ConfigError, match="substeps"):
+        MotorLagModel(P, substeps=3)
+    assert DT_CTRL == pytest.approx(5 / 240)
