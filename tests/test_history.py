@@ -13,18 +13,18 @@ from quadmppi.core.params import DT_CTRL, cf2x
 from quadmppi.core.state import DroneState
 from quadmppi.evaluation.runner import evaluate
 from quadmppi.models.analytical import AnalyticalModel
-from quadmppi.models.history import MotorLagModel, augmented_states
+from quadmppi.models.history import MotorLagModel, augmented_states, exact_model
 from quadmppi.sim import make_sim
-from quadmppi.sim.effects import Effects, Latency, MotorLag
+from quadmppi.sim.effects import Battery, Effects, Latency, MotorLag, ParamSpread, Wind
 from quadmppi.sim.rollout import fly
 from quadmppi.tasks.trajectories import Figure8
 
 P = cf2x()
 
 
-def _logged_flight(effects: Effects, n_steps: int = 40, seed: int = 0):
-    """A 2-drone explicit flight under random commands around hover: states (S+1, 2, 13), rpm (S, 2, 4)."""
-    sim = make_sim("explicit", 2, effects=effects)
+def _logged_flight(effects: Effects, n_steps: int = 40, seed: int = 0, physics: str = "explicit"):
+    """A 2-drone flight under random commands around hover: states (S+1, 2, 13), rpm (S, 2, 4)."""
+    sim = make_sim(physics, 2, effects=effects)
     rng = np.random.default_rng(seed)
     cmds = P.hover_rpm * (1 + 0.02 * rng.standard_normal((n_steps, 2, 4)))
     f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.5]])), lambda k, s: cmds[k], n_steps)
@@ -103,3 +103,46 @@ def test_motor_lag_options_are_checked():
     with pytest.raises(ConfigError, match="substeps"):
         MotorLagModel(P, substeps=3)
     assert DT_CTRL == pytest.approx(5 / 240)
+
+
+SPREAD = ParamSpread(mass=1.12, inertia=(1.15, 0.9, 1.05), kf=0.93, km=1.08)
+ALL = Effects(MotorLag(0.06), Latency(6), Battery(initial_drawn=40.0), SPREAD, Wind((1.0, -0.5, 0.2), gust=None))
+
+
+@pytest.mark.parametrize("physics, aero, damping", [("explicit", (), None),
+                                                    ("pybullet-aero", ("ground_effect", "drag"), 0.04)])
+def test_exact_model_of_a_realistic_drone(physics, aero, damping):
+    # every deterministic effect at once (gusts and estimate noise are random: no model has them)
+    f = _logged_flight(ALL, physics=physics)
+    model = exact_model(ALL, aero=aero, damping=damping)
+    assert model.extra_dim == 4 + 8 + 1 and model.params.mass == pytest.approx(1.12 * P.mass)
+    xs = augmented_states(model, torch.as_tensor(f.states), torch.as_tensor(f.rpm))
+    nxt = model.step(xs[:-1], torch.as_tensor(f.rpm))
+    tol = 1e-9 if physics == "explicit" else 1e-6
+    np.testing.assert_allclose(nxt[..., :13].numpy(), f.states[1:], atol=tol)
+    np.testing.assert_allclose(xs[1:, :, 13:17].numpy(), f.motor_rpm[1:], rtol=1e-9)
+    # the nominal analytical model is far off (lag, sag, spread and wind are all missing)
+    nominal = AnalyticalModel(P).step(torch.as_tensor(f.states[:-1]), torch.as_tensor(f.rpm))
+    assert np.abs(nominal[..., 7:10].numpy() - f.states[1:, :, 7:10]).max() > 1e3 * tol
+
+
+def test_steady_wind_in_the_analytical_model_is_the_drag_of_the_airspeed():
+    # a drone at rest in a 2 m/s wind feels drag_xy·Σω·(w) along the wind, per unit mass
+    w = (2.0, 0.0, 0.0)
+    x = torch.tensor([[0.0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]], dtype=torch.float64)
+    u = torch.full((1, 4), P.hover_rpm, dtype=torch.float64)
+    dv = (AnalyticalModel(P, wind=w).step(x, u) - AnalyticalModel(P).step(x, u))[0, 7]
+    want = P.drag_xy * 4 * P.hover_rpm * 2 * np.pi / 60 * 2.0 / P.mass * DT_CTRL
+    assert float(dv) == pytest.approx(want, rel=1e-3)
+    with pytest.raises(ConfigError, match="wind"):
+        AnalyticalModel(P, wind=(1.0, 2.0))
+
+
+def test_realistic_has_an_oracle_with_its_true_effects():
+    from quadmppi.models.registry import models_for, physical_model
+
+    m = physical_model("oracle", "realistic")
+    assert isinstance(m, MotorLagModel) and m.name == "oracle"
+    assert m.tau_s == pytest.approx(0.072) and m.latency == 4 and m.battery is not None and m.wind == (1.0, 0.0, 0.0)
+    assert set(m.effects) == {"ground_effect", "drag", "damping"}
+    assert "oracle" in models_for("realistic") and "oracle" not in models_for("realistic-random")

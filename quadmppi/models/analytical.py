@@ -35,6 +35,8 @@ class AnalyticalModel(DynamicsModel):
             aero oracle (drag and ground-effect formulas, and PyBullet's damping law
             a = −d·v·(1 + |v|) on v and ω).
         damping: the damping coefficient d (1/s) used when 'damping' is in ``effects``.
+        wind: a steady wind, world frame (m/s), acting through the rotor-drag law on the airspeed
+            v − w (as ``sim.effects.Wind`` does in both backends); None: still air.
         name: the model's name in tables (default 'analytical'; :func:`oracle` and the model
             registry name the exact model of a physics 'oracle' — extra effects alone do not).
     """
@@ -49,6 +51,7 @@ class AnalyticalModel(DynamicsModel):
         damping: float = PYBULLET_DEFAULT_DAMPING,
         device: str | torch.device = "cpu",
         name: str = "analytical",
+        wind: tuple[float, float, float] | None = None,
     ) -> None:
         super().__init__()
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
@@ -62,6 +65,14 @@ class AnalyticalModel(DynamicsModel):
         if (isinstance(damping, bool) or not isinstance(damping, numbers.Real)
                 or not math.isfinite(damping) or damping < 0):
             raise ConfigError(f"damping={damping!r} must be a finite number ≥ 0 (1/s)")
+        if wind is not None:
+            try:
+                wind = tuple(float(w) for w in wind)
+            except (TypeError, ValueError):
+                raise ConfigError(f"wind={wind!r} must be None or 3 finite numbers (world-frame m/s)") from None
+            if len(wind) != 3 or not all(math.isfinite(w) for w in wind):
+                raise ConfigError(f"wind={wind!r} must be None or 3 finite numbers (world-frame m/s)")
+        self.wind = wind
         self.params = params or cf2x()
         self.substeps = substeps
         self.effects = tuple(effects)
@@ -129,11 +140,16 @@ class AnalyticalModel(DynamicsModel):
             tx = tx + sum(my * d for (mx, my), d in zip(self.motors, df, strict=True)) / ix
             ty = ty - sum(mx * d for (mx, my), d in zip(self.motors, df, strict=True)) / iy
         ax, ay, az = bx * thrust, by * thrust, bz * thrust - p.gravity
-        if "drag" in self.effects:
+        drag = "drag" in self.effects
+        if drag or self.wind is not None:
+            # the drag of the airspeed v − w (with the drag effect), or only the wind's part −w (without it)
+            w0, w1, w2w = self.wind or (0.0, 0.0, 0.0)
+            ax_, ay_, az_ = (vx - w0, vy - w1, vz - w2w) if drag else (-w0, -w1, -w2w)
             r00, r01 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz)
             r10, r11 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
-            ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, bx * vx + by * vy + bz * vz
+            ubx, uby, ubz = (r00 * ax_ + r10 * ay_ + r20 * az_, r01 * ax_ + r11 * ay_ + r21 * az_,
+                             bx * ax_ + by * ay_ + bz * az_)
             om = RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
             fx, fy, fz = -p.drag_xy * om * ubx, -p.drag_xy * om * uby, -p.drag_z * om * ubz
             ax = ax + r00 * fx + r01 * fy + bx * fz

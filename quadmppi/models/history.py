@@ -22,6 +22,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import Components, DynamicsModel
+from quadmppi.sim.effects import Battery, Effects
 
 
 def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
@@ -48,20 +49,23 @@ class MotorLagModel(AnalyticalModel):
     """The analytical model with first-order motors ω̇ = (u − ω)/τ_m and a command latency of d substeps.
 
     State: the 13 kinematic values, then the four motor speeds (RPM), then the last ⌈d/5⌉ commands
-    (RPM, most recent first) that the latency buffer still feeds. In substep j of a control step the
-    motors get the command of substep 5k + j − d (docs/DESIGN.md §5.9), the motor speeds follow it by
-    the exact first-order decay over the substep and the wrench comes from the motor speeds.
+    (RPM, most recent first) that the latency buffer still feeds, then (with a battery) the charge drawn
+    (C). In substep j of a control step the motors get the command of substep 5k + j − d (docs/DESIGN.md
+    §5.9), scaled by V/V_ref with the pack voltage of the previous substep's current, the motor speeds
+    follow it by the exact first-order decay over the substep and the wrench comes from the motor speeds
+    (the order of ``sim.effects.EffectState.substep``).
 
     Args:
         params: the drone's parameters (the simulated drone's own, spread included, for an oracle).
         tau_s: τ_m (s), ≥ 0 (0: the motors follow at once).
         latency_substeps: d, an integer ≥ 0.
+        battery: the pack (``sim.effects.Battery``) or None (commands reach the motors unscaled).
         kw: to :class:`AnalyticalModel` (effects, damping, device, name); ``substeps`` is fixed at
             the simulator's 5 (the latency is counted in them).
     """
 
     def __init__(self, params: QuadParams | None = None, tau_s: float = 0.072, latency_substeps: int = 4,
-                 **kw: object) -> None:
+                 battery: Battery | None = None, **kw: object) -> None:
         if "substeps" in kw:
             raise ConfigError("MotorLagModel integrates at the simulator's 5 substeps; substeps is not a parameter")
         if isinstance(tau_s, bool) or not isinstance(tau_s, int | float) or not math.isfinite(tau_s) or tau_s < 0:
@@ -72,23 +76,67 @@ class MotorLagModel(AnalyticalModel):
         super().__init__(params, substeps=SUBSTEPS, **kw)
         self.tau_s, self.latency = float(tau_s), latency_substeps
         self.decay = math.exp(-DT_CTRL / SUBSTEPS / tau_s) if tau_s > 0 else 0.0
+        if battery is not None and not isinstance(battery, Battery):
+            raise ConfigError(f"battery={battery!r} must be a sim.effects.Battery or None")
+        self.battery = battery
         self.n_past = -(-latency_substeps // SUBSTEPS)
-        self.extra_dim = 4 + 4 * self.n_past
+        self.extra_dim = 4 + 4 * self.n_past + (battery is not None)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
-        """Motors at this drone's hover speed and every buffered command equal to it."""
-        return x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
+        """The extra state of a hover start (as ``sim.effects.EffectState.reset``).
+
+        Motors at this drone's hover speed, every buffered command the one that holds them there and the
+        battery's initial charge drawn.
+        """
+        h = self.params.hover_rpm
+        b = self.battery
+        cmd = h if b is None else b.hover_command(h, b.initial_drawn)
+        out = x.new_full((*x.shape[:-1], self.extra_dim), cmd)
+        out[..., :4] = h
+        if b is not None:
+            out[..., -1] = b.initial_drawn
+        return out
 
     def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
         """One control step on 13 + extra_dim state and 4 RPM tensors (N,)."""
         kin, motor, past = s[:13], s[13:17], [s[17 + 4 * i:21 + 4 * i] for i in range(self.n_past)]
-        dt, d, a = DT_CTRL / SUBSTEPS, self.latency, self.decay
+        dt, d, a, b = DT_CTRL / SUBSTEPS, self.latency, self.decay, self.battery
+        q = s[-1] if b is not None else None
         for j in range(SUBSTEPS):
             cmd = u if j >= d else past[(d - j - 1) // SUBSTEPS]
+            if b is not None:  # the voltage of the previous substep's current; the charge drawn meanwhile
+                current = b.current_coeff * (motor[0] ** 2 + motor[1] ** 2 + motor[2] ** 2 + motor[3] ** 2)
+                volt = torch.clamp(b.v_full - b.dvoc_dq * q - b.r_internal * current, min=0.0)
+                q = q + current * dt
+                cmd = [c * (volt / b.v_ref) for c in cmd]
             motor = [c + (m - c) * a for c, m in zip(cmd, motor, strict=True)]
             thrust, tau, w2 = self.motor_accelerations(motor)
             kin = self.substep_soa(kin, thrust, tau, w2, dt, extra)
         out = kin + motor
         for c in ([u, *past][:self.n_past]):
             out = out + list(c)
-        return out
+        return out + ([q] if b is not None else [])
+
+
+def exact_model(effects: Effects, params: QuadParams | None = None, aero: tuple[str, ...] = (),
+                damping: float | None = None, name: str = "oracle", **kw: object) -> MotorLagModel:
+    """The exact model of one simulated drone with these ``effects`` (the realistic oracle).
+
+    Its true parameters (``effects.spread`` applied to ``params``, default CF2X), motor lag, latency,
+    battery and steady wind; ``aero`` names the backend's extras the drone flies with ('drag',
+    'ground_effect') and ``damping`` PyBullet's damping (None: the explicit backend, which has none).
+    Gusts and estimate noise are random and no model has them; ``kw`` go to :class:`MotorLagModel`.
+    """
+    from quadmppi.core.params import cf2x
+
+    if not isinstance(effects, Effects):
+        raise ConfigError(f"effects={effects!r} must be an Effects (one drone's)")
+    p = params or cf2x()
+    if effects.spread is not None:
+        p = effects.spread.apply(p)
+    extra = tuple(aero) + (("damping",) if damping is not None else ())
+    return MotorLagModel(p, tau_s=effects.motor.tau_s if effects.motor else 0.0,
+                         latency_substeps=effects.latency.substeps if effects.latency else 0,
+                         battery=effects.battery, effects=extra,
+                         wind=effects.wind.steady if effects.wind is not None else None,
+                         name=name, **({"damping": damping} if damping is not None else {}), **kw)

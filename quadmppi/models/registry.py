@@ -10,9 +10,11 @@ from dataclasses import dataclass
 
 import torch
 
+from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.learned import LEARNED_MODELS
+from quadmppi.sim.effects import Effects
 from quadmppi.sim.physics import Physics, get_physics
 
 NO_MODEL = "none"
@@ -75,6 +77,12 @@ def physical_model(name: str, physics: str | Physics, device: str | torch.device
     if not spec.available_for(ph):
         raise ConfigError(f"model={name!r} has no definition for physics={ph.name!r}; "
                           f"physics with an oracle: {_oracle_physics()}")
+    if spec.oracle and isinstance(ph.effects, Effects):  # a realistic drone: motors, latency, battery, wind
+        from quadmppi.models.history import exact_model
+
+        aero = tuple(e for e in ph.oracle_effects if e != "damping")
+        damping = PYBULLET_DEFAULT_DAMPING if "damping" in ph.oracle_effects else None
+        return exact_model(ph.effects, aero=aero, damping=damping, device=device)
     if spec.oracle:
         return AnalyticalModel(effects=ph.oracle_effects, device=device, name="oracle")
     return AnalyticalModel(device=device)

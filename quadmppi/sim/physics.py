@@ -88,6 +88,7 @@ STAGED_PHYSICS: dict[str, Physics] = {
     p.name: p
     for p in (
         Physics(name="realistic", backend="pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
+                oracle_effects=("ground_effect", "drag", "damping"),
                 description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
                             "estimate noise (../shared/DESIGN.md §8)"),
         Physics(name="realistic-random", backend="pybullet", aero=("ground_effect", "drag"),
