@@ -155,14 +155,23 @@ $(BUILD)/00_simulator.done: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp
 	$(RUN) $< $(BUILD)/00_simulator.ipynb --html $(OUT)/00_simulator.html --stage 00_simulator $(TIMINGS) \
 		--done $@ $(P00)
 
+# Where the datasets' episodes and the evaluation's setups run (README: 'Running on a cluster'): `make report
+# EXECUTOR=ray` on a local Ray, plus RAY_ADDRESS=host:port for a running cluster; passed as notebooks 01 and
+# 03's parameter `executor` (unset: the notebooks' defaults, forked workers and serial). Not part of the
+# stages' stamps: the numbers are the same either way.
+EXECUTOR ?=
+RAY_ADDRESS ?=
+P_EXEC := $(if $(EXECUTOR),-p executor $(EXECUTOR))
+RAY_ENV := $(if $(RAY_ADDRESS),RAY_ADDRESS=$(RAY_ADDRESS))
+
 # ---- 01: datasets -----------------------------------------------------------------------------------
 define DATA_RULE
 P01_$(1) := -p physics $(1) -p n_episodes $(DATA_EPISODES) -p n_drones $(DATA_DRONES) -p data_dir $(DATA)
 A01_$(1) := $(DATA)/$(1).parquet $(DATA)/$(1).json
 $(BUILD)/01_dataset-$(1).done: notebooks/01_dataset.ipynb $(SIM_SRC) $$(call stamp,01-$(1),$$(P01_$(1))) \
 		$$(call need,$$(A01_$(1)) $(OUT)/01_dataset-$(1).html) | $(STAMP)
-	$(RUN) $$< $(BUILD)/01_dataset-$(1).ipynb --html $(OUT)/01_dataset-$(1).html --stage 01_dataset-$(1) \
-		$(TIMINGS) --done $$@ $$(call artifacts,$$(A01_$(1))) $$(P01_$(1))
+	$$(RAY_ENV) $(RUN) $$< $(BUILD)/01_dataset-$(1).ipynb --html $(OUT)/01_dataset-$(1).html --stage 01_dataset-$(1) \
+		$(TIMINGS) --done $$@ $$(call artifacts,$$(A01_$(1))) $$(P01_$(1)) $$(P_EXEC)
 endef
 $(foreach p,$(PHYSICS),$(eval $(call DATA_RULE,$(p))))
 
@@ -193,16 +202,10 @@ endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
 	$(RESULTS)/gen_episodes.parquet
-# Where the evaluation's setups run (README: 'Running on a cluster'): `make report EXECUTOR=ray` on a local
-# Ray, plus RAY_ADDRESS=host:port for a running cluster; passed as notebook 03's parameter `executor`
-# (unset: the notebook's default, serial). Not part of the stage's stamp: the numbers are the same either way.
-EXECUTOR ?=
-RAY_ADDRESS ?=
-P03_EXEC := $(if $(EXECUTOR),-p executor $(EXECUTOR))
 $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(call stamp,03,$(P03)) \
 		$(call need,$(A03) $(OUT)/03_evaluate.html) | $(STAMP)
-	$(if $(RAY_ADDRESS),RAY_ADDRESS=$(RAY_ADDRESS)) $(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html \
-		--stage 03_evaluate $(TIMINGS) --done $@ $(call artifacts,$(A03)) $(P03) $(P03_EXEC)
+	$(RAY_ENV) $(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html \
+		--stage 03_evaluate $(TIMINGS) --done $@ $(call artifacts,$(A03)) $(P03) $(P_EXEC)
 
 # ---- 04: report ---------------------------------------------------------------------------------------
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \

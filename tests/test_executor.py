@@ -1,4 +1,4 @@
-"""The evaluation's executors (quadmppi.evaluation.executor): serial and Ray give the same table.
+"""The evaluation's executors (quadmppi.core.executor): serial and Ray give the same table.
 
 The Ray tests start a Ray of their own on this machine (a local one, or a head started with
 ``ray start --head`` on 127.0.0.1 — the cluster path on one machine) and shut it down at the end, also
@@ -24,7 +24,7 @@ import pytest
 
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
-from quadmppi.evaluation.executor import (
+from quadmppi.core.executor import (
     RayExecutor,
     SerialExecutor,
     TasksFailed,
@@ -237,3 +237,16 @@ def test_ray_cluster_started_by_ray_start_head_gives_the_serial_table(serial_tab
         assert ray.is_initialized()
         assert ray.get_runtime_context().gcs_address == ray_head
     pd.testing.assert_frame_equal(results_only(episodes), results_only(serial_table), check_exact=True)
+
+
+@pytest.mark.slow
+def test_dataset_episodes_on_ray_give_the_same_file(no_ray_left, tmp_path):
+    from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
+
+    cfg = DatasetConfig(n_episodes=3, n_drones=2, seed=5)
+    want = load_dataset(generate_dataset(cfg, tmp_path / "forked", progress=False, workers=2)).df
+    serial = load_dataset(generate_dataset(cfg, tmp_path / "serial", progress=False, executor="serial")).df
+    with RayExecutor(num_cpus=2, cpus_per_task=1, timeout_s=LIMIT_S) as ex:
+        on_ray = load_dataset(generate_dataset(cfg, tmp_path / "ray", progress=False, executor=ex)).df
+    pd.testing.assert_frame_equal(serial, want, check_exact=True)
+    pd.testing.assert_frame_equal(on_ray, want, check_exact=True)

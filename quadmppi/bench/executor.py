@@ -26,7 +26,7 @@ import torch
 
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
-from quadmppi.evaluation.executor import RayExecutor, SerialExecutor
+from quadmppi.core.executor import RayExecutor, SerialExecutor
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel

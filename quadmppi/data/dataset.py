@@ -20,6 +20,7 @@ import quadmppi
 from quadmppi.control.pid import PIDController
 from quadmppi.core.constants import LOW_ALTITUDE_M
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.executor import Executor, get_executor
 from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_commit
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
@@ -239,11 +240,13 @@ def _close_sims() -> None:
         _SIMS.pop(key).close()
 
 
-def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress: bool = True, workers: int = 2) -> Path:
+def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress: bool = True, workers: int = 2,
+                     executor: str | Executor | None = None) -> Path:
     """Generate ``out_dir/<physics>.parquet`` and its ``.json`` metadata; returns the parquet path.
 
-    Episodes run in ``workers`` processes; each is seeded by (seed, episode), so the file is the
-    same for any number of workers.
+    Episodes run in ``workers`` forked processes, or, with ``executor`` ('serial', 'ray' or an
+    ``core.executor.Executor``), one task per episode there (``workers`` is then unused); each episode is
+    seeded by (seed, episode), so the file is the same for any number of workers and any executor.
     """
     import time
 
@@ -254,7 +257,16 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
     tasks = sample_tasks(cfg.n_episodes, rng, low_altitude_fraction=cfg.low_altitude_fraction)
     jobs = [(cfg, task, ep) for ep, task in enumerate(tasks)]
     bar = tqdm(total=len(jobs), desc=f"dataset {cfg.physics}", disable=not progress)
-    if workers > 1 and len(jobs) > 1:
+    if executor is not None and executor != "":
+        ex = get_executor(executor)
+        try:
+            frames = ex.map(_episode_job, jobs, [f"{cfg.physics} episode {ep}" for _, _, ep in jobs],
+                            on_result=lambda i, r: bar.update())
+        finally:
+            if ex is not executor:
+                ex.close()
+            _close_sims()
+    elif workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 

@@ -30,7 +30,7 @@ from quadmppi.tasks.families import TaskSpec, sample_tasks
 from quadmppi.tasks.trajectories import Trajectory, reference, stack_samples
 
 if TYPE_CHECKING:
-    from quadmppi.evaluation.executor import Executor
+    from quadmppi.core.executor import Executor
 
 EVAL_SEED = 12345
 """Seed of the evaluation task draw (the dataset uses 0)."""
@@ -348,14 +348,14 @@ def run_table(
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
-    ``executor``: where the setups run, one task each (``evaluation.executor``: 'serial', 'ray' or an
+    ``executor``: where the setups run, one task each (``core.executor``: 'serial', 'ray' or an
     Executor; the same numbers either way); results, the printed lines and traces come back here in
     setup order. A setup that raises: the serial default stops there; with 'ray' the others complete
     and ``TasksFailed`` names the failed setups, its ``episodes`` / ``times`` holding the others.
     """
     from dataclasses import asdict
 
-    from quadmppi.evaluation.executor import TasksFailed, get_executor
+    from quadmppi.core.executor import TasksFailed, get_executor
 
     if task_set not in TASK_SETS:
         raise ConfigError(f"task_set={task_set!r} unknown; allowed: {TASK_SETS}")

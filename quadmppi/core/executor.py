@@ -1,4 +1,4 @@
-"""Where the evaluation's independent tasks run: in this process (``serial``) or on Ray (``ray``).
+"""Where independent tasks run (evaluation setups, dataset episodes): in this process (``serial``) or on Ray (``ray``).
 
 An executor maps a function over items (one Table 1 setup each in
 :func:`~quadmppi.evaluation.runner.run_table`) and hands every result back to the caller, in item order,
