@@ -146,3 +146,49 @@ def test_realistic_has_an_oracle_with_its_true_effects():
     assert m.tau_s == pytest.approx(0.072) and m.latency == 4 and m.battery is not None and m.wind == (1.0, 0.0, 0.0)
     assert set(m.effects) == {"ground_effect", "drag", "damping"}
     assert "oracle" in models_for("realistic") and "oracle" not in models_for("realistic-random")
+
+
+def test_residual_with_history_carries_and_shifts_its_commands():
+    from quadmppi.models.learned import MLPConfig, build_learned
+
+    m = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=3), P).eval()
+    assert m.extra_dim == 12 and m.n_in == 26 and m.state_dim == 25
+    x = torch.tensor([[0.1, 0, 1, 0, 0, 0, 1, 0.3, 0, 0, 0, 0, 0.1]]).repeat(5, 1)
+    x = torch.cat([x, m.initial_extra(x)], -1)
+    assert torch.all(x[:, 13:] == P.hover_rpm)
+    u = torch.full((5, 4), P.hover_rpm) * torch.linspace(0.9, 1.1, 5)[:, None]
+    with torch.no_grad():
+        nxt = m.step(x, u)
+        soa = torch.stack(m.step_soa(list(x.unbind(-1)), list(u.unbind(-1))), -1)
+    torch.testing.assert_close(soa, nxt)
+    torch.testing.assert_close(nxt[:, 13:17], u)  # the newest past command is the one just applied
+    torch.testing.assert_close(nxt[:, 17:], x[:, 13:21])  # the others move back one place
+    with pytest.raises(ConfigError, match="history"):
+        MLPConfig(kind="mlp-paper", history=2)
+    with pytest.raises(ConfigError, match="history"):
+        MLPConfig(kind="mlp-residual", history=-1)
+
+
+def test_training_rows_carry_the_history_the_rollout_builds(tmp_path):
+    # the rows a history model trains on are augmented_states of each drone's logged flight
+    from quadmppi.data.dataset import RPM_COLS, STATE_COLS, DatasetConfig, generate_dataset, load_dataset
+    from quadmppi.learning.training import TrainConfig, train_model, transitions
+    from quadmppi.models.learned import MLPConfig
+
+    ds = load_dataset(generate_dataset(DatasetConfig(n_episodes=3, n_drones=2, seed=1), tmp_path, progress=False,
+                                       workers=1))
+    mcfg = MLPConfig(kind="mlp-residual", batch_norm=False, history=2)
+    tcfg = TrainConfig(optimizer="adam", lr=3e-3, weight_decay=0.0, batch_size=256, epochs=2, patience=2,
+                       rollout_steps=4, rollout_iters=5)
+    model, hist = train_model("mlp-residual", ds, tcfg, mcfg, progress=False)
+    assert model.extra_dim == 8 and len(hist)
+    df = ds.df.sort_values(["episode", "drone", "t"], kind="stable")
+    x, u, nx = transitions(df, model)
+    one = df[(df.episode == df.episode.iloc[0]) & (df.drone == 0)]
+    states = torch.as_tensor(one[STATE_COLS].to_numpy(), dtype=torch.float32)
+    rpm = torch.as_tensor(one[RPM_COLS].to_numpy(), dtype=torch.float32)
+    want = augmented_states(model, states, rpm[:-1])
+    n = len(one) - 1
+    torch.testing.assert_close(x[:n], want[:-1])
+    torch.testing.assert_close(x[0, 13:], torch.full((8,), P.hover_rpm))
+    torch.testing.assert_close(x[1:n, 13:17], rpm[:n - 1])

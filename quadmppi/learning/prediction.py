@@ -29,7 +29,7 @@ def prediction_error(model: DynamicsModel, df: pd.DataFrame, horizons: Sequence[
     ``stride_s`` seconds of every drone.
     """
     steps = [max(1, round(h / DT_CTRL)) for h in horizons]
-    xs, us = windows(df, max(steps), stride=max(1, round(stride_s / DT_CTRL)))
+    xs, us = windows(df, max(steps), stride=max(1, round(stride_s / DT_CTRL)), model=model)
     if len(xs) > max_windows:
         keep = torch.linspace(0, len(xs) - 1, max_windows).long()
         xs, us = xs[keep], us[keep]
@@ -49,7 +49,7 @@ def prediction_error(model: DynamicsModel, df: pd.DataFrame, horizons: Sequence[
 @torch.no_grad()
 def one_step_mse(model: DynamicsModel, df: pd.DataFrame) -> dict[str, float]:
     """Mean squared error of the eq. (2) labels per channel (m²/s⁴ and rad²/s⁴)."""
-    x, u, nx = transitions(df)
+    x, u, nx = transitions(df, model)
     lin, ang = model.accelerations(x, u)
     true = torch.cat([(nx[:, 7:10] - x[:, 7:10]), (nx[:, 10:13] - x[:, 10:13])], -1) / DT_CTRL
     err = ((torch.cat([lin, ang], -1) - true) ** 2).mean(0)

@@ -25,6 +25,7 @@ from quadmppi.core.params import DT_CTRL
 from quadmppi.core.validation import check_fields
 from quadmppi.data.dataset import RPM_COLS, STATE_COLS, Dataset
 from quadmppi.models.base import DynamicsModel
+from quadmppi.models.history import augmented_rows
 from quadmppi.models.learned import LEARNED_MODELS, LearnedModel, MLPConfig, build_learned
 
 
@@ -121,10 +122,27 @@ def _tensor(df: pd.DataFrame, cols: list[str]) -> torch.Tensor:
     return torch.from_numpy(df[cols].to_numpy(np.float32, copy=True))
 
 
-def transitions(df: pd.DataFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(x_t (M, 13), rpm_t (M, 4), x_{t+1} (M, 13)) for consecutive samples of the same drone."""
+def _states(df: pd.DataFrame, model: DynamicsModel | None) -> torch.Tensor:
+    """The model's states of the rows of ``df`` (sorted by episode, drone, t).
+
+    The 13 columns, or with the history a model carries (``models.history.augmented_rows``, the one place
+    that builds it from a log).
+    """
+    if model is None or not model.extra_dim:
+        return _tensor(df, STATE_COLS)
+    key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
+    return torch.from_numpy(augmented_rows(model, df[STATE_COLS].to_numpy(np.float32),
+                                           df[RPM_COLS].to_numpy(np.float32), key))
+
+
+def transitions(df: pd.DataFrame, model: DynamicsModel | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(x_t (M, n), rpm_t (M, 4), x_{t+1} (M, n)) for consecutive samples of the same drone.
+
+    n = 13, or ``model.state_dim`` for a model with a history in its state.
+    """
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _tensor(df, STATE_COLS), _tensor(df, RPM_COLS)
+    x, u = _states(df, model), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     ok = (key[1:] == key[:-1]) & (np.abs(np.diff(t) - DT_CTRL) < 1e-6)
@@ -132,15 +150,16 @@ def transitions(df: pd.DataFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Ten
     return x[idx], u[idx], x[idx + 1]
 
 
-def windows(df: pd.DataFrame, horizon: int, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Contiguous windows: states (W, H+1, 13) and RPM (W, H, 4) of one drone each."""
+def windows(df: pd.DataFrame, horizon: int, stride: int = 1, model: DynamicsModel | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Contiguous windows: states (W, H+1, n) and RPM (W, H, 4) of one drone each (n as :func:`transitions`)."""
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _tensor(df, STATE_COLS), _tensor(df, RPM_COLS)
+    x, u = _states(df, model), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     n = len(df)
     if n <= horizon:
-        return x[:0, None].expand(0, horizon + 1, 13), u[:0, None].expand(0, horizon, 4)
+        return x[:0, None].expand(0, horizon + 1, x.shape[-1]), u[:0, None].expand(0, horizon, 4)
     starts = np.arange(0, n - horizon, stride)
     end = starts + horizon
     same = key[starts] == key[end]
@@ -202,11 +221,11 @@ def train_model(
             f"test_fraction={gen_cfg.get('test_fraction')}: regenerate it with val_fraction > 0 and n_episodes ≥ 3 "
             "(each split gets at least one episode)"
             + ("; or train with noise_free_only=False" if cfg.noise_free_only else ""))
-    x, u, nx = transitions(tr_df)
+    x, u, nx = transitions(tr_df, model)
     if cfg.max_samples and len(x) > cfg.max_samples:
         keep = torch.randperm(len(x), generator=gen)[: cfg.max_samples]
         x, u, nx = x[keep], u[keep], nx[keep]
-    vx, vu, vnx = transitions(va_df)
+    vx, vu, vnx = transitions(va_df, model)
     model.fit_normalisers(x, u, nx)
     with torch.no_grad():
         feats, targ = model.in_norm(model.features(x, u)), model.out_norm(model.targets(x, u, nx))
@@ -289,8 +308,8 @@ def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFr
 
     deadline = deadline or _Deadline(cfg.max_seconds)
 
-    xs, us = windows(tr_df, cfg.rollout_steps, stride=3)
-    vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps)
+    xs, us = windows(tr_df, cfg.rollout_steps, stride=3, model=model)
+    vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps, model=model)
     vsel = torch.randperm(len(vxs), generator=gen)[:2048]
     vxs, vus = vxs[vsel], vus[vsel]
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.rollout_lr)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from quadmppi.core.errors import ConfigError
@@ -43,6 +44,33 @@ def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tens
             nxt = model.step(xs[-1], rpm[k])
             xs.append(torch.cat([states[k + 1], nxt[..., 13:]], -1))
     return torch.stack(xs, 0)
+
+
+def augmented_rows(model: DynamicsModel, states: np.ndarray, rpm: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """:func:`augmented_states` over the rows of a table: (M, state_dim) for states (M, 13), rpm (M, 4).
+
+    The rows are grouped by ``key`` (M,) (one drone of one episode), each group contiguous and in time
+    order; row i's commands are the ones applied from it to the next row of its group. The groups are
+    padded to one length, stepped together and cut back. A Markov model gets ``states`` back.
+    """
+    if not model.extra_dim:
+        return states
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], len(key)]
+    L = int((ends - starts).max())
+    idx = np.minimum(starts[None, :] + np.arange(L)[:, None], ends[None, :] - 1)  # (L, G), padded by repeats
+    x = torch.as_tensor(states[idx], dtype=torch.float32)
+    u = torch.as_tensor(rpm[idx[:-1]], dtype=torch.float32)
+    was_training = model.training
+    model.eval()  # no batch-norm statistics are updated by building the states
+    try:
+        aug = augmented_states(model, x, u)
+    finally:
+        model.train(was_training)
+    out = np.empty((len(key), model.state_dim), dtype=np.float32)
+    valid = np.arange(L)[:, None] < (ends - starts)[None, :]
+    out[idx[valid]] = aug.numpy()[valid]
+    return out
 
 
 class MotorLagModel(AnalyticalModel):

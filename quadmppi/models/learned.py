@@ -32,6 +32,9 @@ class MLPConfig:
     """Batch normalisation after each hidden linear layer (the paper: yes)."""
     substeps: int = 5
     """Integration steps per control step of the analytical part (mlp-residual only)."""
+    history: int = 0
+    """Past commands the model's state carries and its network sees (mlp-residual only; 0: Markov).
+    With k > 0 the state is [13 kinematic values, u_{t−1}, …, u_{t−k}] (``models.history``)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -43,6 +46,11 @@ class MLPConfig:
                 raise ConfigError(f"{name}={v!r} must be an integer ≥ 1")
         if not isinstance(self.batch_norm, bool):
             raise ConfigError(f"batch_norm={self.batch_norm!r} must be True or False")
+        if isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 0:
+            raise ConfigError(f"history={self.history!r} must be an integer ≥ 0 (past commands; 0: Markov)")
+        if self.history and self.kind != "mlp-residual":
+            raise ConfigError(f"history={self.history} is for 'mlp-residual' only; {self.kind!r} is the paper's "
+                              "Markov network")
 
     @classmethod
     def default(cls, kind: str) -> MLPConfig:
@@ -311,31 +319,43 @@ class MLPResidual(LearnedModel):
 
     Inputs (14), standardised per channel: body-frame gravity direction Rᵀe_z (continuous attitude,
     yaw-invariant), body-frame velocity, body rates, rpm/MAX_RPM, and a height feature
-    0.1/(max(z, 0)+0.1) for ground proximity. Outputs: a residual linear acceleration in the body
-    frame at t and a residual body angular acceleration, held over the step and integrated inside
-    the analytical model's substeps (quaternion exponential map).
+    0.1/(max(z, 0)+0.1) for ground proximity; with ``cfg.history`` = k also the k past commands
+    /MAX_RPM carried in its state (14 + 4k inputs; the motors' lag and latency live there). Outputs: a
+    residual linear acceleration in the body frame at t and a residual body angular acceleration, held
+    over the step and integrated inside the analytical model's substeps (quaternion exponential map).
     """
 
-    n_in = 14
     norm_mode = "standard"
 
     def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
         super().__init__(cfg, params)
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
+        self.extra_dim = 4 * cfg.history
+
+    @property
+    def n_in(self) -> int:
+        """Network inputs: 14, plus 4 per past command."""
+        return 14 + 4 * self.cfg.history
+
+    def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
+        """A hover start: every past command the hover speed."""
+        return x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
-        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1)] (…, 14)."""
+        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM] (…, n_in)."""
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
         v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
         height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
-        return torch.cat([g_body, v_body, x[..., 10:13], rpm / self.params.max_rpm, height], -1)
+        inv = 1.0 / self.params.max_rpm
+        return torch.cat([g_body, v_body, x[..., 10:13], rpm * inv, height, x[..., 13:] * inv], -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         """Residual accelerations (…, 6) of x_next over the analytical step: linear (body frame at t), angular.
 
         The angular residual is in the body frame.
         """
+        x, x_next = x[..., :13], x_next[..., :13]
         base_next = self.base.step(x, rpm)
         rot = rotations.quat_to_matrix(x[..., 3:7])
         dv_world = (x_next[..., 7:10] - base_next[..., 7:10]) / self.dt
@@ -344,25 +364,31 @@ class MLPResidual(LearnedModel):
         return torch.cat([dv_body, dw], -1)
 
     def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-        """The analytical step with the residual accelerations ``out`` added inside its substeps."""
+        """The analytical step with the residual accelerations ``out`` added inside its substeps.
+
+        The past commands shift by one: ``rpm`` becomes u_{t−1}.
+        """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
-        return self.base.step(x, rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
+        nxt = self.base.step(x[..., :13], rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
+        if not self.extra_dim:
+            return nxt
+        return torch.cat([nxt, rpm.to(nxt.dtype), x[..., 13:9 + self.extra_dim]], -1)
 
     def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """The MPPI layout: features from the 13 components, residual added inside the substeps."""
-        px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
+        """The MPPI layout: features from the components, residual added inside the substeps."""
+        px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s[:13]
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotations.quat_to_matrix_parts(qx, qy, qz, qw)
         ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
         inv = 1.0 / self.params.max_rpm
         height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
         f = torch.stack([r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv, u[2] * inv, u[3] * inv,
-                         height], -1)
+                         height, *[c * inv for c in s[13:]]], -1)
         out = self.out_norm.inverse(self.net(self.in_norm(f).reshape(-1, self.n_in))).reshape(*f.shape[:-1], 6)
         ox, oy, oz, dx, dy, dz = out.unbind(-1)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
-        return self.base.step_soa(s, u, extra)
+        return self.base.step_soa(s[:13], u, extra) + list(u)[:self.extra_dim] + s[13:9 + self.extra_dim]
 
 
 def build_learned(kind: str, cfg: MLPConfig | None = None, params: QuadParams | None = None) -> LearnedModel:
