@@ -111,3 +111,19 @@ def test_rate_weight_is_relative_to_the_position_weights():
     m = quad_mppi(AnalyticalModel(P), MPPIConfig(du_weight=2.4), q="aggressive")
     assert m.cfg.du_weight == pytest.approx(60.0)
     assert quad_mppi(AnalyticalModel(P), MPPIConfig(du_weight=2.4)).cfg.du_weight == pytest.approx(1000.0)
+
+
+def test_notebook_03_flies_our_mppi():
+    # the notebook's parameter defaults are the library's OURS (one definition, no drift)
+    import ast
+    import json
+    from pathlib import Path
+
+    from quadmppi.control.quad import OURS
+
+    nb = json.loads((Path(__file__).parents[1] / "notebooks" / "03_evaluate.ipynb").read_text())
+    cell = next(c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", []))
+    values = {t.id: ast.literal_eval(n.value) for n in ast.parse("".join(cell["source"])).body
+              if isinstance(n, ast.Assign) for t in n.targets}
+    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "observer_gain"):
+        assert values[name] == getattr(OURS, name), name

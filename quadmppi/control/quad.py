@@ -12,6 +12,11 @@ from quadmppi.control.cost import CRASH_COST, TrackingCost, resolve_q
 from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
 
+OURS = MPPIConfig(sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4, observer_gain=0.5)
+"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15): K 512, T 16, ESS 20, the flatness warm
+start, AR(1) noise ρ 0.8 at σ 1 % of hover, the control-rate weight 2.4 (relative to Q) and the model-error
+estimate β 0.5; the paper's plain form is ``MPPIConfig()``."""
+
 OBSERVED = (7, 8, 9, 10, 11, 12)
 """State components whose model error ``MPPIConfig.observer_gain`` estimates: the velocity (world, m/s)
 and the body rates (rad/s) of the 13-state [pos, quat, vel, ang_vel]."""

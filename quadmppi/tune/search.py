@@ -1,7 +1,8 @@
 """MPPI tuned by search: Ray Tune + Optuna's TPE over K, T, σ, ESS and a scaling of Q's four blocks.
 
-``python -m quadmppi.tune --physics explicit --model analytical [--trials 16] [--episodes 8]`` searches
-MPPI's settings for one physics × model on a **tuning task set disjoint from the evaluation set**: the
+``python -m quadmppi.tune --physics explicit --model analytical [--trials 16] [--episodes 8]`` searches our
+MPPI's settings (``control.quad.OURS`` with K, T, σ, ESS and Q searched) for one physics × model on a
+**tuning task set disjoint from the evaluation set**: the
 evaluation's task families drawn with :data:`TUNE_SEED` instead of ``EVAL_SEED`` (at low altitude where
 the physics flies there). The objective, minimised, is mean position error (m) + ``rot_weight`` × mean
 rotation error (rad); each trial also records its crash rate and ms per MPPI step. The compute budget is
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from quadmppi.control.cost import Q_PRESETS
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import OURS
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
 from quadmppi.evaluation.runner import eval_tasks, evaluate
@@ -51,6 +52,8 @@ RUNGS = 3
 OVER_BUDGET = 1e3
 """Objective of a trial whose K·T exceeds the budget (it is not flown)."""
 K_CHOICES = (128, 256, 512, 1024)
+SIGMA_RANGE = (0.003, 0.05)
+"""σ (a fraction of hover RPM) searched around our MPPI's 0.01 (``control.quad.OURS``)."""
 T_RANGE = (8, 32)
 
 
@@ -63,7 +66,7 @@ def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int
     if len(t_range) != 2 or not 1 <= t_range[0] <= t_range[1]:
         raise ConfigError(f"t_range={t_range!r} must be (lo, hi) with 1 ≤ lo ≤ hi")
     space: dict[str, Any] = {"K": tune.choice(list(k_choices)), "T": tune.randint(t_range[0], t_range[1] + 1),
-                             "sigma": tune.loguniform(0.02, 0.15), "ess": tune.loguniform(5.0, 100.0)}
+                             "sigma": tune.loguniform(*SIGMA_RANGE), "ess": tune.loguniform(5.0, 100.0)}
     space |= {f"q_{b}": tune.loguniform(0.25, 4.0) for b in BLOCKS}
     return space
 
@@ -99,7 +102,8 @@ def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Cal
                "ms_per_step": np.nan, "episodes": n_episodes, "over_budget": True}
         report(out)
         return out
-    cfg = MPPIConfig(K=K, T=T, sigma=float(config["sigma"]), ess=float(config["ess"]))
+    # our MPPI (warm start, coloured noise, rate cost, model-error estimate) with the searched K, T, σ, ESS
+    cfg = replace(OURS, K=K, T=T, sigma=float(config["sigma"]), ess=float(config["ess"]))
     tasks = eval_tasks(n_episodes, TUNE_SEED, low_altitude=get_physics(physics).low_altitude)
     trajs = [t.trajectory() for t in tasks]
     model = load_model(physics, model_name)
