@@ -127,3 +127,26 @@ def test_notebook_03_flies_our_mppi():
               if isinstance(n, ast.Assign) for t in n.targets}
     for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "observer_gain"):
         assert values[name] == getattr(OURS, name), name
+
+
+def test_error_estimate_of_another_model_per_drone_index():
+    # the feed-forward's estimate (against the analytical physics) follows drones by index as a batch shrinks
+    from quadmppi.control.mppi import ErrorEstimate
+
+    est = ErrorEstimate(Biased((0.002, 0.0, -0.001)), OBSERVED, 0.5, 3)
+    truth = AnalyticalModel(P)
+    x = torch.tensor([[0, 0, 1, 0, 0, 0, 1, 0.2, 0, 0, 0, 0, 0]] * 3, dtype=torch.float32)
+    u = torch.full((3, 4), P.hover_rpm)
+    idx = np.arange(3)
+    assert torch.equal(est.update(x, idx), torch.zeros(6, 3))  # nothing applied yet: no estimate
+    for k in range(20):
+        if k == 10:
+            idx = np.array([0, 2])  # drone 1 is done; the others keep their estimates
+        est.applied(x[idx], u[idx], idx)
+        nxt = torch.stack(truth.step_soa([c[:, None] for c in x.unbind(1)], [c[:, None] for c in u.unbind(1)]),
+                          1)[..., 0]
+        x = nxt
+        d = est.update(x[idx], idx)
+    np.testing.assert_allclose(d[:3].numpy(), np.array([[-0.002] * 2, [0.0] * 2, [0.001] * 2]), atol=1e-5)
+    with pytest.raises(ConfigError, match="gain"):
+        ErrorEstimate(AnalyticalModel(P), OBSERVED, 0.0, 1)

@@ -156,6 +156,48 @@ class RolloutModel(Protocol):
         ...
 
 
+class ErrorEstimate:
+    """The low-passed one-step error of a model on some state components, for N drones.
+
+    d ← (1 − β)·d + β·(x − f(x_prev, u_prev)) on the ``observe`` components, per drone; a drone whose
+    prediction is not finite keeps its estimate. ``applied`` records the state a command was computed at
+    and the command; ``update`` measures the next state. Drones are addressed by index (a batch may
+    shrink as episodes end).
+    """
+
+    def __init__(self, model: RolloutModel, observe: Sequence[int], gain: float, n: int) -> None:
+        if not 0.0 < gain < 1.0:
+            raise ConfigError(f"gain={gain!r} must be in (0, 1)")
+        self.model, self.observe, self.gain = model, [int(i) for i in observe], float(gain)
+        self.d = torch.zeros(len(self.observe), n)
+        self._x = torch.zeros(n, 0)
+        self._u = torch.zeros(n, 0)
+        self._seen = torch.zeros(n, dtype=torch.bool)
+
+    def applied(self, x: torch.Tensor, u: np.ndarray | torch.Tensor, idx: np.ndarray) -> None:
+        """Drones ``idx`` got commands u (n, n_u) at states x (n, ≥ 13)."""
+        x = torch.as_tensor(x, dtype=torch.float32)
+        u = torch.as_tensor(u, dtype=torch.float32)
+        if self._x.shape[1] == 0:
+            self._x = torch.zeros(self.d.shape[1], x.shape[1])
+            self._u = torch.zeros(self.d.shape[1], u.shape[1])
+        sel = torch.as_tensor(idx)
+        self._x[sel], self._u[sel], self._seen[sel] = x, u, True
+
+    def update(self, x: torch.Tensor, idx: np.ndarray) -> torch.Tensor:
+        """Measure the states x (n, ≥ 13) of drones ``idx``; their estimates (n_obs, n)."""
+        sel = torch.as_tensor(idx)
+        seen = self._seen[sel]
+        if seen.any():
+            xp, up = self._x[sel], self._u[sel]
+            pred = self.model.step_soa([c[:, None] for c in xp.unbind(1)], [c[:, None] for c in up.unbind(1)])
+            err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)
+            ok = torch.isfinite(err).all(0) & seen
+            d = self.d[:, sel]
+            self.d[:, sel] = torch.where(ok, (1.0 - self.gain) * d + self.gain * err, d)
+        return self.d[:, sel]
+
+
 class MPPI:
     """MPPI over any dynamics model and any rollout cost, for E independent episodes at once.
 
@@ -451,10 +493,7 @@ class MPPI:
         action = U[0].T.clone()
         self.dev_last = U[0].clone() if base is None else U[0] - base[0]
         self.U = torch.roll(U if base is None else U - base, -1, dims=0)
-        if feedforward:  # the correction is held at its last value (a persistent model error needs a persistent one)
-            self.U[-1] = self.U[-2] if self.cfg.T > 1 else 0.0
-        else:
-            self.U[-1] = self.u_init[:, None]
+        self.U[-1] = 0.0 if feedforward else self.u_init[:, None]
         out = np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
         if self.cfg.observer_gain or self.extra_dim:
             self._x_prev = x.clone()

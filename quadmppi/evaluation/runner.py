@@ -14,14 +14,15 @@ import pandas as pd
 import torch
 
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.mppi import ErrorEstimate, MPPIConfig
 from quadmppi.control.pid import PIDController
-from quadmppi.control.quad import quad_mppi
+from quadmppi.control.quad import OBSERVED, quad_mppi
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
+from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.registry import LEARNED_NAMES, NO_MODEL, models_for
 from quadmppi.sim import get_physics, make_sim
@@ -162,6 +163,9 @@ def evaluate(
         plan = None  # with the model-error estimate on: reference attitude and feed-forward re-solved per step
         if cfg.nominal == "feedforward" and cfg.observer_gain:
             plan = FlatPlan(trajectories, times, sim.params)
+            # the feed-forward inverts the analytical physics, so its correction is the world's departure from
+            # *that* model (for MPPI's own model, e.g. an oracle, MPPI keeps its own estimate for the rollouts)
+            ff_est = ErrorEstimate(AnalyticalModel(sim.params), OBSERVED, cfg.observer_gain, E)
         elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(trajectories, times[:-1], sim.params)
             ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
@@ -185,13 +189,16 @@ def evaluate(
                 x = torch.as_tensor(state.as_array()[active], dtype=torch.float32)
                 sel = torch.as_tensor(active)
                 if plan is not None:
-                    d = mppi.update_estimate(x).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
+                    mppi.update_estimate(x)
+                    d = ff_est.update(x, active).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
                     r_np, ff_np = plan.window(k, horizon, active, d[:, :3], d[:, 3:])
                     r_k, u_ff = (torch.as_tensor(a, dtype=torch.float32, device=device) for a in (r_np, ff_np))
                 else:
                     r_k = ref_t[sel, k + 1:k + 1 + horizon]
                     u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
                 rpm[active] = mppi.command(x, r_k, u_ff)
+                if plan is not None:
+                    ff_est.applied(x, rpm[active], active)
                 if len(active) == E:
                     step_ms.append((time.perf_counter() - t0) * 1e3)
             return rpm
