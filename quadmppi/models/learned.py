@@ -347,8 +347,8 @@ class MLPResidual(LearnedModel):
         g_body = rot[..., 2, :]
         v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
         height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
-        inv = 1.0 / self.params.max_rpm
-        return torch.cat([g_body, v_body, x[..., 10:13], rpm * inv, height, x[..., 13:] * inv], -1)
+        m = self.params.max_rpm
+        return torch.cat([g_body, v_body, x[..., 10:13], rpm / m, height, x[..., 13:] / m], -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         """Residual accelerations (…, 6) of x_next over the analytical step: linear (body frame at t), angular.
