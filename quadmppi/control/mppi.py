@@ -156,6 +156,22 @@ class RolloutModel(Protocol):
         ...
 
 
+def one_step(model: RolloutModel, x: torch.Tensor, u: torch.Tensor) -> list[torch.Tensor]:
+    """The model's next state as component tensors (N,) from states x (N, n_x) and controls u (N, n_u)."""
+    return [c[:, 0] for c in model.step_soa([c[:, None] for c in x.unbind(1)], [c[:, None] for c in u.unbind(1)])]
+
+
+def blend_error(d: torch.Tensor, x: torch.Tensor, pred: list[torch.Tensor], observe: Sequence[int], gain: float,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(1 − gain)·d + gain·(x − pred) on the ``observe`` components (n_obs, N).
+
+    A drone whose prediction is not finite (a crash, a diverging model), or outside ``mask``, keeps d.
+    """
+    err = torch.stack([x[:, i] - pred[i] for i in observe], 0)
+    ok = torch.isfinite(err).all(0) if mask is None else torch.isfinite(err).all(0) & mask
+    return torch.where(ok, (1.0 - gain) * d + gain * err, d)
+
+
 class ErrorEstimate:
     """The low-passed one-step error of a model on some state components, for N drones.
 
@@ -170,15 +186,15 @@ class ErrorEstimate:
             raise ConfigError(f"gain={gain!r} must be in (0, 1)")
         self.model, self.observe, self.gain = model, [int(i) for i in observe], float(gain)
         self.d = torch.zeros(len(self.observe), n)
-        self._x = torch.zeros(n, 0)
-        self._u = torch.zeros(n, 0)
+        self._x: torch.Tensor | None = None  # (n, n_x) and (n, n_u), sized by the first ``applied``
+        self._u: torch.Tensor | None = None
         self._seen = torch.zeros(n, dtype=torch.bool)
 
     def applied(self, x: torch.Tensor, u: np.ndarray | torch.Tensor, idx: np.ndarray) -> None:
         """Drones ``idx`` got commands u (n, n_u) at states x (n, ≥ 13)."""
         x = torch.as_tensor(x, dtype=torch.float32)
         u = torch.as_tensor(u, dtype=torch.float32)
-        if self._x.shape[1] == 0:
+        if self._x is None:
             self._x = torch.zeros(self.d.shape[1], x.shape[1])
             self._u = torch.zeros(self.d.shape[1], u.shape[1])
         sel = torch.as_tensor(idx)
@@ -189,12 +205,8 @@ class ErrorEstimate:
         sel = torch.as_tensor(idx)
         seen = self._seen[sel]
         if seen.any():
-            xp, up = self._x[sel], self._u[sel]
-            pred = self.model.step_soa([c[:, None] for c in xp.unbind(1)], [c[:, None] for c in up.unbind(1)])
-            err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)
-            ok = torch.isfinite(err).all(0) & seen
-            d = self.d[:, sel]
-            self.d[:, sel] = torch.where(ok, (1.0 - self.gain) * d + self.gain * err, d)
+            pred = one_step(self.model, self._x[sel], self._u[sel])
+            self.d[:, sel] = blend_error(self.d[:, sel], x, pred, self.observe, self.gain, seen)
         return self.d[:, sel]
 
 
@@ -524,13 +536,9 @@ class MPPI:
             return x
         if self._x_prev is None:
             return torch.cat([x, self.model.initial_extra(x)], -1) if self.extra_dim else x
-        pred = self.model.step_soa([c[:, None] for c in self._x_prev.unbind(1)],
-                                   [c[:, None] for c in self._u_prev.unbind(1)])
+        pred = one_step(self.model, self._x_prev, self._u_prev)
         if self.cfg.observer_gain:
-            err = torch.stack([x[:, i] - pred[i][:, 0] for i in self.observe], 0)  # (n_obs, E)
-            b = self.cfg.observer_gain
-            # an episode whose prediction is not finite (a crashed drone, a diverging model) keeps its estimate
-            self.d = torch.where(torch.isfinite(err).all(0), (1.0 - b) * self.d + b * err, self.d)
+            self.d = blend_error(self.d, x, pred, self.observe, self.cfg.observer_gain)
         if self.extra_dim:
-            x = torch.cat([x, torch.stack([c[:, 0] for c in pred[x.shape[1]:]], -1)], -1)
+            x = torch.cat([x, torch.stack(pred[x.shape[1]:], -1)], -1)
         return x

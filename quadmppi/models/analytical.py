@@ -143,13 +143,13 @@ class AnalyticalModel(DynamicsModel):
         drag = "drag" in self.effects
         if drag or self.wind is not None:
             # the drag of the airspeed v − w (with the drag effect), or only the wind's part −w (without it)
-            w0, w1, w2w = self.wind or (0.0, 0.0, 0.0)
-            ax_, ay_, az_ = (vx - w0, vy - w1, vz - w2w) if drag else (-w0, -w1, -w2w)
+            w0, w1, w2_ = self.wind or (0.0, 0.0, 0.0)
+            sx, sy, sz = (vx - w0, vy - w1, vz - w2_) if drag else (-w0, -w1, -w2_)  # the airspeed dragged
             r00, r01 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz)
             r10, r11 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
-            ubx, uby, ubz = (r00 * ax_ + r10 * ay_ + r20 * az_, r01 * ax_ + r11 * ay_ + r21 * az_,
-                             bx * ax_ + by * ay_ + bz * az_)
+            ubx, uby, ubz = (r00 * sx + r10 * sy + r20 * sz, r01 * sx + r11 * sy + r21 * sz,
+                             bx * sx + by * sy + bz * sz)
             om = RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
             fx, fy, fz = -p.drag_xy * om * ubx, -p.drag_xy * om * uby, -p.drag_z * om * ubz
             ax = ax + r00 * fx + r01 * fy + bx * fz
