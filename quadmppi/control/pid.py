@@ -97,6 +97,18 @@ class PIDGains:
                 raise ConfigError(f"PIDGains.{f.name}={value!r} must be a finite number > 0")
 
 
+INNER_LOOP_GAINS = PIDGains(p_att=(15000.0, 15000.0, 15000.0), d_att=(8000.0, 8000.0, 6000.0))
+"""Gains of the PID whose attitude loop runs at the physics' 240 Hz (``PIDController(inner_hz=240)``) in the
+``realistic`` worlds, chosen on 8 tasks of seed 777 (not the evaluation set): the 72 ms motor lag and 17 ms
+link latency leave little phase margin, so the attitude gains are ≈ ¼ of the 48 Hz loop's (upstream's
+P 70000 / D 20000 at 240 Hz crash 7 of those 8 flights, these 1, the one every PID crashes on)."""
+
+
+def default_gains(inner_hz: float | None) -> PIDGains:
+    """The PID's gains for an attitude loop at ``inner_hz`` (``Physics.pid_inner_hz``): fast loop or 48 Hz."""
+    return INNER_LOOP_GAINS if inner_hz else PIDGains()
+
+
 def mixer_matrix(params: QuadParams) -> np.ndarray:
     """Mixer (4, 3): motor i's PWM = thrust_pwm + mix[i] · (τ_roll, τ_pitch, τ_yaw) (PWM units).
 
@@ -129,6 +141,10 @@ class PIDController:
         params: quadcopter parameters (default: the project's CF2X).
         gains: gains and limits (default: upstream DSLPIDControl's CF2X gains).
         dt: control period (s), used for the integrals (default 1/48 s).
+        inner_hz: rate of the attitude loop (Hz): None runs it once per ``compute`` (the paper's 48 Hz
+            cascade); a rate (the physics' 240 Hz) means the caller also runs :meth:`attitude` between
+            control steps (``Simulator.step(rpm, inner=pid.attitude)``), as the Crazyflie's firmware runs its
+            attitude loop faster than its position loop.
     """
 
     def __init__(
@@ -137,6 +153,7 @@ class PIDController:
         params: QuadParams | None = None,
         gains: PIDGains = PIDGains(),  # frozen, so a shared default is safe
         dt: float = DT_CTRL,
+        inner_hz: float | None = None,
     ) -> None:
         if isinstance(n_drones, bool) or not isinstance(n_drones, (int, np.integer)) or n_drones < 1:
             raise ConfigError(f"n_drones={n_drones!r} must be a positive integer")
@@ -144,10 +161,16 @@ class PIDController:
             raise ConfigError(f"gains must be a PIDGains, got {type(gains).__name__}")
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
             raise ConfigError(f"dt={dt!r} must be a finite number > 0 (s)")
+        if inner_hz is not None and (isinstance(inner_hz, bool) or not isinstance(inner_hz, (int, float))
+                                     or not math.isfinite(inner_hz) or inner_hz * dt < 1 - 1e-9):
+            raise ConfigError(f"inner_hz={inner_hz!r} must be None or a rate (Hz) ≥ the control rate 1/dt = {1 / dt:g}")
         self.n_drones = int(n_drones)
         self.params = params or cf2x()
         self.gains = gains
         self.dt = float(dt)
+        self.inner_hz = None if inner_hz is None else float(inner_hz)
+        self.inner_dt = self.dt if inner_hz is None else 1.0 / float(inner_hz)
+        """Time step of the attitude integral (s): dt, or 1/inner_hz with the fast inner loop."""
         self.mixer = mixer_matrix(self.params)
         self._p_pos, self._i_pos, self._d_pos = (np.asarray(g) for g in (gains.p_pos, gains.i_pos, gains.d_pos))
         self._p_att, self._i_att, self._d_att = (np.asarray(g) for g in (gains.p_att, gains.i_att, gains.d_att))
@@ -156,6 +179,8 @@ class PIDController:
         self._att_clip = np.minimum(self._att_clip, gains.att_int_clip)
         self.desired_rotation = np.tile(np.eye(3), (self.n_drones, 1, 1))
         """Desired body→world rotation of the last ``compute`` call, shape (N, 3, 3)."""
+        self._force = np.tile([0.0, 0.0, self.params.mass * self.params.gravity], (self.n_drones, 1))
+        self._ang_vel_d = np.zeros((self.n_drones, 3))
         self.reset()
 
     def reset(self) -> None:
@@ -226,7 +251,7 @@ class PIDController:
         acc_d = self._batch("acc_d", acc_d, "m/s²")
         yaw_d = self._yaw(yaw_d)
         w_d = self._batch("ang_vel_d", ang_vel_d, "rad/s")
-        p, g = self.params, self.gains
+        p = self.params
         rot = st.rotation  # (N, 3, 3), body→world
 
         # Position loop: desired thrust vector (N), world frame.
@@ -236,7 +261,7 @@ class PIDController:
         force = self._p_pos * e_p + self._i_pos * self._int_pos + self._d_pos * e_v + p.mass * acc_d
         force[:, 2] += p.mass * p.gravity
         thrust = np.maximum(0.0, np.einsum("ni,ni->n", force, rot[:, :, 2]))  # along current body z (N)
-        thrust_pwm = (np.sqrt(thrust / (4.0 * p.kf)) - PWM2RPM_CONST) / PWM2RPM_SCALE
+        thrust_pwm = self._thrust_pwm(thrust)
 
         # Desired attitude: z along the thrust vector, x towards the heading.
         z_d, no_thrust = _unit(force)
@@ -250,14 +275,33 @@ class PIDController:
         x_d = np.cross(y_d, z_d)
         rot_d = np.stack([x_d, y_d, z_d], axis=-1)  # columns are the desired body axes
         self.desired_rotation = rot_d
+        self._force, self._ang_vel_d = force, w_d
+        return self._attitude_loop(st, thrust_pwm)
 
-        # Attitude loop: torques in PWM units, body frame.
+    def attitude(self, state: DroneState) -> np.ndarray:
+        """Motor speeds (N, 4) (RPM) of the attitude loop alone, at the last ``compute``'s setpoint.
+
+        The inner loop of ``inner_hz`` (``quadmppi.sim.base.Simulator.step(..., inner=pid.attitude)``): the
+        thrust is the setpoint's force projected on the body z axis of ``state``, the attitude integral
+        advances by 1/inner_hz.
+        """
+        st = self._check_state(state)
+        thrust = np.maximum(0.0, np.einsum("ni,ni->n", self._force, st.rotation[:, :, 2]))
+        return self._attitude_loop(st, self._thrust_pwm(thrust))
+
+    def _thrust_pwm(self, thrust: np.ndarray) -> np.ndarray:
+        """PWM of a collective thrust (N,) (N) by the motor map."""
+        return (np.sqrt(thrust / (4.0 * self.params.kf)) - PWM2RPM_CONST) / PWM2RPM_SCALE
+
+    def _attitude_loop(self, st: DroneState, thrust_pwm: np.ndarray) -> np.ndarray:
+        """Torques in PWM units, body frame, mixed with the collective thrust's PWM into motor speeds (RPM)."""
+        g, rot, rot_d = self.gains, st.rotation, self.desired_rotation
         rot_t = rot.swapaxes(-1, -2)
         e_r = _vee_skew_part(rot_d.swapaxes(-1, -2) @ rot - rot_t @ rot_d)
-        e_w = st.ang_vel - w_d
-        self._int_att = np.clip(self._int_att - e_r * self.dt, -self._att_clip, self._att_clip)
+        e_w = st.ang_vel - self._ang_vel_d
+        self._int_att = np.clip(self._int_att - e_r * self.inner_dt, -self._att_clip, self._att_clip)
         torque = -self._p_att * e_r - self._d_att * e_w + self._i_att * self._int_att
         torque = np.clip(torque, -g.torque_clip, g.torque_clip)
 
         pwm = np.clip(thrust_pwm[:, None] + torque @ self.mixer.T, PWM_MIN, PWM_MAX)
-        return np.clip(PWM2RPM_SCALE * pwm + PWM2RPM_CONST, 0.0, p.max_rpm)
+        return np.clip(PWM2RPM_SCALE * pwm + PWM2RPM_CONST, 0.0, self.params.max_rpm)

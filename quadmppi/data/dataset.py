@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 import quadmppi
-from quadmppi.control.pid import PIDController
+from quadmppi.control.pid import PIDController, default_gains
 from quadmppi.core.constants import LOW_ALTITUDE_M
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.executor import Executor, get_executor
@@ -135,7 +135,8 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator
     pos_d, vel_d, acc_d, yaw_d = ref.pos, ref.vel, ref.acc, ref.yaw
     noisy = noisy_drones(cfg.n_drones, cfg.noisy_fraction)
     sim = sim or make_sim(cfg.physics, cfg.n_drones)
-    pid = PIDController(cfg.n_drones, sim.params)
+    ph = get_physics(cfg.physics)
+    pid = PIDController(cfg.n_drones, sim.params, default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
     noise = _band_limited_noise(rng, n_steps, cfg.n_drones, cfg.exploration_noise * sim.params.hover_rpm,
                                 cfg.noise_bandwidth_hz) * noisy[None, :, None]
 
@@ -143,7 +144,8 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator
         rpm = pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
         return rpm + noise[k]
 
-    flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps)
+    flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps,
+                 inner=pid.attitude if ph.pid_inner_hz else None)
     return flight_rows(flight, episode, task, noisy, pos_d)
 
 

@@ -15,7 +15,7 @@ import torch
 
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
 from quadmppi.control.mppi import ErrorEstimate, MPPIConfig
-from quadmppi.control.pid import PIDController
+from quadmppi.control.pid import PIDController, PIDGains, default_gains
 from quadmppi.control.quad import OBSERVED, quad_mppi
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
@@ -118,6 +118,7 @@ def evaluate(
     tail_s: float = 0.5,
     max_duration_s: float | None = None,
     compile: bool = False,
+    pid_gains: PIDGains | None = None,
 ) -> EvalResult:
     """Fly every trajectory once (one drone each, all in one batch) from hover at its start.
 
@@ -129,6 +130,8 @@ def evaluate(
     fuses MPPI's horizon step with torch.compile. ``q`` is the Q of MPPI's eq. (3) cost (a preset name,
     a 12-vector diagonal or a 12×12 matrix).
     A crash freezes that drone (its error keeps counting) and never stops the others.
+    The PID flies with ``pid_gains`` (default: ``default_gains(Physics.pid_inner_hz)``) and,
+    where the physics asks for it (``Physics.pid_inner_hz``), its attitude loop at the physics rate.
     """
     if controller not in ("pid", "mppi"):
         raise ConfigError(f"controller={controller!r} unknown; allowed: ('pid', 'mppi')")
@@ -149,8 +152,11 @@ def evaluate(
     start = DroneState.hover(first.pos[0], first.yaw[0])
     sim = make_sim(physics, E)
     step_ms: list[float] = []
+    inner = None
     if controller == "pid":
-        pid = PIDController(E, sim.params)
+        ph = get_physics(physics)
+        pid = PIDController(E, sim.params, pid_gains or default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
+        inner = pid.attitude if ph.pid_inner_hz else None
         full = stack_samples(trajectories, times)  # (S+1+T, E, ·)
         pos_d, vel_d, acc_d, yaw_d = full.pos, full.vel, full.acc, full.yaw
 
@@ -206,7 +212,7 @@ def evaluate(
     t0 = time.perf_counter()
     with torch.inference_mode():
         try:
-            flight = fly(sim, start, policy, n_steps, progress=progress)
+            flight = fly(sim, start, policy, n_steps, progress=progress, inner=inner)
         finally:
             sim.close()
     wall = time.perf_counter() - t0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Self
 
 import numpy as np
@@ -12,6 +13,9 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.state import DroneState, crash_flags
 from quadmppi.sim.effects import Effects, EffectsSpec, EffectState, describe, resolve
+
+InnerLoop = Callable[[DroneState], np.ndarray]
+"""inner(state) -> RPM (N, 4) for the next physics substep, from the (observed) state between substeps."""
 
 
 class Simulator(ABC):
@@ -52,6 +56,7 @@ class Simulator(ABC):
         self._start_episode(0)  # the drones the first episode will fly (the backend builds them)
         self._motor = np.tile(self.hover_rpm[:, None], (1, 4))
         self._substep_motor = np.tile(self._motor, (self.substeps, 1, 1))
+        self._command = self._motor.copy()
 
     # -- public interface ---------------------------------------------------------------------
     def reset(self, states: DroneState, motor_rpm: npt.ArrayLike | None = None,
@@ -79,6 +84,7 @@ class Simulator(ABC):
         motor = self._check_motor_rpm(motor_rpm)
         self._motor = motor
         self._substep_motor = np.tile(motor, (self.substeps, 1, 1))
+        self._command = motor.copy()
         if self._fx is not None:
             self._fx.reset(motor)
         self._rebuild()
@@ -173,24 +179,36 @@ class Simulator(ABC):
         x = self._fx.observe(state.as_array())
         return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], state.crashed.copy())
 
-    def step(self, rpm: npt.ArrayLike) -> DroneState:
+    def step(self, rpm: npt.ArrayLike, inner: InnerLoop | None = None) -> DroneState:
         """Apply motor speeds ``rpm`` (N, 4) (RPM) for one control step (1/48 s).
 
         With effects on, ``rpm`` is the command: the motors reach it late (latency), slowly (lag) and at
         the battery's voltage; :attr:`substep_motor_rpm` holds the speeds each substep flew.
+
+        ``inner`` runs a controller's inner loop at the physics rate, as the Crazyflie's firmware runs its
+        attitude loop faster than its position loop: ``rpm`` is the command of the first substep and
+        ``inner(state)`` (``state`` = :meth:`observe` of the substep's state) gives each later one;
+        :attr:`last_command` is their mean. Its commands pass the latency, lag and sag like any other.
         """
         rpm = self.check_rpm(rpm)
+        cmd = rpm
+        total = np.zeros_like(rpm) if inner is not None else rpm
         fx = self._fx
         for j in range(self.substeps):
+            if inner is not None:
+                if j:
+                    cmd = self.check_rpm(inner(self.observe(self._substep_state())))
+                total = total + cmd
             if fx is None:
-                self._physics_step(rpm)
-                self._substep_motor[j] = rpm
+                self._physics_step(cmd)
+                self._substep_motor[j] = cmd
             else:
-                motor = fx.substep(rpm)
+                motor = fx.substep(cmd)
                 self._physics_step(motor)
                 self._substep_motor[j] = motor
             if self._crashed.any():
                 self._set_state(self._frozen, self._crashed)
+        self._command = total / self.substeps if inner is not None else rpm
         self._motor = self._substep_motor[-1].copy()
         self.time += self.substeps * self.dt
         x = self._get_state()
@@ -200,6 +218,18 @@ class Simulator(ABC):
             self._crashed |= new
         x[self._crashed] = self._frozen[self._crashed]
         self._frozen[~self._crashed] = x[~self._crashed]
+        return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], self._crashed.copy())
+
+    @property
+    def last_command(self) -> np.ndarray:
+        """The last control step's command (N, 4) (RPM): ``rpm``, or with an inner loop its substeps' mean."""
+        return self._command.copy()
+
+    def _substep_state(self) -> DroneState:
+        """The states between substeps (crashed drones where they crashed)."""
+        x = self._get_state()
+        if self._frozen is not None:
+            x[self._crashed] = self._frozen[self._crashed]
         return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], self._crashed.copy())
 
     def state(self) -> DroneState:

@@ -43,6 +43,9 @@ class Physics:
     effects: Effects | RandomEffects | None = None
     """Realistic effects of the simulated drones (``quadmppi.sim.effects``): one Effects for every drone, a
     RandomEffects family drawn per episode and drone, or None (the ideal rigid body)."""
+    pid_inner_hz: float | None = None
+    """Rate of the PID's attitude loop (Hz): None, the paper's 48 Hz cascade; 240, the physics rate, as the
+    Crazyflie's firmware runs it (a lagged, late motor defeats a 48 Hz attitude loop)."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -52,6 +55,10 @@ class Physics:
             raise ConfigError(f"Physics {self.name!r}: aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
         if self.aero and self.backend != "pybullet":
             raise ConfigError(f"Physics {self.name!r}: aero effects need the 'pybullet' backend")
+        hz = self.pid_inner_hz
+        if hz is not None and (isinstance(hz, bool) or not isinstance(hz, (int, float)) or not 48.0 <= hz <= 240.0):
+            raise ConfigError(f"Physics {self.name!r}: pid_inner_hz={hz!r} must be None or a rate in [48, 240] Hz "
+                              "(the control rate up to the physics rate)")
         if self.effects is not None and not isinstance(self.effects, Effects | RandomEffects):
             raise ConfigError(f"Physics {self.name!r}: effects={self.effects!r:.80} must be an Effects, a "
                               "RandomEffects or None")
@@ -88,11 +95,11 @@ STAGED_PHYSICS: dict[str, Physics] = {
     p.name: p
     for p in (
         Physics(name="realistic", backend="pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
-                oracle_effects=("ground_effect", "drag", "damping"),
+                oracle_effects=("ground_effect", "drag", "damping"), pid_inner_hz=240.0,
                 description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
                             "estimate noise (../shared/DESIGN.md §8)"),
         Physics(name="realistic-random", backend="pybullet", aero=("ground_effect", "drag"),
-                effects=RandomEffects(),
+                effects=RandomEffects(), pid_inner_hz=240.0,
                 description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
     )
 }

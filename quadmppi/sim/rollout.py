@@ -10,7 +10,7 @@ import numpy as np
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
-from quadmppi.sim.base import Simulator
+from quadmppi.sim.base import InnerLoop, Simulator
 
 Policy = Callable[[int, DroneState], np.ndarray]
 """policy(step, state) -> RPM (N, 4) to apply from time step·DT_CTRL to (step+1)·DT_CTRL; ``state`` is what
@@ -26,7 +26,8 @@ class Flight:
     states: np.ndarray
     """Flat states [pos, quat, vel, ang_vel(body)] (docs/DESIGN.md §2.5), shape (S+1, N, 13)."""
     rpm: np.ndarray
-    """Motor speeds applied from t[k] to t[k+1] (after clipping), shape (S, N, 4) (RPM)."""
+    """Motor speeds applied from t[k] to t[k+1] (after clipping), shape (S, N, 4) (RPM); with an inner loop
+    the mean of its substeps' commands."""
     crashed: np.ndarray
     """Crash flag after each sample, shape (S+1, N)."""
     observed: np.ndarray | None = None
@@ -46,8 +47,12 @@ def fly(
     policy: Policy,
     n_steps: int,
     progress: bool = False,
+    inner: InnerLoop | None = None,
 ) -> Flight:
     """Reset ``sim`` to ``start`` and fly ``n_steps`` control steps with ``policy``.
+
+    ``inner`` is a controller's inner loop run at every later physics substep (``Simulator.step``); the
+    flight's ``rpm`` is then each control step's mean command.
 
     The policy gets ``sim.observe(state)`` (the true state unless the simulator's estimate noise is on);
     the flight records the true states (``states``, for every metric) and, where they differ, the
@@ -76,7 +81,9 @@ def fly(
         observed[0] = seen.as_array()
     for k in steps:
         rpm = sim.check_rpm(policy(k, seen))
-        state = sim.step(rpm)
+        state = sim.step(rpm, inner)
+        if inner is not None:
+            rpm = sim.last_command
         rpms[k], states[k + 1], crashed[k + 1] = rpm, state.as_array(), state.crashed
         seen = sim.observe(state) if effects else state
         if effects:
