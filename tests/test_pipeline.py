@@ -401,3 +401,27 @@ def test_verify_ignores_wall_clock_fields_and_prints_the_first_difference(tmp_pa
     assert "DIFFERENT  results/table1.csv" in out
     assert "row 0 (physics=explicit, model=analytical), column 'pos_err_mean': 0.25 vs 0.26" in out
     assert "DIFFERENT  models/explicit-mlp-paper.pt" in out and "['state_dict']['w'][1]: 2.0 vs 2.5" in out
+
+
+def test_an_interrupt_the_executor_swallows_still_fails_the_stage(tmp_path, monkeypatch):
+    """If papermill catches the Ctrl-C (to interrupt its kernel) and returns, the stage is still not done."""
+    import signal
+
+    import papermill as pm
+
+    def swallowing(src, dst, **kw):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)  # the handler raises here
+        except KeyboardInterrupt:
+            pass
+        Path(dst).write_text(Path(src).read_text())
+
+    monkeypatch.setattr(pm, "execute_notebook", swallowing)
+    nb = _tiny_notebook(tmp_path / "tiny.ipynb")
+    done = tmp_path / "tiny.done"
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt, match="interrupted"):
+        pipeline.run_stage(nb, tmp_path / "x.ipynb", {"out_dir": str(tmp_path / "out")}, done=done)
+    assert not done.exists() and not (tmp_path / "x.ipynb").exists()
+    assert signal.getsignal(signal.SIGINT) is before  # the handler was put back

@@ -172,6 +172,31 @@ def blend_error(d: torch.Tensor, x: torch.Tensor, pred: list[torch.Tensor], obse
     return torch.where(ok, (1.0 - gain) * d + gain * err, d)
 
 
+class HeldTransient:
+    """A reference model plus the transient a history model predicts: f_ref(x, u) + f(x̃, u) − f(hold(x̃, u), u).
+
+    What the feed-forward's error estimate compares each step with when MPPI's model carries a history
+    (motor speeds, past commands): the feed-forward inverts the lag-free ``reference`` (the analytical model),
+    so the motors' transient — which ``model`` predicts and MPPI's rollouts handle — must not enter its
+    estimate as a disturbance. ``hold`` is ``model.held_extra``: the extra state after u had been held long.
+    For states x̃ (13 + extra_dim components) and 4 commands; returns 13 components.
+    """
+
+    def __init__(self, reference: RolloutModel, model: RolloutModel) -> None:
+        if not getattr(model, "extra_dim", 0):
+            raise ConfigError("HeldTransient needs a model with a history (extra_dim > 0); a Markov model has no "
+                              "transient of its own")
+        self.reference, self.model = reference, model
+
+    def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The 13 kinematic components of f_ref(x, u) + f(x̃, u) − f(hold(x̃, u), u)."""
+        kin = list(s[:13])
+        ref = self.reference.step_soa(kin, u)
+        now = self.model.step_soa(list(s), u)
+        held = self.model.step_soa(kin + list(self.model.held_extra(s[13:], u)), u)
+        return [ref[i] + now[i] - held[i] for i in range(13)]
+
+
 class ErrorEstimate:
     """The low-passed one-step error of a model on some state components, for N drones.
 
@@ -511,6 +536,14 @@ class MPPI:
             self._x_prev = x.clone()
             self._u_prev = torch.as_tensor(out, dtype=self.dtype, device=self.device)
         return out
+
+    @property
+    def last_state(self) -> torch.Tensor | None:
+        """The last command's rollout start state (E, n_x + extra_dim), measured + carried parts (or None).
+
+        None before the first command, or when neither the estimate nor a history needs it.
+        """
+        return self._x_prev
 
     def update_estimate(self, x: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Update the model-error estimate from this step's measured states x (E, n_x) and return it (n_obs, E).

@@ -14,7 +14,7 @@ import pandas as pd
 import torch
 
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
-from quadmppi.control.mppi import ErrorEstimate, MPPIConfig
+from quadmppi.control.mppi import ErrorEstimate, HeldTransient, MPPIConfig
 from quadmppi.control.pid import PIDController, PIDGains, default_gains
 from quadmppi.control.quad import OBSERVED, quad_mppi
 from quadmppi.core import rotations
@@ -171,7 +171,11 @@ def evaluate(
             plan = FlatPlan(trajectories, times, sim.params)
             # the feed-forward inverts the analytical physics, so its correction is the world's departure from
             # *that* model (for MPPI's own model, e.g. an oracle, MPPI keeps its own estimate for the rollouts)
-            ff_est = ErrorEstimate(AnalyticalModel(sim.params), OBSERVED, cfg.observer_gain, E)
+            # (a model with a history predicts the motors' transient, which the lag-free feed-forward must not
+            # take for a disturbance: HeldTransient)
+            ff_ref = AnalyticalModel(sim.params)
+            ff_est = ErrorEstimate(HeldTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref, OBSERVED,
+                                   cfg.observer_gain, E)
         elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(trajectories, times[:-1], sim.params)
             ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
@@ -204,7 +208,7 @@ def evaluate(
                     u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
                 rpm[active] = mppi.command(x, r_k, u_ff)
                 if plan is not None:
-                    ff_est.applied(x, rpm[active], active)
+                    ff_est.applied(mppi.last_state if mppi.extra_dim else x, rpm[active], active)
                 if len(active) == E:
                     step_ms.append((time.perf_counter() - t0) * 1e3)
             return rpm

@@ -43,6 +43,14 @@ class DynamicsModel(nn.Module):
         """The extra state (…, extra_dim) of a drone at rest in hover at kinematic states x (…, 13)."""
         return x.new_zeros((*x.shape[:-1], self.extra_dim))
 
+    def held_extra(self, extra: Components, u: list[torch.Tensor]) -> Components:
+        """The extra state (``extra_dim`` tensors) after the commands u (4 tensors) had been held for long.
+
+        Motor speeds settled at u, every past command u (what the model's transient is measured from: see
+        ``control.mppi.HeldTransient``); a component that does not depend on the commands keeps its value.
+        """
+        return list(extra)
+
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13); no input checks (the MPPI hot path)."""
         raise NotImplementedError

@@ -125,6 +125,18 @@ class MotorLagModel(AnalyticalModel):
             out[..., -1] = b.initial_drawn
         return out
 
+    def held_extra(self, extra: Components, u: list[torch.Tensor]) -> Components:
+        """Motors settled at u, every buffered command u, the charge unchanged (``DynamicsModel.held_extra``).
+
+        With a battery the motors settle at u·V/V_ref, V at the current of that speed and the charge drawn so far.
+        """
+        b, motor = self.battery, list(u)
+        if b is not None:
+            current = b.current_coeff * (u[0] ** 2 + u[1] ** 2 + u[2] ** 2 + u[3] ** 2)
+            volt = torch.clamp(b.v_full - b.dvoc_dq * extra[-1] - b.r_internal * current, min=0.0)
+            motor = [c * (volt / b.v_ref) for c in u]
+        return motor + list(u) * self.n_past + ([extra[-1]] if b is not None else [])
+
     def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
         """One control step on 13 + extra_dim state and 4 RPM tensors (N,)."""
         kin, motor, past = s[:13], s[13:17], [s[17 + 4 * i:21 + 4 * i] for i in range(self.n_past)]

@@ -337,6 +337,10 @@ class MLPResidual(LearnedModel):
         """Network inputs: 14, plus 4 per past command."""
         return 14 + 4 * self.cfg.history
 
+    def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
+        """Every past command u (``DynamicsModel.held_extra``)."""
+        return list(u) * self.cfg.history
+
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
         """A hover start: every past command the hover speed."""
         return x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)

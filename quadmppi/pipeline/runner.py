@@ -18,10 +18,14 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import csv
 import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from quadmppi.core.errors import ConfigError
@@ -111,6 +115,29 @@ def render_html(executed: str | Path, html: str | Path) -> None:
     atomic_write_text(html, strip_remote_scripts(body))
 
 
+@contextlib.contextmanager
+def _interrupts_remembered() -> Iterator[list[int]]:
+    """Within the block, SIGINT raises KeyboardInterrupt as usual and is also recorded in the yielded list.
+
+    The notebook executor may catch a KeyboardInterrupt (to interrupt its kernel) and finish the cell; the
+    record lets the caller refuse to call that stage done. Outside the main thread: nothing is recorded.
+    """
+    seen: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def run_stage(
     notebook: str | Path,
     executed: str | Path,
@@ -138,8 +165,11 @@ def run_stage(
     tmp = executed.with_name(executed.stem + ".tmp.ipynb")
     t0 = time.perf_counter()
     try:
-        pm.execute_notebook(str(notebook), str(tmp), parameters=parameters, kernel_name="python3",
-                            progress_bar=False, cwd=str(Path.cwd()))
+        with _interrupts_remembered() as interrupted:
+            pm.execute_notebook(str(notebook), str(tmp), parameters=parameters, kernel_name="python3",
+                                progress_bar=False, cwd=str(Path.cwd()))
+        if interrupted:  # a Ctrl-C that the notebook executor swallowed still means the stage did not finish
+            raise KeyboardInterrupt(f"stage {stage or Path(notebook).stem} was interrupted (SIGINT)")
     except BaseException:
         failed = executed.with_name(executed.stem + ".failed.ipynb")
         if tmp.exists():
