@@ -526,3 +526,17 @@ def test_aero_drag_formula_is_what_the_wind_uses(params):
     np.testing.assert_allclose(aero.drag_body(params, rpm, body(v - w)),
                                aero.drag_body(params, rpm, body(v)) + fx.wind_force_body(params, rpm, rot, w),
                                rtol=1e-12, atol=1e-18)
+
+
+def test_every_random_drone_is_a_rigid_body_even_at_the_inertia_cap(params):
+    """Draws where the Izz ≤ Ixx + Iyy cap binds (low Ixx, high Izz) apply without a rounding error
+    (a 1-ulp excess at the cap once stopped a realistic-random dataset)."""
+    rr = RandomEffects(inertia=(0.8, 1.2))
+    drones = rr.draw(np.random.default_rng(3), 4000, params)
+    capped = 0
+    for e in drones:
+        p = e.spread.apply(params)  # raises ConfigError if not a rigid body
+        ixx, iyy, izz = p.inertia
+        assert izz <= ixx + iyy
+        capped += izz > 0.999999 * (ixx + iyy)
+    assert capped > 50  # the cap did bind

@@ -409,7 +409,9 @@ class RandomEffects:
         lat = rng.integers(self.latency_substeps[0], self.latency_substeps[1] + 1, size=n)
         mass, ixy, iz, kf, km = (u(*r, size=n) for r in (self.mass, self.inertia, self.inertia, self.kf, self.km))
         ix, iy, izz = params.inertia
-        iz = np.minimum(iz, ixy * (ix + iy) / izz)  # Izz' ≤ Ixx' + Iyy'  (Ixx' ≤ Iyy' + Izz' holds: Ixx = Iyy)
+        # Izz' ≤ Ixx' + Iyy' (Ixx' ≤ Iyy' + Izz' holds: Ixx = Iyy), 1e-9 inside so that rounding in
+        # ParamSpread.apply cannot push a capped draw over the bound
+        iz = np.minimum(iz, ixy * (ix + iy) / izz * (1.0 - 1e-9))
         speed, heading = u(*self.wind_speed, size=n), u(0.0, 2 * math.pi, size=n)
         out = []
         for i in range(n):
