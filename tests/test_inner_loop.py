@@ -111,7 +111,7 @@ def _tilt_recovery(hz: float | None, gains: PIDGains, seconds: float = 3.0) -> f
     pid = PIDController(1, sim.params, gains, inner_hz=hz)
     start = DroneState.create([[0.0, 0.0, 2.0]], rotations.rpy_to_quat(np.array([[0.3, 0.0, 0.0]])))
     n = int(seconds * 48)
-    flight = fly(sim, start, lambda k, s: pid.compute(s, [0.0, 0.0, 2.0]), n, inner=pid.attitude if hz else None)
+    flight = fly(sim, start, lambda k, s: pid.compute(s, [0.0, 0.0, 2.0]), n, inner=pid.inner_loop)
     rot = rotations.quat_to_matrix(flight.states[-24:, 0, 3:7])
     if flight.crashed.any() or not np.isfinite(rot).all():
         return np.inf

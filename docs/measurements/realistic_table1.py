@@ -22,6 +22,7 @@ import torch
 
 import quadmppi.evaluation.runner as R
 from quadmppi.control.mppi import MPPIConfig
+from quadmppi.core.io import atomic_write
 from quadmppi.core.threads import configure_threads
 from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
 from quadmppi.learning.checkpoints import get_model, save_model
@@ -82,7 +83,7 @@ for ph in PHYS:
     for name, m in cand.items():
         pred_rows.append(prediction_error(m, test).assign(physics=ph, model=name))
 pred = pd.concat(pred_rows, ignore_index=True)
-pred.to_csv(HERE / "realistic_prediction.csv", index=False)
+atomic_write(HERE / "realistic_prediction.csv", lambda t: pred.to_csv(t, index=False))
 log("prediction error (m) at each horizon:\n" + pred.pivot_table(index=["physics", "model"], columns="horizon_s",
                                                                    values="pos_err_m").round(4).to_string())
 
@@ -92,8 +93,8 @@ setups = R.table_setups(PHYS, ["controlled"])
 episodes, times = R.run_table(setups, lambda ph, name: get_model(ph, name, models, data), N_EVAL, cfg, seed=12345,
                               compile=True, progress=False)
 table = R.summarize(episodes)
-table.to_csv(HERE / "realistic_table1.csv", index=False)
-episodes.to_parquet(work / "realistic_episodes.parquet")
+atomic_write(HERE / "realistic_table1.csv", lambda t: table.to_csv(t, index=False))
+atomic_write(work / "realistic_episodes.parquet", episodes.to_parquet)
 log("Table 1:\n" + table[["physics", "model", "controller", "pos_err_mean", "pos_err_ci_lo", "pos_err_ci_hi",
                           "rot_err_mean", "crash_rate", "du_mean"]].round(4).to_string())
 
@@ -125,5 +126,5 @@ for name, fx in one.items():
         rows.append({"world": f"PyBullet + aero + {name} only", "model": "analytical" if ctrl == "mppi" else "PID",
                      **d[["pos_err", "rot_err", "crashed", "du_mean"]].mean()})
         log(f"ablation {rows[-1]}")
-pd.DataFrame(rows).to_csv(HERE / "realistic_ablation.csv", index=False)
+atomic_write(HERE / "realistic_ablation.csv", lambda t: pd.DataFrame(rows).to_csv(t, index=False))
 log("done")

@@ -184,8 +184,9 @@ class HeldTransient:
 
     def __init__(self, reference: RolloutModel, model: RolloutModel) -> None:
         if not getattr(model, "extra_dim", 0):
-            raise ConfigError("HeldTransient needs a model with a history (extra_dim > 0); a Markov model has no "
-                              "transient of its own")
+            raise ConfigError(f"HeldTransient needs a model with a history (extra_dim > 0); "
+                              f"{getattr(model, 'name', type(model).__name__)!r} has extra_dim="
+                              f"{getattr(model, 'extra_dim', 0)} (a Markov model: use its plain ErrorEstimate)")
         self.reference, self.model = reference, model
 
     def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:

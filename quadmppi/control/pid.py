@@ -29,6 +29,7 @@ for upstream's numbers.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -252,7 +253,6 @@ class PIDController:
         yaw_d = self._yaw(yaw_d)
         w_d = self._batch("ang_vel_d", ang_vel_d, "rad/s")
         p = self.params
-        rot = st.rotation  # (N, 3, 3), body→world
 
         # Position loop: desired thrust vector (N), world frame.
         e_p = pos_d - st.pos
@@ -260,9 +260,6 @@ class PIDController:
         self._int_pos = np.clip(self._int_pos + e_p * self.dt, -self._pos_clip, self._pos_clip)
         force = self._p_pos * e_p + self._i_pos * self._int_pos + self._d_pos * e_v + p.mass * acc_d
         force[:, 2] += p.mass * p.gravity
-        thrust = np.maximum(0.0, np.einsum("ni,ni->n", force, rot[:, :, 2]))  # along current body z (N)
-        thrust_pwm = self._thrust_pwm(thrust)
-
         # Desired attitude: z along the thrust vector, x towards the heading.
         z_d, no_thrust = _unit(force)
         z_d[no_thrust] = (0.0, 0.0, 1.0)
@@ -276,7 +273,7 @@ class PIDController:
         rot_d = np.stack([x_d, y_d, z_d], axis=-1)  # columns are the desired body axes
         self.desired_rotation = rot_d
         self._force, self._ang_vel_d = force, w_d
-        return self._attitude_loop(st, thrust_pwm)
+        return self._attitude_loop(st)
 
     def attitude(self, state: DroneState) -> np.ndarray:
         """Motor speeds (N, 4) (RPM) of the attitude loop alone, at the last ``compute``'s setpoint.
@@ -285,17 +282,22 @@ class PIDController:
         thrust is the setpoint's force projected on the body z axis of ``state``, the attitude integral
         advances by 1/inner_hz.
         """
-        st = self._check_state(state)
-        thrust = np.maximum(0.0, np.einsum("ni,ni->n", self._force, st.rotation[:, :, 2]))
-        return self._attitude_loop(st, self._thrust_pwm(thrust))
+        return self._attitude_loop(self._check_state(state))
 
-    def _thrust_pwm(self, thrust: np.ndarray) -> np.ndarray:
-        """PWM of a collective thrust (N,) (N) by the motor map."""
-        return (np.sqrt(thrust / (4.0 * self.params.kf)) - PWM2RPM_CONST) / PWM2RPM_SCALE
+    @property
+    def inner_loop(self) -> Callable[[DroneState], np.ndarray] | None:
+        """The ``inner=`` of ``Simulator.step`` / ``fly``: :meth:`attitude` with the fast loop, else None."""
+        return self.attitude if self.inner_hz else None
 
-    def _attitude_loop(self, st: DroneState, thrust_pwm: np.ndarray) -> np.ndarray:
-        """Torques in PWM units, body frame, mixed with the collective thrust's PWM into motor speeds (RPM)."""
+    def _attitude_loop(self, st: DroneState) -> np.ndarray:
+        """Motor speeds (RPM) at the kept setpoint: thrust and the attitude loop's torques, mixed.
+
+        The thrust is the kept force projected on the current body z axis (by the motor map); the torques are in
+        PWM units, body frame.
+        """
         g, rot, rot_d = self.gains, st.rotation, self.desired_rotation
+        thrust = np.maximum(0.0, np.einsum("ni,ni->n", self._force, rot[:, :, 2]))  # along current body z (N)
+        thrust_pwm = (np.sqrt(thrust / (4.0 * self.params.kf)) - PWM2RPM_CONST) / PWM2RPM_SCALE
         rot_t = rot.swapaxes(-1, -2)
         e_r = _vee_skew_part(rot_d.swapaxes(-1, -2) @ rot - rot_t @ rot_d)
         e_w = st.ang_vel - self._ang_vel_d

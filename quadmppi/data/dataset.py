@@ -145,7 +145,7 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator
         return rpm + noise[k]
 
     flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps,
-                 inner=pid.attitude if ph.pid_inner_hz else None)
+                 inner=pid.inner_loop)
     return flight_rows(flight, episode, task, noisy, pos_d)
 
 

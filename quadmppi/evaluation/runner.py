@@ -156,7 +156,7 @@ def evaluate(
     if controller == "pid":
         ph = get_physics(physics)
         pid = PIDController(E, sim.params, pid_gains or default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
-        inner = pid.attitude if ph.pid_inner_hz else None
+        inner = pid.inner_loop
         full = stack_samples(trajectories, times)  # (S+1+T, E, ·)
         pos_d, vel_d, acc_d, yaw_d = full.pos, full.vel, full.acc, full.yaw
 
