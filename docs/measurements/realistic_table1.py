@@ -47,15 +47,18 @@ t0 = time.perf_counter()
 
 
 def log(msg: str) -> None:
+    """Print msg with the seconds since the start."""
     print(f"[{time.perf_counter() - t0:6.0f} s] {msg}", flush=True)
 
 
 def train_cfg(kind: str) -> TrainConfig:
+    """Notebook 02's training settings (tiny in smoke mode)."""
     cfg = TrainConfig.default(kind)
     return dataclasses.replace(cfg, epochs=1, rollout_iters=3 if cfg.rollout_steps else 0) if SMOKE else cfg
 
 
 def model_cfg(kind: str, history: int = HISTORY) -> MLPConfig:
+    """The model's default config; mlp-residual with ``history`` past commands."""
     base = MLPConfig.default(kind)
     return dataclasses.replace(base, history=history) if kind == "mlp-residual" else base
 
