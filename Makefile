@@ -1,7 +1,7 @@
 # quadmppi pipeline. Two commands for a newcomer:  make report   and   make test
 #
 #   make report          dataset -> training -> evaluation -> report/index.html (only what is out of date)
-#   make report FORCE=1  rerun every stage
+#   make report FORCE=1  rerun every stage          make report JOBS=1  one stage at a time (default 2)
 #   make smoke           the same pipeline with tiny parameters into smoke/ (never touches report/)
 #   make verify          run the smoke stages up to table1 twice from scratch; fail if their artifacts differ
 #   make test            the test suite          make lint    ruff
@@ -20,6 +20,10 @@ STAMP := $(VENV)/.installed-stamp
 ifeq ($(FORCE),1)
 MAKEFLAGS += -B
 endif
+# Stages that do not need each other's outputs run side by side, JOBS at a time (JOBS=1: one after the
+# other; the numbers are the same either way: each stage's threads are fixed, core/threads.py).
+JOBS ?= 2
+MAKEFLAGS += -j$(JOBS)
 
 # ---- profiles ------------------------------------------------------------------------------------
 PROFILE ?= full
@@ -156,9 +160,9 @@ $(BUILD)/00_simulator.done: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp
 		--done $@ $(P00)
 
 # Where the datasets' episodes and the evaluation's setups run (README: 'Running on a cluster'): `make report
-# EXECUTOR=ray` on a local Ray, plus RAY_ADDRESS=host:port for a running cluster; passed as notebooks 01 and
-# 03's parameter `executor` (unset: the notebooks' defaults, forked workers and serial). Not part of the
-# stages' stamps: the numbers are the same either way.
+# EXECUTOR=ray` on a local Ray, plus RAY_ADDRESS=host:port for a running cluster, or EXECUTOR=serial; passed
+# as notebooks 01 and 03's parameter `executor` (unset: the notebooks' default, forked worker processes).
+# Not part of the stages' stamps: the numbers are the same either way.
 EXECUTOR ?=
 RAY_ADDRESS ?=
 P_EXEC := $(if $(EXECUTOR),-p executor $(EXECUTOR))

@@ -90,7 +90,7 @@ def test_get_executor_names_the_bad_value():
     assert isinstance(get_executor("ray"), RayExecutor)
     ex = SerialExecutor()
     assert get_executor(ex) is ex
-    with pytest.raises(ConfigError, match=r"executor='dask' unknown; allowed: \('serial', 'ray'\)"):
+    with pytest.raises(ConfigError, match=r"executor='dask' unknown; allowed: \('serial', 'processes', 'ray'\)"):
         get_executor("dask")
     with pytest.raises(ConfigError, match="address='x:1' is only for executor='ray'"):
         get_executor("serial", address="x:1")

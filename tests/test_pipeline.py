@@ -68,6 +68,25 @@ def test_timings_are_upserted(tmp_path):
     assert path.read_text().splitlines() == ["stage,wall_s", "a,3.00", "b,2.00"]
 
 
+def test_stages_side_by_side_lose_no_timing(tmp_path):
+    import multiprocessing as mp
+
+    path = tmp_path / "t.csv"
+    procs = [mp.get_context("fork").Process(target=_record_many, args=(path, w)) for w in "xy"]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    rows = path.read_text().splitlines()[1:]
+    assert sorted(r.split(",")[0] for r in rows) == sorted(f"{w}{i}" for w in "xy" for i in range(25))
+
+
+def _record_many(path, who: str) -> None:
+    for i in range(25):
+        pipeline.record_timing(path, f"{who}{i}", float(i))
+
+
 @pytest.mark.parametrize(("params", "message"), [
     ({"physics": "bogus"}, "physics='bogus'"),
     ({"n_episodes": -3}, "n_episodes=-3"),

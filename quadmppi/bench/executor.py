@@ -1,15 +1,16 @@
-"""Executor benchmark: the evaluation's wall time serial vs Ray, and Ray's overhead per task.
+"""Executor benchmark: the evaluation's wall time serial vs forked processes vs Ray, and Ray's overhead per task.
 
 ``python -m quadmppi.bench executor [--episodes 4] [--seconds 2] [--K 256] [--T 16] [--noop 40]``
 runs one fixed small workload (explicit physics: the PID and MPPI with the analytical model under the
 controlled, aggressive and tuned Q presets, ``--episodes`` episodes each, ``--seconds`` long) with
 
 - ``serial`` with 2 threads (one process, 1 × 2 threads) and with 1 thread;
+- ``processes``: 2 forked workers × 1 thread (what ``make report`` uses);
 - ``ray`` on a local Ray with 2 CPUs: 2 workers × 1 thread (one CPU per task) and 1 worker × 2 threads
   (two CPUs per task);
 
 (Ray's start and its workers' first task, which imports torch, are timed apart: ``ray_start_s``,
-``ray_warmup_s``), checks that each Ray table equals the serial table of the same thread count bit for
+``ray_warmup_s``), checks that each parallel table equals the serial table of the same thread count bit for
 bit, and times no-op tasks on the warm Ray: one at a time (round trip) and all submitted at once
 (per-task cost at throughput). On a shared machine the numbers carry the other processes' load: give
 ``--note`` to record it. Writes ``--out`` (CSV) when given.
@@ -26,7 +27,7 @@ import torch
 
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.executor import RayExecutor, SerialExecutor
+from quadmppi.core.executor import ProcessExecutor, RayExecutor, SerialExecutor
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
@@ -70,6 +71,12 @@ def bench_executor(n_episodes: int = 4, seconds: float = 2.0, K: int = 256, T: i
                      "identical_to_serial": True})
         print(f"serial     1 × {threads} threads: {rows[-1]['wall_s']:7.2f} s", flush=True)
     torch.set_num_threads(2)
+    t0 = time.perf_counter()
+    table, _ = run_table(SETUPS, _load, executor=ProcessExecutor(2, threads_per_task=1), **kw)
+    wall = time.perf_counter() - t0
+    same = _results(table).equals(_results(serial[1]))
+    rows.append({"mode": "processes", "workers": 2, "threads": 1, "wall_s": wall, "identical_to_serial": same})
+    print(f"processes  2 × 1 threads: {wall:7.2f} s  (bit-identical to serial with 1 thread: {same})", flush=True)
     t0 = time.perf_counter()
     ex = RayExecutor(num_cpus=2)
     try:

@@ -1,11 +1,18 @@
-"""Where independent tasks run (evaluation setups, dataset episodes): in this process (``serial``) or on Ray (``ray``).
+"""Where independent tasks run: in this process (``serial``), in forked workers (``processes``) or on Ray (``ray``).
+
+The tasks are evaluation setups, sweep points, dataset episodes or report GIFs.
 
 An executor maps a function over items (one Table 1 setup each in
 :func:`~quadmppi.evaluation.runner.run_table`) and hands every result back to the caller, in item order,
-in this process. Both give bit-identical results for the same seeds: a task computes exactly what it
+in this process. All give bit-identical results for the same seeds: a task computes exactly what it
 would compute here, and a Ray task first takes on this process's numeric settings (torch's intra-op
 thread count and the flush-subnormals flag: :func:`numeric_settings`), because the thread count
 changes how torch's kernels split their sums (``core/threads.py``).
+
+``processes``: ``workers`` forked processes of this one (default: the cores it may use), each task on
+``threads_per_task`` torch threads (default 1, so that the workers do not contend for cores), taken by
+whichever worker is free. Fork shares what this process holds (the function, its closures, loaded
+modules) without pickling; only results travel back. Linux and macOS only (``fork``).
 
 ``ray``: each item is one Ray task reserving ``cpus_per_task`` CPUs and running torch with
 ``threads_per_task`` threads (default: this process's thread count, so the numbers equal serial's).
@@ -29,6 +36,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any, TypeVar
@@ -39,7 +47,7 @@ from quadmppi.core.threads import available_cores
 T = TypeVar("T")
 R = TypeVar("R")
 
-EXECUTORS = ("serial", "ray")
+EXECUTORS = ("serial", "processes", "ray")
 """The executor names :func:`get_executor` accepts."""
 ADDRESS_ENV = "RAY_ADDRESS"
 """The environment variable naming a running Ray cluster (Ray's own)."""
@@ -180,6 +188,105 @@ def _run_in_worker(fn: Callable[[T], R], item: T, settings: dict[str, Any], cwd:
     return fn(item)
 
 
+_FORKED: tuple[Callable[[Any], Any], Sequence[Any], dict[str, Any]] | None = None
+"""The job of the forked pool being run: (fn, items, numeric settings); its workers inherit it by fork."""
+
+
+def _forked_task(index: int) -> object:
+    """A forked worker's task: item ``index`` of the inherited job, under the job's numeric settings."""
+    assert _FORKED is not None, "a forked task ran outside ProcessExecutor.map"
+    fn, items, settings = _FORKED
+    apply_numeric_settings(settings)
+    return fn(items[index])
+
+
+class ProcessExecutor(Executor):
+    """Each item a task in a pool of ``workers`` forked processes with ``threads_per_task`` torch threads.
+
+    ``workers`` None: the cores this process may use (at most one per item). A task's results equal
+    the serial executor's at the same thread count (``SerialExecutor`` in a process with
+    ``threads_per_task`` threads). Failures as for Ray: the other tasks complete, then
+    :class:`TasksFailed`. A worker that dies (a crash, a signal) breaks the pool: its task and every task
+    not yet finished fail (named, ``BrokenProcessPool``), the finished ones are kept.
+    Ctrl-C stops the workers and propagates. ``timeout_s``: a limit on one :meth:`map` call, as for Ray.
+    """
+
+    name = "processes"
+
+    def __init__(self, workers: int | None = None, threads_per_task: int = 1, timeout_s: float | None = None) -> None:
+        """See the class."""
+        for what, v in (("workers", workers), ("threads_per_task", threads_per_task)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ConfigError(f"{what}={v!r} must be an integer ≥ 1" + (" (or None: the cores)" if what == "workers"
+                                                                           else ""))
+        if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float)
+                                      or not timeout_s > 0):
+            raise ConfigError(f"timeout_s={timeout_s!r} must be a number of seconds > 0 (or None: no limit)")
+        self.workers = workers
+        self.threads_per_task = threads_per_task
+        self.timeout_s = timeout_s
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
+            on_result: Callable[[int, R], None] | None = None) -> list[R]:
+        """See :meth:`Executor.map`; results are taken in item order as the workers finish them."""
+        import multiprocessing as mp
+        from concurrent.futures import TimeoutError as FutureTimeout
+
+        global _FORKED
+        names = _labels(items, labels)
+        if not items:
+            return []
+        if _FORKED is not None:
+            raise ConfigError("ProcessExecutor.map called inside a forked task; nest no pools (use 'serial' there)")
+        settings = numeric_settings()
+        settings["threads"] = self.threads_per_task
+        n = min(self.workers or available_cores(), len(items))
+        _FORKED = (fn, list(items), settings)
+        pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
+        results: list[Any] = []
+        failures = []
+        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
+        try:
+            futures = [pool.submit(_forked_task, i) for i in range(len(items))]
+            timed_out = False
+            for i, fut in enumerate(futures):
+                try:
+                    if timed_out and not (fut.done() and fut.exception() is None):
+                        raise FutureTimeout
+                    r = fut.result(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
+                except FutureTimeout:  # this and every unfinished task fail; the workers are stopped
+                    failures.append(TaskFailure(i, names[i], f"not done within timeout_s={self.timeout_s:g} s "
+                                                "(of the whole map); cancelled", ""))
+                    results.append(None)
+                    if not timed_out:
+                        timed_out = True
+                        _stop_workers(pool)
+                    continue
+                except Exception as exc:  # the task's own exception, or BrokenProcessPool if its worker died
+                    failures.append(_failure(i, names[i], exc))
+                    results.append(None)
+                    continue
+                results.append(r)
+                if on_result is not None:
+                    on_result(i, r)
+        except BaseException:  # Ctrl-C, or an error in on_result: no worker outlives the call
+            _stop_workers(pool)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+            _FORKED = None
+        if failures:
+            raise TasksFailed(failures, results)
+        return results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate a ProcessPoolExecutor's worker processes (Python 3.11 has no public call for it)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+
+
 class RayExecutor(Executor):
     """Each item one Ray task with ``cpus_per_task`` CPUs and ``threads_per_task`` torch threads.
 
@@ -306,6 +413,10 @@ def get_executor(executor: str | Executor | None = "serial", address: str | None
         if address:
             raise ConfigError(f"address={address!r} is only for executor='ray' (executor={name!r})")
         return SerialExecutor()
+    if name == "processes":
+        if address:
+            raise ConfigError(f"address={address!r} is only for executor='ray' (executor={name!r})")
+        return ProcessExecutor()
     if name == "ray":
         return RayExecutor(address=address)
     raise ConfigError(f"executor={executor!r} unknown; allowed: {EXECUTORS} or an Executor instance")

@@ -20,7 +20,7 @@ import quadmppi
 from quadmppi.control.pid import PIDController, default_gains
 from quadmppi.core.constants import LOW_ALTITUDE_M
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.executor import Executor, get_executor
+from quadmppi.core.executor import Executor, ProcessExecutor, get_executor
 from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_commit
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
@@ -247,9 +247,10 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
                      executor: str | Executor | None = None) -> Path:
     """Generate ``out_dir/<physics>.parquet`` and its ``.json`` metadata; returns the parquet path.
 
-    Episodes run in ``workers`` forked processes, or, with ``executor`` ('serial', 'ray' or an
-    ``core.executor.Executor``), one task per episode there (``workers`` is then unused); each episode is
-    seeded by (seed, episode), so the file is the same for any number of workers and any executor.
+    Episodes run in ``workers`` forked processes (``core.executor.ProcessExecutor``), or, with ``executor``
+    ('serial', 'processes', 'ray' or a ``core.executor.Executor``), one task per episode there (``workers``
+    is then unused); each episode is seeded by (seed, episode), so the file is the same for any number of
+    workers and any executor. An episode that raises: the others still run, then ``TasksFailed`` names it.
     """
     import time
 
@@ -260,6 +261,8 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
     tasks = sample_tasks(cfg.n_episodes, rng, low_altitude_fraction=cfg.low_altitude_fraction)
     jobs = [(cfg, task, ep) for ep, task in enumerate(tasks)]
     bar = tqdm(total=len(jobs), desc=f"dataset {cfg.physics}", disable=not progress)
+    if (executor is None or executor == "") and workers > 1 and len(jobs) > 1:
+        executor = ProcessExecutor(workers)  # the default: forked worker processes
     if executor is not None and executor != "":
         ex = get_executor(executor)
         try:
@@ -269,15 +272,6 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
             if ex is not executor:
                 ex.close()
             _close_sims()
-    elif workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-            frames = []
-            for f in pool.map(_episode_job, jobs, chunksize=1):
-                frames.append(f)
-                bar.update()
     else:
         frames = []
         try:

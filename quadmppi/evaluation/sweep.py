@@ -14,6 +14,7 @@ import pandas as pd
 
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.executor import Executor, get_executor
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.base import DynamicsModel
 
@@ -42,12 +43,13 @@ def sweep_grid(K: int, T: Iterable[int] = (8, 24), sigma: Iterable[float] = (0.0
 
 def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str, str], DynamicsModel],
               n_episodes: int, mppi_cfg: MPPIConfig, seed: int, setup: Setup = SWEEP_SETUP,
-              **run_kw: str | Path | bool | float | None) -> pd.DataFrame:
+              executor: str | Executor = "serial", **run_kw: str | Path | bool | float | None) -> pd.DataFrame:
     """Fly ``setup`` once per (knob, value) of ``grid`` on ``n_episodes`` episodes.
 
     One row each with :data:`SWEEP_COLUMNS` (the means over episodes, the median ms per MPPI step).
-    ``run_kw`` goes to :func:`~quadmppi.evaluation.runner.run_table` (device, compile,
-    max_duration_s, progress). ``n_episodes`` = 0 skips the sweep: an empty frame with the columns.
+    ``executor`` (``core.executor``): where the grid points run, one task each (the same numbers at the
+    same thread count). ``run_kw`` goes to :func:`~quadmppi.evaluation.runner.run_table` (device,
+    compile, max_duration_s, progress). ``n_episodes`` = 0 skips the sweep: an empty frame with the columns.
     """
     grid = list(grid)
     for knob, _ in grid:
@@ -55,13 +57,20 @@ def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str
             raise ConfigError(f"sweep knob {knob!r} unknown; allowed: {KNOBS}")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 0:
         raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 0")
-    rows = []
-    if n_episodes:
-        for knob, value in grid:
-            cfg = replace(mppi_cfg, **{knob: value})
-            ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, **run_kw)
-            rows.append({"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(),
-                         "rot_err_mean": ep.rot_err.mean(), "crash_rate": ep.crashed.mean(),
-                         "du_mean": ep.du_mean.mean(), "ms_per_step": ep.ms_per_step.median(),
-                         "n_episodes": n_episodes})
+    if not n_episodes:
+        return pd.DataFrame([], columns=SWEEP_COLUMNS)
+
+    def one(point: tuple[str, int | float]) -> dict[str, object]:
+        knob, value = point
+        ep, _ = run_table([setup], load_model, n_episodes, replace(mppi_cfg, **{knob: value}), seed=seed, **run_kw)
+        return {"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(), "rot_err_mean": ep.rot_err.mean(),
+                "crash_rate": ep.crashed.mean(), "du_mean": ep.du_mean.mean(), "ms_per_step": ep.ms_per_step.median(),
+                "n_episodes": n_episodes}
+
+    ex = get_executor(executor)
+    try:
+        rows = ex.map(one, grid, [f"sweep {knob}={value}" for knob, value in grid])
+    finally:
+        if ex is not executor:
+            ex.close()
     return pd.DataFrame(rows, columns=SWEEP_COLUMNS)

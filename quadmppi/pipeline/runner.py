@@ -67,21 +67,30 @@ def _coerce(value: str) -> object:
 
 
 def record_timing(path: str | Path, stage: str, wall_s: float) -> None:
-    """Set the wall time of ``stage`` in a ``stage, wall_s`` CSV (atomic rewrite)."""
+    """Set the wall time of ``stage`` in a ``stage, wall_s`` CSV (atomic rewrite).
+
+    Stages run side by side (``make -j``) update the file under an exclusive lock on ``.<name>.lock`` beside it, so
+    that no stage's row is lost to another's rewrite.
+    """
+    import fcntl
+
     path = Path(path)
-    rows: dict[str, str] = {}
-    if path.exists():
-        with path.open() as f:
-            rows = {r["stage"]: r["wall_s"] for r in csv.DictReader(f)}
-    rows[stage] = f"{wall_s:.2f}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows: dict[str, str] = {}
+        if path.exists():
+            with path.open() as f:
+                rows = {r["stage"]: r["wall_s"] for r in csv.DictReader(f)}
+        rows[stage] = f"{wall_s:.2f}"
 
-    def write(tmp: Path) -> None:
-        with tmp.open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["stage", "wall_s"])
-            w.writerows(rows.items())
+        def write(tmp: Path) -> None:
+            with tmp.open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["stage", "wall_s"])
+                w.writerows(rows.items())
 
-    atomic_write(path, write)
+        atomic_write(path, write)
 
 
 def strip_remote_scripts(html: str) -> str:

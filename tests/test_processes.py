@@ -1,0 +1,130 @@
+"""The forked-process executor (quadmppi.core.executor.ProcessExecutor): serial's numbers, failures named."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pandas as pd
+import pytest
+import torch
+
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.executor import ProcessExecutor, SerialExecutor, TasksFailed, get_executor
+from quadmppi.evaluation.runner import Setup, run_table
+from quadmppi.models.analytical import AnalyticalModel
+
+SETUPS = [Setup("explicit", "none", "pid", "none"), Setup("explicit", "analytical", "mppi", "controlled"),
+          Setup("explicit", "analytical", "mppi", "aggressive")]
+RUN = {"n_episodes": 2, "mppi_cfg": MPPIConfig(K=32, T=5), "progress": False, "max_duration_s": 0.5}
+
+
+def load(physics: str, name: str) -> AnalyticalModel:
+    """Every model is the analytical one; 'mlp-paper' has no checkpoint here (a failing setup)."""
+    if name == "mlp-paper":
+        raise RuntimeError(f"no checkpoint for {physics}-{name}")
+    return AnalyticalModel()
+
+
+def results_only(df: pd.DataFrame) -> pd.DataFrame:
+    """Without the wall-clock column."""
+    return df.drop(columns=["ms_per_step"])
+
+
+def square(x: int) -> int:
+    """x², or a failure for 3, a dead worker for -1, a long sleep for -2."""
+    if x == 3:
+        raise ValueError("three is not allowed")
+    if x == -1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    if x == -2:
+        time.sleep(60)
+    return x * x
+
+
+def test_processes_give_the_serial_table_bit_for_bit():
+    threads = torch.get_num_threads()
+    serial, _ = run_table(SETUPS, load, **RUN)
+    forked, times = run_table(SETUPS, load, executor=ProcessExecutor(2, threads_per_task=threads), **RUN)
+    pd.testing.assert_frame_equal(results_only(forked), results_only(serial), check_exact=True)
+    assert list(times.model) == [s.model for s in SETUPS]  # setup order kept
+
+
+def test_a_closure_runs_without_pickling_and_results_come_in_item_order():
+    offset = 10
+    seen = []
+    out = ProcessExecutor(2).map(lambda x: x + offset, list(range(7)), on_result=lambda i, r: seen.append((i, r)))
+    assert out == [10 + i for i in range(7)]
+    assert seen == list(enumerate(out))
+
+
+def test_a_task_that_raises_is_named_and_the_others_complete():
+    with pytest.raises(TasksFailed) as e:
+        ProcessExecutor(2).map(square, [1, 2, 3, 4], labels=["a", "b", "c", "d"])
+    assert e.value.labels == ["c"]
+    assert "ValueError: three is not allowed" in str(e.value)
+    assert e.value.results == [1, 4, None, 16]
+
+
+def test_a_failing_setup_is_named_and_the_other_setups_complete():
+    setups = [*SETUPS[:2], Setup("explicit", "mlp-paper", "mppi", "controlled")]
+    with pytest.raises(TasksFailed) as e:
+        run_table(setups, load, executor="processes", **RUN)
+    assert e.value.labels == ["explicit mlp-paper mppi controlled"]
+    assert "no checkpoint for explicit-mlp-paper" in str(e.value)
+    assert len(e.value.episodes) == 2 * RUN["n_episodes"]  # the two others' rows
+
+
+def test_a_dead_worker_fails_its_task_and_keeps_the_finished_ones():
+    with pytest.raises(TasksFailed) as e:
+        ProcessExecutor(1).map(square, [2, -1, 5])
+    assert e.value.results[0] == 4
+    assert e.value.labels[0] == "-1"
+    assert "BrokenProcessPool" in str(e.value)
+
+
+def test_the_timeout_cancels_what_is_not_done():
+    t0 = time.monotonic()
+    with pytest.raises(TasksFailed) as e:
+        ProcessExecutor(2, timeout_s=3).map(square, [2, -2, 3 + 1])
+    assert time.monotonic() - t0 < 30
+    assert e.value.labels == ["-2"]
+    assert "timeout_s=3" in str(e.value)
+    assert e.value.results[0] == 4 and e.value.results[2] == 16
+
+
+def test_tasks_take_the_thread_count_given():
+    assert ProcessExecutor(2, threads_per_task=1).map(lambda _: torch.get_num_threads(), [0, 1]) == [1, 1]
+    assert ProcessExecutor(1, threads_per_task=2).map(lambda _: torch.get_num_threads(), [0]) == [2]
+
+
+def test_no_pool_inside_a_pool():
+    with pytest.raises(TasksFailed, match="nest no pools"):
+        ProcessExecutor(1).map(lambda _: ProcessExecutor(1).map(abs, [1, 2]), [0])
+
+
+@pytest.mark.parametrize(("kw", "msg"), [({"workers": 0}, "workers=0"), ({"threads_per_task": 1.5}, "threads_per_task"),
+                                         ({"timeout_s": -1}, "timeout_s=-1")])
+def test_bad_settings_are_named(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        ProcessExecutor(**kw)
+
+
+def test_get_executor_knows_processes():
+    assert isinstance(get_executor("processes"), ProcessExecutor)
+    assert isinstance(get_executor(""), SerialExecutor)
+    with pytest.raises(ConfigError, match="only for executor='ray'"):
+        get_executor("processes", address="127.0.0.1:6379")
+
+
+def test_dataset_forked_serial_and_processes_give_the_same_file(tmp_path):
+    from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
+
+    cfg = DatasetConfig(n_episodes=3, n_drones=2, seed=5)
+    forked = load_dataset(generate_dataset(cfg, tmp_path / "forked", progress=False, workers=2)).df
+    serial = load_dataset(generate_dataset(cfg, tmp_path / "serial", progress=False, workers=1)).df
+    named = load_dataset(generate_dataset(cfg, tmp_path / "named", progress=False, executor="processes")).df
+    pd.testing.assert_frame_equal(forked, serial, check_exact=True)
+    pd.testing.assert_frame_equal(named, serial, check_exact=True)
