@@ -5,6 +5,7 @@
 #   make smoke           the same pipeline with tiny parameters into smoke/ (never touches report/)
 #   make verify          run the smoke stages up to table1 twice from scratch; fail if their artifacts differ
 #   make test            the test suite          make lint    ruff
+#   make tune            search MPPI's settings (Ray Tune + Optuna) into docs/measurements/tuned/
 #   make lock            recompile environment.lock from requirements.in (pip-tools)
 #   make clean           remove artifacts of the full pipeline (data, models, results, build)
 
@@ -132,7 +133,7 @@ $(STAMP): environment.lock pyproject.toml
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
-.PHONY: venv test lint report smoke verify clean lock bench names check-report lab
+.PHONY: venv test lint report smoke verify clean lock bench names check-report lab tune
 names:
 	@echo "physics: $(PHYSICS)"
 	@echo "learned: $(LEARNED)"
@@ -206,7 +207,9 @@ endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
 	$(RESULTS)/gen_episodes.parquet
-$(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(call stamp,03,$(P03)) \
+# The committed search results (make tune) are flown as Table 1's "searched" rows: a new one reruns the evaluation.
+SEARCHED := $(wildcard docs/measurements/tuned/*.json)
+$(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(SEARCHED) $(call stamp,03,$(P03)) \
 		$(call need,$(A03) $(OUT)/03_evaluate.html) | $(STAMP)
 	$(RAY_ENV) $(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html \
 		--stage 03_evaluate $(TIMINGS) --done $@ $(call artifacts,$(A03)) $(P03) $(P_EXEC)
@@ -215,7 +218,7 @@ $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
 $(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done \
-		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) \
+		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) $(SEARCHED) \
 		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
@@ -229,6 +232,19 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 		$(call need,$(A05) $(OUT)/05_real_flights.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/05_real_flights.ipynb --html $(OUT)/05_real_flights.html --stage 05_real_flights $(TIMINGS) \
 		--done $@ $(call artifacts,$(A05)) $(P05)
+
+# ---- MPPI tuned by search (README: 'Tuning MPPI'): not part of `make report`, which flies the committed results.
+# Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
+# K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
+TUNE_TARGETS ?= pybullet-aero:mlp-residual
+TUNE_TRIALS ?= 24
+TUNE_EPISODES ?= 8
+TUNE_BUDGET ?= 8192
+tune: $(TRAINED) | $(STAMP)
+	@set -e; for t in $(TUNE_TARGETS); do \
+		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \
+			--episodes $(TUNE_EPISODES) --budget $(TUNE_BUDGET) --models-dir $(MODELS) --data-dir $(DATA) \
+			--out-dir docs/measurements/tuned; done
 
 report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done
 	@echo "report written to $(OUT)/index.html"

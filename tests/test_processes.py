@@ -128,3 +128,20 @@ def test_dataset_forked_serial_and_processes_give_the_same_file(tmp_path):
     named = load_dataset(generate_dataset(cfg, tmp_path / "named", progress=False, executor="processes")).df
     pd.testing.assert_frame_equal(forked, serial, check_exact=True)
     pd.testing.assert_frame_equal(named, serial, check_exact=True)
+
+
+def test_the_costliest_tasks_start_first_and_results_keep_item_order(tmp_path):
+    from quadmppi.core.executor import start_order
+
+    assert start_order(4, [1.0, 3.0, 2.0, 3.0]) == [1, 3, 2, 0]
+    assert start_order(3) == [0, 1, 2]
+    with pytest.raises(ConfigError, match="one number per item"):
+        start_order(2, [1.0])
+
+    def stamp(i: int) -> int:
+        (tmp_path / f"{i}").write_text(str(time.monotonic_ns()))
+        return i
+
+    assert ProcessExecutor(1).map(stamp, [0, 1, 2], cost=[1, 5, 3]) == [0, 1, 2]
+    started = sorted(range(3), key=lambda i: int((tmp_path / f"{i}").read_text()))
+    assert started == [1, 2, 0]

@@ -71,3 +71,15 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
     assert {"git_commit", "ray", "optuna", "torch", "created_utc"} <= set(saved["provenance"])
     assert saved["search"]["task_set"] == f"eval_tasks(seed={search.TUNE_SEED})"
     assert r["best"] == saved["best"]
+
+
+@pytest.mark.slow
+def test_the_hand_tuned_setting_is_the_first_trial(tmp_path, monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=1, n_episodes=1,
+                         max_duration_s=0.2, k_choices=(512,), t_range=(16, 16), budget=8192, num_cpus=1,
+                         out_dir=tmp_path)
+    (only,) = r["trials"]
+    assert only["hand"] and only["config"]["K"] == 512 and only["config"]["T"] == 16
+    assert only["config"]["sigma"] == pytest.approx(search.OURS.sigma)
+    assert r["best"]["q_diag"] == pytest.approx(list(Q_PRESETS["controlled"]))  # base: Table 1's main preset

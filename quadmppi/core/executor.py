@@ -116,6 +116,16 @@ def _labels(items: Sequence[Any], labels: Sequence[str] | None) -> list[str]:
     return [str(x) for x in labels]
 
 
+def start_order(n: int, cost: Sequence[float] | None = None) -> list[int]:
+    """The order to start ``n`` tasks in: costliest first (ties and ``cost`` None: item order)."""
+    if cost is None:
+        return list(range(n))
+    cost = list(cost)
+    if len(cost) != n or not all(isinstance(c, int | float) and not isinstance(c, bool) and c == c for c in cost):
+        raise ConfigError(f"cost must hold one number per item ({n}); got {cost!r}")
+    return sorted(range(n), key=lambda i: -cost[i])
+
+
 def _failure(index: int, label: str, exc: BaseException) -> TaskFailure:
     tb = "".join(traceback.format_exception(exc))
     return TaskFailure(index, label, f"{type(exc).__name__}: {exc}".strip(), tb)
@@ -127,8 +137,13 @@ class Executor:
     name = "base"
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
-            on_result: Callable[[int, R], None] | None = None) -> list[R]:
-        """``[fn(item) for item in items]``; each result also goes to ``on_result(index, result)`` in item order."""
+            on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
+        """``[fn(item) for item in items]``; each result also goes to ``on_result(index, result)`` in item order.
+
+        ``cost``: an estimate of each task's cost (any unit). Executors that run tasks side by side start
+        the costliest first (longest-processing-time order: a short task, not a long one, ends the map
+        while the other workers idle); results still come in item order. Serial ignores it.
+        """
         raise NotImplementedError
 
     def close(self) -> None:
@@ -157,8 +172,8 @@ class SerialExecutor(Executor):
         self.keep_going = keep_going
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
-            on_result: Callable[[int, R], None] | None = None) -> list[R]:
-        """See :meth:`Executor.map`."""
+            on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
+        """See :meth:`Executor.map` (``cost`` is not used: one task at a time, in item order)."""
         names = _labels(items, labels)
         results: list[Any] = []
         failures = []
@@ -227,7 +242,7 @@ class ProcessExecutor(Executor):
         self.timeout_s = timeout_s
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
-            on_result: Callable[[int, R], None] | None = None) -> list[R]:
+            on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
         """See :meth:`Executor.map`; results are taken in item order as the workers finish them."""
         import multiprocessing as mp
         from concurrent.futures import TimeoutError as FutureTimeout
@@ -247,7 +262,9 @@ class ProcessExecutor(Executor):
         failures = []
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
         try:
-            futures = [pool.submit(_forked_task, i) for i in range(len(items))]
+            futures: list[Any] = [None] * len(items)
+            for i in start_order(len(items), cost):
+                futures[i] = pool.submit(_forked_task, i)
             timed_out = False
             for i, fut in enumerate(futures):
                 try:
@@ -349,8 +366,8 @@ class RayExecutor(Executor):
         return ray
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
-            on_result: Callable[[int, R], None] | None = None) -> list[R]:
-        """See :meth:`Executor.map`; every task is submitted first, results are taken in item order."""
+            on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
+        """See :meth:`Executor.map`; every task is submitted first (costliest first), results come in item order."""
         names = _labels(items, labels)
         if not items:
             return []
@@ -366,8 +383,9 @@ class RayExecutor(Executor):
         remote = ray.remote(num_cpus=cpus, max_retries=0)(_run_in_worker)
         fn_ref = ray.put(fn)  # one copy of the function (and what it closes over) for all tasks
         cwd = os.getcwd()
-        refs = [remote.options(name=f"quadmppi:{n}"[:100]).remote(fn_ref, it, settings, cwd)
-                for it, n in zip(items, names, strict=True)]
+        refs: list[Any] = [None] * len(items)
+        for i in start_order(len(items), cost):
+            refs[i] = remote.options(name=f"quadmppi:{names[i]}"[:100]).remote(fn_ref, items[i], settings, cwd)
         results: list[Any] = []
         failures = []
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s

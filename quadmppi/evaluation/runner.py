@@ -285,6 +285,38 @@ def summarize(episodes: pd.DataFrame,
 # -- the Table 1 run ------------------------------------------------------------------------------
 
 
+SEARCHED = "searched"
+"""The ``q_preset`` of a row flown with the settings a search found (``quadmppi.tune``): K, T, σ, ESS and Q
+read from ``<searched_dir>/<physics>-<model>.json``, everything else as the table's ``mppi_cfg``."""
+
+
+def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: str) -> tuple[MPPIConfig, list[float]]:
+    """``base`` with the searched K, T, σ, ESS of the search result at ``path``, and its Q diagonal.
+
+    ConfigError names the file when it is missing, unreadable, for another physics × model, or lacks a field.
+    """
+    import json
+    from dataclasses import replace
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no search result {path} for {physics}-{model} (run `make tune` or "
+                          f"`python -m quadmppi.tune --physics {physics} --model {model}`)")
+    try:
+        res = json.loads(path.read_text())
+        best = res["best"]
+        got = (res["physics"], res["model"])
+        cfg = replace(base, K=int(best["K"]), T=int(best["T"]), sigma=float(best["sigma"]), ess=float(best["ess"]))
+        q = [float(v) for v in best["q_diag"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
+    if got != (physics, model):
+        raise ConfigError(f"{path} holds the search of {got[0]}-{got[1]}, not {physics}-{model}")
+    if len(q) != 12:
+        raise ConfigError(f"{path}: best.q_diag has {len(q)} values; Q's diagonal has 12")
+    return cfg, q
+
+
 @dataclass(frozen=True)
 class Setup:
     """One row of Table 1."""
@@ -312,6 +344,16 @@ def table_setups(physics_list: Iterable[str], presets: Sequence[str], learned: I
                 if i == 0 or preset_models is None or m in preset_models:
                     out.append(Setup(ph, m, "mppi", q))
     return out
+
+
+SETUP_COST = {"pid": 0.1, "analytical": 1.0, "oracle": 1.2, "mlp-paper": 2.2, "mlp-residual": 2.2}
+"""Relative wall time of a setup by model (the PID by controller), from notebook 03's per-setup times: what an
+executor that runs setups side by side starts first (costliest first). Only the order depends on it, never a result."""
+
+
+def setup_cost(s: Setup) -> float:
+    """The relative cost of a setup (:data:`SETUP_COST`; 1 for a model it does not list)."""
+    return SETUP_COST["pid"] if s.controller == "pid" else SETUP_COST.get(s.model, 1.0)
 
 
 def generalisation_setups(setups: Iterable[Setup], models: Collection[str]) -> list[Setup]:
@@ -357,6 +399,7 @@ def run_table(
     compile: bool = False,
     task_set: str = "eval",
     executor: str | Executor = "serial",
+    searched_dir: str | Path | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Evaluate every setup on a seeded task set.
 
@@ -365,10 +408,12 @@ def run_table(
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
-    ``executor``: where the setups run, one task each (``core.executor``: 'serial', 'ray' or an
+    ``executor``: where the setups run, one task each (``core.executor``: 'serial', 'processes', 'ray' or an
     Executor; the same numbers either way); results, the printed lines and traces come back here in
-    setup order. A setup that raises: the serial default stops there; with 'ray' the others complete
-    and ``TasksFailed`` names the failed setups, its ``episodes`` / ``times`` holding the others.
+    setup order. A setup that raises: the serial default stops there; with 'processes' or 'ray' the
+    others complete and ``TasksFailed`` names the failed setups, its ``episodes`` / ``times`` holding the
+    others. A setup whose ``q_preset`` is :data:`SEARCHED` flies the search result in ``searched_dir``
+    (:func:`searched_settings`).
     """
     from dataclasses import asdict
 
@@ -380,8 +425,13 @@ def run_table(
     def one(s: Setup) -> tuple[pd.DataFrame, float, dict[str, list], dict | None]:
         trajs, cols = _task_set(task_set, n_episodes, seed, s.physics)
         model = None if s.controller == "pid" else load_model(s.physics, s.model)
-        q = s.q_preset if s.controller == "mppi" else "controlled"  # the MPPI cost's Q preset
-        res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=mppi_cfg, q=q, device=device,
+        cfg, q = mppi_cfg, (s.q_preset if s.controller == "mppi" else "controlled")  # the MPPI cost's Q preset
+        if s.controller == "mppi" and s.q_preset == SEARCHED:
+            if searched_dir is None:
+                raise ConfigError(f"setup {s} flies a search result: give run_table searched_dir")
+            cfg, q = searched_settings(Path(searched_dir) / f"{s.physics}-{s.model}.json", mppi_cfg, s.physics,
+                                       s.model)
+        res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=cfg, q=q, device=device,
                        progress=progress, max_duration_s=max_duration_s, compile=compile)
         trace = None
         if trace_dir is not None:
@@ -406,7 +456,8 @@ def run_table(
 
     ex = get_executor(executor)
     try:
-        ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect)
+        ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect,
+               cost=[setup_cost(s) for s in setups])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
         e.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
         e.times = pd.DataFrame(times)

@@ -69,7 +69,8 @@ def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str
 
     ex = get_executor(executor)
     try:
-        rows = ex.map(one, grid, [f"sweep {knob}={value}" for knob, value in grid])
+        work = [(lambda c: c.K * c.T)(replace(mppi_cfg, **{knob: value})) for knob, value in grid]
+        rows = ex.map(one, grid, [f"sweep {knob}={value}" for knob, value in grid], cost=work)  # K·T: largest first
     finally:
         if ex is not executor:
             ex.close()

@@ -476,3 +476,38 @@ def generalisation_bars(families: pd.DataFrame, physics: str) -> Figure:
     ax.legend(fontsize=8, ncol=len(setups))
     fig.tight_layout()
     return fig
+
+
+def search_pareto(trials: pd.DataFrame, title: str = "") -> Figure:
+    """A search's trials: objective vs ms per MPPI step, the Pareto front (lower error at no more ms) joined.
+
+    ``trials``: ``report.tables.search_trials``. Trials ASHA stopped early are hollow (their objective is
+    over fewer episodes); over-budget trials are left out; the hand-tuned trial (column ``hand``) is a black star.
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 3.6))
+    d = trials[~trials.over_budget & trials.objective.notna() & trials.ms_per_step.notna()]
+    full, early = d[~d.stopped_early], d[d.stopped_early]
+    ax.scatter(early.ms_per_step, early.objective, s=26, facecolors="none", edgecolors="0.5",
+               label=f"stopped early by ASHA ({len(early)})")
+    sc = ax.scatter(full.ms_per_step, full.objective, s=30, c=np.log2(full.K.astype(float)), cmap="viridis",
+                    label=f"flew every episode ({len(full)})")
+    if len(full):
+        order = full.sort_values(["ms_per_step", "objective"])
+        front = order[order.objective <= order.objective.cummin()]
+        ax.step(front.ms_per_step, front.objective, where="post", color="C3", lw=1.2, label="Pareto front")
+        best = full.loc[full.objective.idxmin()]
+        ax.scatter([best.ms_per_step], [best.objective], s=120, marker="*", color="C3", zorder=4,
+                   label=f"best: K {int(best.K)}, T {int(best['T'])}")
+        cb = fig.colorbar(sc, ax=ax, pad=0.01)
+        cb.set_label("log2 K")
+    hand = d[d["hand"]] if "hand" in d else d.iloc[:0]
+    if len(hand):
+        ax.scatter(hand.ms_per_step, hand.objective, s=120, marker="*", color="k", zorder=5, label="hand-tuned")
+    if len(d) and d.objective.max() / max(d.objective.min(), 1e-12) > 10:
+        ax.set_yscale("log")
+    ax.set(xlabel="ms per MPPI step (one thread, batch of a trial's chunk)",
+           ylabel="objective: pos (m) + w · rot (rad)", title=title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

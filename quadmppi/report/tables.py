@@ -16,7 +16,7 @@ import pandas as pd
 
 from quadmppi.core import io
 from quadmppi.core.errors import ConfigError
-from quadmppi.evaluation.stats import paired_from_episodes
+from quadmppi.evaluation.stats import paired_comparison, paired_from_episodes
 
 if TYPE_CHECKING:
     pass
@@ -679,3 +679,60 @@ def generalisation_statements(families: pd.DataFrame, gen_table: pd.DataFrame, m
             f"(ratio {ratio:.2f}); crash rate "
             + ", ".join(f"{_row_label(m)} {c:.0%}" for m, c in crash.items()))
     return out
+
+
+# -- MPPI tuned by search (quadmppi.tune; issue: scale-out on Ray, MPPI tuned by search) --------------------------
+def search_results(searched_dir: str | Path) -> dict[str, dict]:
+    """The search results (``quadmppi.tune``'s JSON) in ``searched_dir`` by ``<physics>-<model>``; none: {}."""
+    out = {}
+    for path in sorted(Path(searched_dir).glob("*.json")):
+        try:
+            res = json.loads(path.read_text())
+            out[f"{res['physics']}-{res['model']}"] = res
+        except (OSError, ValueError, KeyError) as e:
+            raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
+    return out
+
+
+def search_trials(result: dict) -> pd.DataFrame:
+    """One row per trial of a search result: its settings, metrics and whether ASHA stopped it early."""
+    rows = []
+    for t in result["trials"]:
+        c = t["config"]
+        rows.append({"K": c.get("K"), "T": c.get("T"), "sigma": c.get("sigma"), "ess": c.get("ess"),
+                     **{f"q_{b}": c.get(f"q_{b}") for b in ("pos", "rpy", "vel", "rate")},
+                     **{k: t.get(k) for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step",
+                                              "episodes")},
+                     "stopped_early": bool(t.get("stopped_early")), "over_budget": bool(t.get("over_budget")),
+                     "hand": bool(t.get("hand"))})
+    return pd.DataFrame(rows)
+
+
+def searched_vs_hand(episodes: pd.DataFrame, table1: pd.DataFrame, results: dict[str, dict],
+                     hand: str = "controlled") -> pd.DataFrame:
+    """Per searched physics × model on the evaluation set: hand-tuned vs searched, paired over the same episodes.
+
+    Columns: the two rows' mean position and rotation errors, the searched row's position error change
+    (negative: lower) with its 95 % interval, the ms per MPPI step of both, and the searched settings.
+    Search results without a searched row in ``episodes`` are left out.
+    """
+    rows = []
+    for res in results.values():
+        ph, m = res["physics"], res["model"]
+        a = episodes[(episodes.physics == ph) & (episodes.model == m) & (episodes.q_preset == hand)]
+        b = episodes[(episodes.physics == ph) & (episodes.model == m) & (episodes.q_preset == "searched")]
+        if a.empty or b.empty:
+            continue
+        both = a[["episode", "pos_err", "rot_err"]].merge(b[["episode", "pos_err", "rot_err"]], on="episode",
+                                                          suffixes=("", "_s")).sort_values("episode")
+        p = paired_comparison(both.pos_err.to_numpy(), both.pos_err_s.to_numpy())
+        ra, rb = row(table1, ph, m, hand), row(table1, ph, m, "searched")
+        best = res["best"]
+        rows.append({"physics": ph, "model": m, "episodes": p.n, f"{hand}: pos (m)": p.mean_a,
+                     "searched: pos (m)": p.mean_b, "pos change": -p.rel_improvement,
+                     "95 % CI": f"{-p.rel_ci[1]:+.0%} … {-p.rel_ci[0]:+.0%}", "significant": p.significant,
+                     f"{hand}: rot (rad)": both.rot_err.mean(), "searched: rot (rad)": both.rot_err_s.mean(),
+                     f"{hand}: ms/step": None if ra is None else ra.ms_per_step,
+                     "searched: ms/step": None if rb is None else rb.ms_per_step,
+                     "searched K, T, σ, ESS": f"{best['K']}, {best['T']}, {best['sigma']:.4g}, {best['ess']:.3g}"})
+    return pd.DataFrame(rows)

@@ -8,13 +8,15 @@ the physics flies there). The objective, minimised, is mean position error (m) +
 rotation error (rad); each trial also records its crash rate and ms per MPPI step. The compute budget is
 a constraint on the work, not on the clock (the clock of a shared machine is not reproducible): a trial
 with K·T above ``budget`` sample-steps is not flown and gets :data:`OVER_BUDGET` as its objective. The
-Q searched is the ``base`` preset's diagonal with its blocks [pos, rpy, vel, body rates] each scaled by
-a factor in [1/4, 4].
+Q searched is the ``base`` preset's diagonal (default "controlled", Table 1's main preset) with its blocks
+[pos, rpy, vel, body rates] each scaled by a factor in [1/4, 4].
 
 Bad trials stop early: a trial flies its episodes in :data:`RUNGS` growing chunks and reports the running
 objective after each (``episodes`` done), and Tune's ASHA scheduler stops those in the worse half at a
 rung. Each trial is one Ray task with one CPU and one torch thread. The best trial is written to
-``<out_dir>/<physics>-<model>.json`` with all trials and its provenance (commit, versions, seeds, budget).
+``<out_dir>/<physics>-<model>.json`` with all trials and its provenance (commit, versions, seeds, budget);
+notebook 03 flies it on the evaluation set as the row with ``q_preset`` "searched"
+(``evaluation.runner.SEARCHED``).
 """
 
 from __future__ import annotations
@@ -71,7 +73,12 @@ def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int
     return space
 
 
-def q_diagonal(config: dict[str, Any], base: str = "tuned") -> list[float]:
+def hand_point(K: int = 512, T: int = 16) -> dict[str, Any]:
+    """The hand-tuned setting as a point of the search space: notebook 03's K, T with ``OURS``' σ, ESS, Q as is."""
+    return {"K": K, "T": T, "sigma": OURS.sigma, "ess": OURS.ess, **{f"q_{b}": 1.0 for b in BLOCKS}}
+
+
+def q_diagonal(config: dict[str, Any], base: str = "controlled") -> list[float]:
     """The 12-vector diagonal of Q: the ``base`` preset with block b scaled by ``config['q_<b>']``."""
     if base not in Q_PRESETS:
         raise ConfigError(f"base={base!r} unknown; allowed: {tuple(Q_PRESETS)}")
@@ -152,7 +159,8 @@ def _provenance() -> dict[str, Any]:
 
 def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], DynamicsModel] | None = None,
               n_trials: int = 16, n_episodes: int = 8, max_duration_s: float | None = 4.0, rot_weight: float = 0.1,
-              budget: int = 16384, base: str = "tuned", seed: int = 0, out_dir: str | Path | None = "results/tuned",
+              budget: int = 16384, base: str = "controlled", seed: int = 0,
+              out_dir: str | Path | None = "docs/measurements/tuned",
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
               data_dir: str = "data") -> dict[str, Any]:
@@ -196,7 +204,10 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
     t0 = time.perf_counter()
     try:
         sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(8, max(1, n_trials // 2)))
-        search = OptunaSearch(sampler=sampler, metric="objective", mode="min")
+        hand = hand_point()
+        start = [hand] if hand["K"] in k_choices and t_range[0] <= hand["T"] <= t_range[1] else []
+        # the hand-tuned setting is the first trial: the reference the search must beat (or converge to)
+        search = OptunaSearch(sampler=sampler, metric="objective", mode="min", points_to_evaluate=start or None)
         scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
                                   reduction_factor=2)
         trainable = tune.with_resources(
@@ -218,7 +229,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         trials.append({"config": {k: (v.item() if hasattr(v, "item") else v) for k, v in r.config.items()},
                        **{k: m.get(k) for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step",
                                                 "episodes", "over_budget")},
-                       "stopped_early": bool(m.get("episodes", 0) < n_episodes), "error": str(r.error or "")})
+                       "stopped_early": bool(m.get("episodes", 0) < n_episodes), "error": str(r.error or ""),
+                       "hand": bool(start) and all(np.isclose(float(r.config[k]), float(v)) for k, v in hand.items())})
     shutil.rmtree(storage, ignore_errors=True)
     full = [t for t in trials if not t["stopped_early"] and not t["over_budget"] and not t["error"]
             and t["objective"] is not None]
@@ -267,14 +279,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rot-weight", type=float, default=0.1)
     ap.add_argument("--budget", type=int, default=16384, help="max K·T (sample-steps per control step)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--base", default="controlled", help="the Q preset whose blocks are scaled")
     ap.add_argument("--num-cpus", type=int, default=None)
     ap.add_argument("--address", default=None, help="a running Ray cluster (default $RAY_ADDRESS, else local)")
     ap.add_argument("--models-dir", default="models")
     ap.add_argument("--data-dir", default="data")
-    ap.add_argument("--out-dir", default="results/tuned")
+    ap.add_argument("--out-dir", default="docs/measurements/tuned",
+                    help="where <physics>-<model>.json goes (notebook 03 flies the ones in docs/measurements/tuned)")
     a = ap.parse_args(argv)
     r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
-                  max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed,
+                  max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,
                   out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
                   data_dir=a.data_dir)
     print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
