@@ -237,7 +237,7 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 # Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
 # K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
-TUNE_TRIALS ?= 24
+TUNE_TRIALS ?= 40
 TUNE_EPISODES ?= 8
 TUNE_BUDGET ?= 8192
 tune: $(TRAINED) | $(STAMP)
