@@ -240,10 +240,14 @@ TUNE_TARGETS ?= pybullet-aero:mlp-residual
 TUNE_TRIALS ?= 40
 TUNE_EPISODES ?= 8
 TUNE_BUDGET ?= 8192
+# episode length cap of a trial (s; 0: whole trajectories). The committed result used 4 s, which tuned the start
+# from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14): TUNE_SECONDS=0 is the next search.
+TUNE_SECONDS ?= 4
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \
-			--episodes $(TUNE_EPISODES) --budget $(TUNE_BUDGET) --models-dir $(MODELS) --data-dir $(DATA) \
+			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --models-dir $(MODELS) \
+			--data-dir $(DATA) \
 			--out-dir docs/measurements/tuned; done
 
 report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done

@@ -57,7 +57,13 @@ def test_a_closure_runs_without_pickling_and_results_come_in_item_order():
     seen = []
     out = ProcessExecutor(2).map(lambda x: x + offset, list(range(7)), on_result=lambda i, r: seen.append((i, r)))
     assert out == [10 + i for i in range(7)]
-    assert seen == list(enumerate(out))
+    assert sorted(seen) == list(enumerate(out))  # on_result as the tasks finish, once each
+
+
+def test_on_result_follows_the_work_not_the_item_order():
+    seen = []
+    ProcessExecutor(2).map(lambda x: time.sleep(x) or x, [1.0, 0.0, 0.0], on_result=lambda i, r: seen.append(i))
+    assert seen[-1] == 0  # the slow first item is reported last, when it is done
 
 
 def test_a_task_that_raises_is_named_and_the_others_complete():

@@ -36,7 +36,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any, TypeVar
@@ -138,7 +138,10 @@ class Executor:
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
             on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
-        """``[fn(item) for item in items]``; each result also goes to ``on_result(index, result)`` in item order.
+        """``[fn(item) for item in items]``; each result also goes to ``on_result(index, result)`` when it is done.
+
+        ``on_result`` is called in item order by the serial and Ray executors and as the tasks finish by
+        ``processes`` (a progress display then moves with the work); the returned list is in item order.
 
         ``cost``: an estimate of each task's cost (any unit). Executors that run tasks side by side start
         the costliest first (longest-processing-time order: a short task, not a long one, ends the map
@@ -243,9 +246,10 @@ class ProcessExecutor(Executor):
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
             on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
-        """See :meth:`Executor.map`; results are taken in item order as the workers finish them."""
+        """See :meth:`Executor.map`; ``on_result`` is called as the workers finish, the list is in item order."""
         import multiprocessing as mp
         from concurrent.futures import TimeoutError as FutureTimeout
+        from concurrent.futures import as_completed
 
         global _FORKED
         names = _labels(items, labels)
@@ -265,27 +269,34 @@ class ProcessExecutor(Executor):
             futures: list[Any] = [None] * len(items)
             for i in start_order(len(items), cost):
                 futures[i] = pool.submit(_forked_task, i)
-            timed_out = False
-            for i, fut in enumerate(futures):
+            index = {fut: i for i, fut in enumerate(futures)}
+            results = [None] * len(items)
+            handled: set[int] = set()
+
+            def take(fut: Future) -> None:
+                i = index[fut]
+                handled.add(i)
                 try:
-                    if timed_out and not (fut.done() and fut.exception() is None):
-                        raise FutureTimeout
-                    r = fut.result(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
-                except FutureTimeout:  # this and every unfinished task fail; the workers are stopped
-                    failures.append(TaskFailure(i, names[i], f"not done within timeout_s={self.timeout_s:g} s "
-                                                "(of the whole map); cancelled", ""))
-                    results.append(None)
-                    if not timed_out:
-                        timed_out = True
-                        _stop_workers(pool)
-                    continue
+                    r = fut.result()
                 except Exception as exc:  # the task's own exception, or BrokenProcessPool if its worker died
                     failures.append(_failure(i, names[i], exc))
-                    results.append(None)
-                    continue
-                results.append(r)
+                    return
+                results[i] = r
                 if on_result is not None:
                     on_result(i, r)
+
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                for fut in as_completed(futures, timeout=left):
+                    take(fut)
+            except FutureTimeout:  # what finished counts; every other task fails and the workers are stopped
+                for fut in futures:
+                    if index[fut] not in handled and fut.done() and not fut.cancelled() and fut.exception() is None:
+                        take(fut)
+                _stop_workers(pool)
+                failures.extend(TaskFailure(i, names[i], f"not done within timeout_s={self.timeout_s:g} s (of the "
+                                            "whole map); cancelled", "") for i in range(len(items)) if i not in handled)
+            failures.sort(key=lambda f: f.index)
         except BaseException:  # Ctrl-C, or an error in on_result: no worker outlives the call
             _stop_workers(pool)
             raise

@@ -409,11 +409,11 @@ def run_table(
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).
     ``executor``: where the setups run, one task each (``core.executor``: 'serial', 'processes', 'ray' or an
-    Executor; the same numbers either way); results, the printed lines and traces come back here in
-    setup order. A setup that raises: the serial default stops there; with 'processes' or 'ray' the
-    others complete and ``TasksFailed`` names the failed setups, its ``episodes`` / ``times`` holding the
-    others. A setup whose ``q_preset`` is :data:`SEARCHED` flies the search result in ``searched_dir``
-    (:func:`searched_settings`).
+    Executor; the same numbers either way); results and traces come back here, each setup's line is
+    printed when it is done, the tables are in setup order. A setup that raises: the serial default
+    stops there; with 'processes' or 'ray' the others complete and ``TasksFailed`` names the failed
+    setups, its ``episodes`` / ``times`` holding the others. A setup whose ``q_preset`` is
+    :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`).
     """
     from dataclasses import asdict
 
@@ -441,13 +441,14 @@ def run_table(
                      "ref": res.ref[:n, i], "duration": trajs[i].duration}
         return res.episodes, res.wall_s, cols, trace
 
-    frames, times = [], []
+    frames: dict[int, pd.DataFrame] = {}  # by setup index: the tables come out in setup order whatever the
+    times: dict[int, dict] = {}  # order in which the executor hands the results back
 
     def collect(k: int, out: tuple[pd.DataFrame, float, dict[str, list], dict | None]) -> None:
         s, (episodes, wall_s, cols, trace) = setups[k], out
         df = episodes.assign(**asdict(s), **cols)
-        frames.append(df)
-        times.append({**asdict(s), "wall_s": wall_s, "n_episodes": n_episodes})
+        frames[k] = df
+        times[k] = {**asdict(s), "wall_s": wall_s, "n_episodes": n_episodes}
         print(f"{s.physics:14s} {s.controller:4s} {s.model:12s} {s.q_preset:10s} pos {df.pos_err.mean():.4f} m  "
               f"rot {df.rot_err.mean():.4f} rad  crash {df.crashed.mean():.2f}  {wall_s:6.1f} s", flush=True)
         if trace is not None:
@@ -459,10 +460,11 @@ def run_table(
         ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect,
                cost=[setup_cost(s) for s in setups])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
-        e.episodes = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-        e.times = pd.DataFrame(times)
+        e.episodes = pd.concat([frames[k] for k in sorted(frames)], ignore_index=True) if frames else pd.DataFrame()
+        e.times = pd.DataFrame([times[k] for k in sorted(times)])
         raise
     finally:
         if ex is not executor:  # made here from its name: release what it started
             ex.close()
-    return pd.concat(frames, ignore_index=True), pd.DataFrame(times)
+    return (pd.concat([frames[k] for k in sorted(frames)], ignore_index=True),
+            pd.DataFrame([times[k] for k in sorted(times)]))
