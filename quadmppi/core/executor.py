@@ -32,10 +32,11 @@ behaviour) and re-raises it unchanged, with a note naming the task.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from types import ModuleType
@@ -233,10 +234,10 @@ class ProcessExecutor(Executor):
 
     def __init__(self, workers: int | None = None, threads_per_task: int = 1, timeout_s: float | None = None) -> None:
         """See the class."""
-        for what, v in (("workers", workers), ("threads_per_task", threads_per_task)):
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                raise ConfigError(f"{what}={v!r} must be an integer ≥ 1" + (" (or None: the cores)" if what == "workers"
-                                                                           else ""))
+        for what, v, none in (("workers", workers, " (or None: the cores)"),
+                              ("threads_per_task", threads_per_task, "")):
+            if (v is not None or not none) and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ConfigError(f"{what}={v!r} must be an integer ≥ 1{none}")
         if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float)
                                       or not timeout_s > 0):
             raise ConfigError(f"timeout_s={timeout_s!r} must be a number of seconds > 0 (or None: no limit)")
@@ -262,7 +263,7 @@ class ProcessExecutor(Executor):
         n = min(self.workers or available_cores(), len(items))
         _FORKED = (fn, list(items), settings)
         pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
-        results: list[Any] = []
+        results: list[Any] = [None] * len(items)
         failures = []
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
         try:
@@ -270,7 +271,6 @@ class ProcessExecutor(Executor):
             for i in start_order(len(items), cost):
                 futures[i] = pool.submit(_forked_task, i)
             index = {fut: i for i, fut in enumerate(futures)}
-            results = [None] * len(items)
             handled: set[int] = set()
 
             def take(fut: Future) -> None:
@@ -428,6 +428,17 @@ class RayExecutor(Executor):
 
             ray.shutdown()
             self._started = False
+
+
+@contextlib.contextmanager
+def using_executor(executor: str | Executor | None = "serial") -> Iterator[Executor]:
+    """:func:`get_executor` for a block: an executor made here from its name is closed at the end, one given is not."""
+    ex = get_executor(executor)
+    try:
+        yield ex
+    finally:
+        if ex is not executor:
+            ex.close()
 
 
 def get_executor(executor: str | Executor | None = "serial", address: str | None = None) -> Executor:

@@ -20,7 +20,7 @@ import quadmppi
 from quadmppi.control.pid import PIDController, default_gains
 from quadmppi.core.constants import LOW_ALTITUDE_M
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.executor import Executor, ProcessExecutor, get_executor
+from quadmppi.core.executor import Executor, ProcessExecutor, using_executor
 from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_commit
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
@@ -264,13 +264,11 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
     if (executor is None or executor == "") and workers > 1 and len(jobs) > 1:
         executor = ProcessExecutor(workers)  # the default: forked worker processes
     if executor is not None and executor != "":
-        ex = get_executor(executor)
         try:
-            frames = ex.map(_episode_job, jobs, [f"{cfg.physics} episode {ep}" for _, _, ep in jobs],
-                            on_result=lambda i, r: bar.update())
+            with using_executor(executor) as ex:
+                frames = ex.map(_episode_job, jobs, [f"{cfg.physics} episode {ep}" for _, _, ep in jobs],
+                                on_result=lambda i, r: bar.update())
         finally:
-            if ex is not executor:
-                ex.close()
             _close_sims()
     else:
         frames = []

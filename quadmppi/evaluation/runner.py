@@ -417,7 +417,7 @@ def run_table(
     """
     from dataclasses import asdict
 
-    from quadmppi.core.executor import TasksFailed, get_executor
+    from quadmppi.core.executor import TasksFailed, using_executor
 
     if task_set not in TASK_SETS:
         raise ConfigError(f"task_set={task_set!r} unknown; allowed: {TASK_SETS}")
@@ -455,16 +455,13 @@ def run_table(
             path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
             atomic_write(path, lambda tmp, trace=trace: np.savez_compressed(tmp, **trace))
 
-    ex = get_executor(executor)
     try:
-        ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect,
-               cost=[setup_cost(s) for s in setups])
+        with using_executor(executor) as ex:
+            ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect,
+                   cost=[setup_cost(s) for s in setups])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
         e.episodes = pd.concat([frames[k] for k in sorted(frames)], ignore_index=True) if frames else pd.DataFrame()
         e.times = pd.DataFrame([times[k] for k in sorted(times)])
         raise
-    finally:
-        if ex is not executor:  # made here from its name: release what it started
-            ex.close()
     return (pd.concat([frames[k] for k in sorted(frames)], ignore_index=True),
             pd.DataFrame([times[k] for k in sorted(times)]))

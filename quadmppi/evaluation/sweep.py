@@ -14,7 +14,7 @@ import pandas as pd
 
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.executor import Executor, get_executor
+from quadmppi.core.executor import Executor, using_executor
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.base import DynamicsModel
 
@@ -60,18 +60,15 @@ def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str
     if not n_episodes:
         return pd.DataFrame([], columns=SWEEP_COLUMNS)
 
-    def one(point: tuple[str, int | float]) -> dict[str, object]:
-        knob, value = point
-        ep, _ = run_table([setup], load_model, n_episodes, replace(mppi_cfg, **{knob: value}), seed=seed, **run_kw)
+    points = [(knob, value, replace(mppi_cfg, **{knob: value})) for knob, value in grid]
+
+    def one(point: tuple[str, int | float, MPPIConfig]) -> dict[str, object]:
+        knob, value, cfg = point
+        ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, **run_kw)
         return {"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(), "rot_err_mean": ep.rot_err.mean(),
                 "crash_rate": ep.crashed.mean(), "du_mean": ep.du_mean.mean(), "ms_per_step": ep.ms_per_step.median(),
                 "n_episodes": n_episodes}
 
-    ex = get_executor(executor)
-    try:
-        work = [(lambda c: c.K * c.T)(replace(mppi_cfg, **{knob: value})) for knob, value in grid]
-        rows = ex.map(one, grid, [f"sweep {knob}={value}" for knob, value in grid], cost=work)  # K·T: largest first
-    finally:
-        if ex is not executor:
-            ex.close()
+    with using_executor(executor) as ex:  # K·T of each point: the largest start first
+        rows = ex.map(one, points, [f"sweep {k}={v}" for k, v, _ in points], cost=[c.K * c.T for _, _, c in points])
     return pd.DataFrame(rows, columns=SWEEP_COLUMNS)
