@@ -133,7 +133,7 @@ $(STAMP): environment.lock pyproject.toml
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
-.PHONY: venv test lint report smoke verify clean lock bench names check-report lab tune
+.PHONY: venv test lint report smoke verify clean lock bench bench-cuda names check-report lab tune
 names:
 	@echo "physics: $(PHYSICS)"
 	@echo "learned: $(LEARNED)"
@@ -152,6 +152,12 @@ lock: $(STAMP)
 bench: $(STAMP)
 	$(ENVVARS) $(PY) -m quadmppi.bench sim
 	$(ENVVARS) $(PY) -m quadmppi.bench mppi --out docs/measurements/bench_mppi.csv
+
+# The GPU benchmark (README 'GPU'): our MPPI (CUDA graphs) beside pytorch_mppi eager and compiled on one GPU,
+# K 1k…65k × T 30/50, E 1/100; needs a CUDA build of torch (the lock's is CPU-only). Bounded to 9 minutes.
+bench-cuda: $(STAMP)
+	$(ENVVARS) timeout 540 $(PY) -m quadmppi.bench mppi --grid cuda --device cuda --repeats 10 \
+		--out docs/measurements/bench_mppi_cuda.csv
 
 # ---- 00: simulator ------------------------------------------------------------------------------------
 P00 := -p results_dir $(RESULTS)
@@ -238,11 +244,11 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 # K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
 TUNE_TRIALS ?= 40
-TUNE_EPISODES ?= 8
+TUNE_EPISODES ?= 16
 TUNE_BUDGET ?= 8192
-# episode length cap of a trial (s; 0: whole trajectories). The committed result used 4 s, which tuned the start
-# from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14): TUNE_SECONDS=0 is the next search.
-TUNE_SECONDS ?= 4
+# episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
+# at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14).
+TUNE_SECONDS ?= 0
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \

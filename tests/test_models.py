@@ -378,6 +378,9 @@ def test_for_inference_is_the_same_function_without_batch_norm(name, params, tmp
         ref = model.predict(x, rpm)
         torch.testing.assert_close(fast.predict(x, rpm), ref, rtol=1e-4, atol=1e-4 * ref.abs().max().item())
         torch.testing.assert_close(fast.step(x, rpm), model.step(x, rpm), rtol=1e-4, atol=1e-4)
+        # MPPI's layout runs the folded net feature-major (FoldedMLP.forward_fm): still the same function
+        soa = torch.stack(fast.step_soa(list(x.T), list(rpm.T)), -1)
+        torch.testing.assert_close(soa, model.step(x, rpm), rtol=1e-4, atol=1e-4)
     with pytest.raises(ConfigError, match="frozen"):
         fast.train()
     with pytest.raises(ConfigError, match="frozen"):
@@ -402,4 +405,9 @@ def test_folded_mlp_compiled_matches_eager(params):
     with torch.no_grad():
         eager = fast.net(x)
         compiled = torch.compile(fast.net, dynamic=False)(x)
-    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5 * eager.abs().max().item())
+        fm = fast.net.forward_fm(x.T.contiguous()).T  # feature-major: W·x, bias and tanh in one pass
+        fm_compiled = torch.compile(fast.net.forward_fm, dynamic=False)(x.T.contiguous()).T
+    tol = {"rtol": 1e-5, "atol": 1e-5 * eager.abs().max().item()}
+    torch.testing.assert_close(compiled, eager, **tol)
+    torch.testing.assert_close(fm, eager, **tol)
+    torch.testing.assert_close(fm_compiled, eager, **tol)

@@ -57,7 +57,7 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
     monkeypatch.delenv("RAY_ADDRESS", raising=False)  # a local Ray of its own
     r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=2, n_episodes=2,
                          max_duration_s=0.3, k_choices=(16,), t_range=(3, 4), budget=64, num_cpus=2,
-                         out_dir=tmp_path)
+                         out_dir=tmp_path, compile=False)
     import ray
 
     assert not ray.is_initialized()  # the search shut down the Ray it started
@@ -70,6 +70,7 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
                                                           + 0.1 * saved["metrics"]["rot_err"])
     assert {"git_commit", "ray", "optuna", "torch", "created_utc"} <= set(saved["provenance"])
     assert saved["search"]["task_set"] == f"eval_tasks(seed={search.TUNE_SEED})"
+    assert saved["search"]["compile"] is False
     assert r["best"] == saved["best"]
 
 
@@ -78,7 +79,7 @@ def test_the_hand_tuned_setting_is_the_first_trial(tmp_path, monkeypatch):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=1, n_episodes=1,
                          max_duration_s=0.2, k_choices=(512,), t_range=(16, 16), budget=8192, num_cpus=1,
-                         out_dir=tmp_path)
+                         out_dir=tmp_path, compile=False)
     (only,) = r["trials"]
     assert only["hand"] and only["config"]["K"] == 512 and only["config"]["T"] == 16
     assert only["config"]["sigma"] == pytest.approx(search.OURS.sigma)

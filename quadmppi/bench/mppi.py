@@ -41,6 +41,11 @@ BUDGET_MS = 1000 * DT_CTRL
 MLP_FLOP_PER_SAMPLE_STEP = 2 * (16 * 64 + 64 * 64 + 64 * 6)
 PEERS = ("pytorch_mppi", "pytorch_mppi-compiled")
 """pytorch_mppi run eagerly and with its own ``MPPI.compile()``; ratios are taken against the faster one."""
+GRIDS: dict[str, tuple[tuple[tuple[int, int], ...], tuple[int, ...], str, int]] = {
+    "cuda": (tuple((k, t) for t in (30, 50) for k in (1024, 4096, 16384, 65536)), (1, 100),
+             "K 1k/4k/16k/65k × T 30/50, E 1 and 100 (the GPU benchmark, `make bench-cuda`)", 1 << 22),
+}
+"""Named grids of ``--grid``: (K×T pairs, episode counts, description, E·K above which the eager rows are skipped)."""
 Q_PRESET = "controlled"
 """The Q of both controllers' cost."""
 TERMINAL_WEIGHT = 1.0
@@ -55,7 +60,14 @@ def make_model(name: str, device: str | torch.device) -> AnalyticalModel | Learn
     return m.eval().to(device)
 
 
-def _time(fn: Callable[[], object], repeats: int, warmup: int = 3, budget_s: float = 60.0) -> tuple[float, int]:
+def _time(fn: Callable[[], object], repeats: int, warmup: int = 3, budget_s: float = 60.0,
+          device: torch.device | None = None) -> tuple[float, int]:
+    if device is not None and device.type == "cuda":  # a call is done when the GPU is: wait for it inside the timing
+        call = fn
+
+        def fn() -> None:
+            call()
+            torch.cuda.synchronize(device)
     for _ in range(warmup):
         fn()
     times = []
@@ -73,7 +85,7 @@ def matmul_gflops(device: str | torch.device, n: int = 1024) -> float:
     """The machine's float32 matrix-product rate (GFLOP/s): the median time of an n×n ``torch.mm`` on ``device``."""
     a = torch.randn(n, n, device=device)
     b = torch.randn(n, n, device=device)
-    ms, _ = _time(lambda: torch.mm(a, b), 20)
+    ms, _ = _time(lambda: torch.mm(a, b), 20, device=torch.device(device))
     return 2 * n**3 / (ms / 1000) / 1e9
 
 
@@ -130,7 +142,7 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                     if big and not comp:
                         rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, first, "skipped: too slow"))
                         continue
-                    ms, n = _time(lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref), repeats)
+                    ms, n = _time(lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref), repeats, device=dev)
                     rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
                     print(_fmt(rows[-1]), flush=True)
                 sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
@@ -164,7 +176,7 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                         t0 = time.perf_counter()
                         fn()
                         first = time.perf_counter() - t0
-                        ms, n = _time(fn, repeats)
+                        ms, n = _time(fn, repeats, device=dev)
                     rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
                     print(_fmt(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
@@ -211,6 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     """Command line of the MPPI benchmark (``argv`` default: ``sys.argv[1:]``): run, write --out, print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="K=1024/T=30, episodes 1 and 32 only")
+    ap.add_argument("--grid", choices=tuple(GRIDS), default=None,
+                    help="a named grid instead of --kt/--episodes: "
+                         + "; ".join(f"{k}: {v[2]}" for k, v in GRIDS.items()))
+    ap.add_argument("--max-samples", type=int, default=None,
+                    help="E·K above which the eager rows are skipped (default 131072; with --grid, the grid's)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--out", default="results/bench_mppi.csv")
@@ -223,6 +240,11 @@ def main(argv: list[str] | None = None) -> int:
           "episodes": tuple(int(v) for v in args.episodes.split(",")), "models": tuple(args.models.split(","))}
     if args.quick:
         kw.update(kt=((1024, 30),), episodes=(1, 32))
+    if args.grid:
+        kt, episodes, _, max_samples = GRIDS[args.grid]
+        kw.update(kt=kt, episodes=episodes, max_samples=max_samples)
+    if args.max_samples is not None:
+        kw["max_samples"] = args.max_samples
     df = bench(repeats=args.repeats, device=args.device, **kw)
     if args.append and Path(args.out).exists():
         df = pd.concat([pd.read_csv(args.out), df], ignore_index=True)

@@ -236,6 +236,25 @@ class ErrorEstimate:
         return self.d[:, sel]
 
 
+CUDA_CHUNK = 10
+"""Horizon steps per compiled call on CUDA by default: one CUDA graph for every 10 steps (T = 30: 3 launches)."""
+
+
+def compile_options(device: torch.device | str, T: int, chunk: int | None = None) -> tuple[dict[str, str], int]:
+    """torch.compile's keyword options for MPPI's rollout on ``device`` and its horizon steps per compiled call.
+
+    CPU: Inductor's default mode and by default 1 step per call (the shortest compile; longer chunks
+    gained ≤ 14 % here at 5–17× the compile time). CUDA: ``mode='reduce-overhead'``, each call
+    captured once and then replayed as one CUDA graph, by default :data:`CUDA_CHUNK` steps per call,
+    so a rollout of T = 30 is 3 graph launches instead of 30 × (model + cost) kernel launches, and
+    horizons that are multiples of it share one compiled graph (a whole-horizon graph would compile
+    once per T, each one longer). ``chunk`` is capped at T.
+    """
+    cuda = torch.device(device).type == "cuda"
+    steps = chunk if chunk is not None else (CUDA_CHUNK if cuda else 1)
+    return ({"mode": "reduce-overhead"} if cuda else {}), min(T, steps)
+
+
 class MPPI:
     """MPPI over any dynamics model and any rollout cost, for E independent episodes at once.
 
@@ -272,7 +291,9 @@ class MPPI:
     episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost step) is
     fused by ``torch.compile`` (static shapes until ``keep`` changes E, then once more with a
     symbolic E; cached on disk by PyTorch); a longer chunk spreads the per-call overhead over more
-    steps but compiles proportionally longer.
+    steps but compiles proportionally longer. On CUDA (:func:`compile_options`) each compiled call is
+    captured as a CUDA graph (``mode='reduce-overhead'``) of :data:`CUDA_CHUNK` steps by default, so a
+    rollout is a few graph launches; the noise is drawn on the device by per-episode generators.
     """
 
     def __init__(
@@ -287,14 +308,14 @@ class MPPI:
         device: str | torch.device = "cpu",
         seeds: list[int] | None = None,
         compile: bool = False,
-        chunk: int = 1,
+        chunk: int | None = None,
         noise_scale: float | Sequence[float] | np.ndarray | torch.Tensor | None = None,
         observe: Sequence[int] | None = None,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
-        if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-            raise ConfigError(f"chunk={chunk!r} must be an integer ≥ 1 (horizon steps per compiled call)")
+        if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+            raise ConfigError(f"chunk={chunk!r} must be None or an integer ≥ 1 (horizon steps per compiled call)")
         if not isinstance(cfg, MPPIConfig):
             raise ConfigError(f"cfg={cfg!r} must be an MPPIConfig")
         obs = [] if observe is None else [int(i) for i in observe]
@@ -335,7 +356,9 @@ class MPPI:
         self.u_max = torch.as_tensor(hi, dtype=self.dtype, device=self.device)
         self.u_init = torch.as_tensor(init, dtype=self.dtype, device=self.device)
         self._lo64, self._hi64 = lo, hi
-        self.chunk = min(cfg.T, chunk)
+        options, self.chunk = compile_options(self.device, cfg.T, chunk)
+        # torch.compile's mode of the rollout ('default'; 'reduce-overhead' on CUDA); None: eager
+        self.compile_mode = options.get("mode", "default") if compile else None
         # dynamic=None: static shapes first; after keep() changes E PyTorch recompiles once with a
         # symbolic batch size and reuses that for every later size.
         self._steps = self._horizon_steps
@@ -345,7 +368,7 @@ class MPPI:
             dcfg = torch._dynamo.config
             dcfg.recompile_limit = max(dcfg.recompile_limit, 256)
             dcfg.accumulated_recompile_limit = max(dcfg.accumulated_recompile_limit, 4096)
-            self._steps = torch.compile(self._horizon_steps, dynamic=None)
+            self._steps = torch.compile(self._horizon_steps, dynamic=None, **options)
         self.reset(seeds)
 
     def reset(self, seeds: list[int] | None = None) -> None:

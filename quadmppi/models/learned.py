@@ -151,12 +151,33 @@ class FoldedMLP(nn.Module):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
             x = torch.addmm(b, x, w)
             if i < self.n - 1:
-                if fused:
-                    e = torch.exp(-2.0 * x.abs())
-                    x = torch.sign(x) * (1.0 - e) / (1.0 + e)
-                else:
-                    x = torch.tanh(x)
+                x = _tanh(x, fused)
         return x
+
+    def forward_fm(self, x: torch.Tensor) -> torch.Tensor:
+        """The network output (n_out, B) for feature-major inputs x (n_in, B) (MPPI's layout).
+
+        W·x products without a bias (a bias-initialised product copies the bias into every column
+        first); the bias is applied in the element-wise pass that also applies tanh, which
+        ``torch.compile`` fuses into one kernel. It is subtracted as −b (exactly x + b): Inductor turns
+        ``mm + b`` back into a bias-initialised product on CPU. The same function as ``forward`` to
+        float32 rounding.
+        """
+        fused = x.device.type == "cpu" and torch.compiler.is_compiling()
+        for i in range(self.n):
+            w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
+            x = torch.mm(w.T, x) - (-b)[:, None]
+            if i < self.n - 1:
+                x = _tanh(x, fused)
+        return x
+
+
+def _tanh(x: torch.Tensor, fused: bool) -> torch.Tensor:
+    """tanh; with ``fused`` as sign(x)·(1 − e)/(1 + e), e = exp(−2|x|) (vectorised by Inductor on CPU)."""
+    if not fused:
+        return torch.tanh(x)
+    e = torch.exp(-2.0 * x.abs())
+    return torch.sign(x) * (1.0 - e) / (1.0 + e)
 
 
 @torch.no_grad()
@@ -225,6 +246,20 @@ class LearnedModel(DynamicsModel):
         lead = f.shape[:-1]
         y = self.net(f.reshape(-1, f.shape[-1])).reshape(*lead, self.n_out)
         return self.out_norm.inverse(y)
+
+    def predict_soa(self, f: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The de-normalised network outputs (6 tensors) of the feature components ``f`` (n_in tensors, one shape).
+
+        A folded inference copy runs feature-major (``FoldedMLP.forward_fm``: the components are the
+        rows of its input and the outputs its rows, with no transposing copy); otherwise the
+        components are stacked into (…, n_in) rows as in ``predict``.
+        """
+        if isinstance(self.net, FoldedMLP):
+            x = torch.stack(f, 0)
+            return list(self.net.forward_fm(x.reshape(self.n_in, -1)).reshape(self.n_out, *x.shape[1:]).unbind(0))
+        x = torch.stack(f, -1)
+        out = self.out_norm.inverse(self.net(self.in_norm(x).reshape(-1, self.n_in)))
+        return list(out.reshape(*x.shape[:-1], self.n_out).unbind(-1))
 
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13): ``integrate`` of the ``predict``-ed output; no input checks."""
@@ -301,10 +336,8 @@ class MLPPaper(LearnedModel):
         ww = [r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz,
               r[6] * wx + r[7] * wy + r[8] * wz]
         inv = 1.0 / self.params.max_rpm
-        f = torch.stack([*[torch.sin(a) for a in rpy], *[torch.cos(a) for a in rpy], vx, vy, vz, *ww,
-                         *[ui * inv for ui in u]], -1)
-        out = self.out_norm.inverse(self.net(self.in_norm(f).reshape(-1, self.n_in))).reshape(*f.shape[:-1], 6)
-        ax, ay, az, bx, by, bz = out.unbind(-1)
+        ax, ay, az, bx, by, bz = self.predict_soa([*[torch.sin(a) for a in rpy], *[torch.cos(a) for a in rpy],
+                                                   vx, vy, vz, *ww, *[ui * inv for ui in u]])
         dt = self.dt
         q1 = rotations.rpy_to_quat_parts(*[a + w * dt for a, w in zip(rpy, ww, strict=True)])
         r1 = rotations.quat_to_matrix_parts(*q1)
@@ -386,10 +419,8 @@ class MLPResidual(LearnedModel):
         ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
         inv = 1.0 / self.params.max_rpm
         height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
-        f = torch.stack([r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv, u[2] * inv, u[3] * inv,
-                         height, *[c * inv for c in s[13:]]], -1)
-        out = self.out_norm.inverse(self.net(self.in_norm(f).reshape(-1, self.n_in))).reshape(*f.shape[:-1], 6)
-        ox, oy, oz, dx, dy, dz = out.unbind(-1)
+        ox, oy, oz, dx, dy, dz = self.predict_soa([r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv,
+                                                   u[2] * inv, u[3] * inv, height, *[c * inv for c in s[13:]]])
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
         return self.base.step_soa(s[:13], u, extra) + list(u)[:self.extra_dim] + s[13:9 + self.extra_dim]

@@ -98,8 +98,11 @@ def _chunks(n: int, rungs: int = RUNGS) -> list[int]:
 
 def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Callable[[str, str], DynamicsModel],
           n_episodes: int, max_duration_s: float | None, rot_weight: float, budget: int, base: str,
-          report: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
-    """One trial: fly the tuning set in chunks, ``report`` the running metrics after each; returns the last."""
+          report: Callable[[dict[str, Any]], None], compile: bool = False) -> dict[str, Any]:
+    """One trial: fly the tuning set in chunks, ``report`` the running metrics after each; returns the last.
+
+    ``compile``: MPPI's horizon step fused by torch.compile, as Table 1 flies it (its ms per step then compare).
+    """
     import torch
 
     torch.set_num_threads(1)
@@ -121,7 +124,7 @@ def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Cal
         # the chunk's episodes keep their seeds (cfg.seed + global episode index)
         chunk_cfg = replace(cfg, seed=cfg.seed + done)
         res = evaluate(physics, "mppi", trajs[done:done + n], model=model, mppi_cfg=chunk_cfg, q=q,
-                       progress=False, max_duration_s=max_duration_s)
+                       progress=False, max_duration_s=max_duration_s, compile=compile)
         done += n
         frames.append(res.episodes)
         ms.append(float(res.episodes.ms_per_step.iloc[0]))
@@ -158,13 +161,15 @@ def _provenance() -> dict[str, Any]:
 
 
 def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], DynamicsModel] | None = None,
-              n_trials: int = 16, n_episodes: int = 8, max_duration_s: float | None = 4.0, rot_weight: float = 0.1,
+              n_trials: int = 16, n_episodes: int = 8, max_duration_s: float | None = None, rot_weight: float = 0.1,
               budget: int = 16384, base: str = "controlled", seed: int = 0,
               out_dir: str | Path | None = "docs/measurements/tuned",
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
-              data_dir: str = "data") -> dict[str, Any]:
+              data_dir: str = "data", compile: bool = True) -> dict[str, Any]:
     """Run the search; return (and write to ``out_dir``/<physics>-<model>.json unless None) the result.
+
+    ``compile``: each trial's MPPI compiled as in Table 1 (default; False: eager, for quick checks).
 
     ``load_model(physics, name)`` default: ``learning.checkpoints.get_model`` from ``models_dir`` /
     ``data_dir``. ``seed`` seeds Optuna's TPE sampler. Ray: a running cluster at ``address`` (or
@@ -213,7 +218,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         trainable = tune.with_resources(
             tune.with_parameters(_tune_trainable, physics=physics, model_name=model, load_model=load_model,
                                  n_episodes=n_episodes, max_duration_s=max_duration_s, rot_weight=rot_weight,
-                                 budget=budget, base=base), {"cpu": 1})
+                                 budget=budget, base=base, compile=compile), {"cpu": 1})
         tuner = tune.Tuner(trainable, param_space=search_space(k_choices, t_range),
                            tune_config=tune.TuneConfig(search_alg=search, scheduler=scheduler, num_samples=n_trials,
                                                        metric="objective", mode="min"),
@@ -248,7 +253,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         "search": {"n_trials": n_trials, "n_episodes": n_episodes, "max_duration_s": max_duration_s,
                    "task_set": f"eval_tasks(seed={TUNE_SEED})", "rot_weight": rot_weight, "budget_K_T": budget,
                    "base_preset": base, "sampler": f"optuna TPESampler(seed={seed})",
-                   "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "wall_s": wall,
+                   "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "compile": compile, "wall_s": wall,
                    "k_choices": list(k_choices), "t_range": list(t_range)},
         "provenance": _provenance(),
         "trials": trials,
@@ -275,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="analytical")
     ap.add_argument("--trials", type=int, default=16)
     ap.add_argument("--episodes", type=int, default=8)
-    ap.add_argument("--seconds", type=float, default=4.0, help="episode length cap (0: whole trajectories)")
+    ap.add_argument("--seconds", type=float, default=0.0, help="episode length cap (0, the default: whole episodes)")
     ap.add_argument("--rot-weight", type=float, default=0.1)
     ap.add_argument("--budget", type=int, default=16384, help="max K·T (sample-steps per control step)")
     ap.add_argument("--seed", type=int, default=0)
@@ -284,13 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--address", default=None, help="a running Ray cluster (default $RAY_ADDRESS, else local)")
     ap.add_argument("--models-dir", default="models")
     ap.add_argument("--data-dir", default="data")
+    ap.add_argument("--no-compile", action="store_true", help="fly the trials eagerly (default: compiled, as Table 1)")
     ap.add_argument("--out-dir", default="docs/measurements/tuned",
                     help="where <physics>-<model>.json goes (notebook 03 flies the ones in docs/measurements/tuned)")
     a = ap.parse_args(argv)
     r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
                   max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,
                   out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
-                  data_dir=a.data_dir)
+                  data_dir=a.data_dir, compile=not a.no_compile)
     print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
     print(f"written to {r.get('path')}")
     return 0
