@@ -249,10 +249,13 @@ TUNE_BUDGET ?= 8192
 # episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
 # at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14).
 TUNE_SECONDS ?= 0
+# the Q preset whose blocks the search scales
+TUNE_BASE ?= controlled
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \
-			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --models-dir $(MODELS) \
+			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
+			--models-dir $(MODELS) \
 			--data-dir $(DATA) \
 			--out-dir docs/measurements/tuned; done
 
