@@ -251,10 +251,15 @@ TUNE_BUDGET ?= 8192
 TUNE_SECONDS ?= 0
 # the Q preset whose blocks the search scales
 TUNE_BASE ?= controlled
+# the objective's robustness: the share of worst tuning episodes left out of its mean, and the crash rate above
+# which a trial is penalised (0 and 1: the plain mean, as the committed controlled-base search used)
+TUNE_TRIM ?= 0
+TUNE_MAX_CRASH ?= 1
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \
 			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
+			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) \
 			--models-dir $(MODELS) \
 			--data-dir $(DATA) \
 			--out-dir docs/measurements/tuned; done

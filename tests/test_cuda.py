@@ -28,7 +28,8 @@ def test_cpu_mppi_records_its_compile_mode():
     cost = PositionCost()
     eager = MPPI(DoubleIntegrator(), cost, MPPIConfig(K=8, T=5, ess=None), -1.0, 1.0, [0.0], noise_scale=1.0)
     assert (eager.compile_mode, eager.chunk) == (None, 1)
-    fused = MPPI(DoubleIntegrator(), cost, MPPIConfig(K=8, T=5, ess=None), -1.0, 1.0, [0.0], noise_scale=1.0, compile=True)
+    fused = MPPI(DoubleIntegrator(), cost, MPPIConfig(K=8, T=5, ess=None), -1.0, 1.0, [0.0], noise_scale=1.0,
+                 compile=True)
     assert (fused.compile_mode, fused.chunk) == ("default", 1)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 
+import numpy as np
 import pytest
 
 from quadmppi.control.cost import Q_PRESETS
@@ -84,3 +85,31 @@ def test_the_hand_tuned_setting_is_the_first_trial(tmp_path, monkeypatch):
     assert only["hand"] and only["config"]["K"] == 512 and only["config"]["T"] == 16
     assert only["config"]["sigma"] == pytest.approx(search.OURS.sigma)
     assert r["best"]["q_diag"] == pytest.approx(list(Q_PRESETS["controlled"]))  # base: Table 1's main preset
+
+
+def test_trimmed_objective_by_hand():
+    scores = np.array([0.01, 0.02, 0.03, 0.04, 1.0])  # one hard episode
+    none = np.zeros(5, dtype=bool)
+    assert search.trimmed_objective(scores, none, 0.0, 1.0) == pytest.approx(1.10 / 5)  # the plain mean
+    assert search.trimmed_objective(scores, none, 0.2, 1.0) == pytest.approx(0.10 / 4)  # the worst 1 of 5 left out
+    assert search.trimmed_objective(scores, none, 0.1, 1.0) == pytest.approx(1.10 / 5)  # ⌊0.5⌋ = 0 left out
+    one = np.array([0, 0, 0, 0, 1], dtype=bool)  # crash rate 0.2
+    assert search.trimmed_objective(scores, one, 0.2, 0.2) == pytest.approx(0.025)  # at the limit: no penalty
+    assert search.trimmed_objective(scores, one, 0.2, 0.1) == pytest.approx(0.025 + search.CRASH_PENALTY)
+
+
+def test_bad_robustness_settings_are_named():
+    with pytest.raises(ConfigError, match=r"trim=0.5 must be in \[0, 0.5\)"):
+        search.check_robustness(0.5, 1.0)
+    with pytest.raises(ConfigError, match=r"max_crash_rate=-0.1 must be in \[0, 1\]"):
+        search.tune_mppi("explicit", "analytical", load_model=_loader(), max_crash_rate=-0.1)
+
+
+def test_a_trial_reports_the_trimmed_objective_and_the_plain_means():
+    got = []
+    out = search.trial({"K": 16, "T": 3, "sigma": 0.01, "ess": 5.0, **{f"q_{b}": 1.0 for b in search.BLOCKS}},
+                       "explicit", "analytical", _loader(), 4, 0.3, 0.1, budget=64, base="tuned",
+                       report=got.append, trim=0.25)
+    assert [r["episodes"] for r in got] == [1, 2, 4]
+    assert not out["over_budget"] and np.isfinite(out["pos_err"])
+    assert out["objective"] <= out["pos_err"] + 0.1 * out["rot_err"] + 1e-12  # the worst episode left out

@@ -4,8 +4,12 @@
 MPPI's settings (``control.quad.OURS`` with K, T, σ, ESS and Q searched) for one physics × model on a
 **tuning task set disjoint from the evaluation set**: the
 evaluation's task families drawn with :data:`TUNE_SEED` instead of ``EVAL_SEED`` (at low altitude where
-the physics flies there). The objective, minimised, is mean position error (m) + ``rot_weight`` × mean
-rotation error (rad); each trial also records its crash rate and ms per MPPI step. The compute budget is
+the physics flies there). The objective, minimised, is the **trimmed mean** over episodes of each episode's
+position error (m) + ``rot_weight`` × rotation error (rad): the worst ``trim`` share of the episodes is left
+out, so that one hard episode (a crash under most settings) does not decide the ranking, and a trial whose
+crash rate exceeds ``max_crash_rate`` gets :data:`CRASH_PENALTY` added (a crash is not traded for accuracy);
+``trim`` 0 and ``max_crash_rate`` 1 give the plain mean. Each trial also records its plain means, crash rate
+and ms per MPPI step. The compute budget is
 a constraint on the work, not on the clock (the clock of a shared machine is not reproducible): a trial
 with K·T above ``budget`` sample-steps is not flown and gets :data:`OVER_BUDGET` as its objective. The
 Q searched is the ``base`` preset's diagonal (default "controlled", Table 1's main preset) with its blocks
@@ -53,6 +57,8 @@ RUNGS = 3
 """Chunks of episodes per trial; the objective is reported after each (ASHA's rungs)."""
 OVER_BUDGET = 1e3
 """Objective of a trial whose K·T exceeds the budget (it is not flown)."""
+CRASH_PENALTY = 1.0
+"""Added to the objective of a trial whose crash rate exceeds ``max_crash_rate`` (m; above any tracking error)."""
 K_CHOICES = (128, 256, 512, 1024)
 SIGMA_RANGE = (0.003, 0.05)
 """σ (a fraction of hover RPM) searched around our MPPI's 0.01 (``control.quad.OURS``)."""
@@ -96,13 +102,34 @@ def _chunks(n: int, rungs: int = RUNGS) -> list[int]:
     return [first, first, n - 2 * first] if rungs == 3 else [n]
 
 
+def trimmed_objective(scores: np.ndarray, crashed: np.ndarray, trim: float, max_crash_rate: float) -> float:
+    """The mean of the per-episode ``scores`` without the worst ⌊trim·n⌋, + CRASH_PENALTY if the crash rate > max."""
+    scores = np.sort(np.asarray(scores, dtype=float))
+    if scores.size == 0:
+        raise ConfigError("trimmed_objective needs at least one episode")
+    keep = scores.size - int(np.floor(trim * scores.size + 1e-9))
+    value = float(scores[:max(keep, 1)].mean())
+    return value + (CRASH_PENALTY if float(np.mean(crashed)) > max_crash_rate + 1e-12 else 0.0)
+
+
+def check_robustness(trim: float, max_crash_rate: float) -> None:
+    """Refuse a ``trim`` outside [0, 0.5) or a ``max_crash_rate`` outside [0, 1], naming it."""
+    if not 0.0 <= trim < 0.5:
+        raise ConfigError(f"trim={trim!r} must be in [0, 0.5) (the share of worst episodes left out; 0: the mean)")
+    if not 0.0 <= max_crash_rate <= 1.0:
+        raise ConfigError(f"max_crash_rate={max_crash_rate!r} must be in [0, 1] (1: crashes are not penalised)")
+
+
 def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Callable[[str, str], DynamicsModel],
           n_episodes: int, max_duration_s: float | None, rot_weight: float, budget: int, base: str,
-          report: Callable[[dict[str, Any]], None], compile: bool = False) -> dict[str, Any]:
+          report: Callable[[dict[str, Any]], None], compile: bool = False, trim: float = 0.0,
+          max_crash_rate: float = 1.0) -> dict[str, Any]:
     """One trial: fly the tuning set in chunks, ``report`` the running metrics after each; returns the last.
 
     ``compile``: MPPI's horizon step fused by torch.compile, as Table 1 flies it (its ms per step then compare).
+    ``trim`` / ``max_crash_rate``: the objective's robustness (module docstring; defaults: the plain mean).
     """
+    check_robustness(trim, max_crash_rate)
     import torch
 
     torch.set_num_threads(1)
@@ -128,10 +155,12 @@ def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Cal
         done += n
         frames.append(res.episodes)
         ms.append(float(res.episodes.ms_per_step.iloc[0]))
-        pos = float(np.concatenate([f.pos_err.to_numpy() for f in frames]).mean())
-        rot = float(np.concatenate([f.rot_err.to_numpy() for f in frames]).mean())
-        crash = float(np.concatenate([f.crashed.to_numpy() for f in frames]).mean())
-        out = {"objective": pos + rot_weight * rot, "pos_err": pos, "rot_err": rot, "crash_rate": crash,
+        pos_e = np.concatenate([f.pos_err.to_numpy() for f in frames])
+        rot_e = np.concatenate([f.rot_err.to_numpy() for f in frames])
+        crashed = np.concatenate([f.crashed.to_numpy() for f in frames])
+        pos, rot, crash = float(pos_e.mean()), float(rot_e.mean()), float(crashed.mean())
+        objective = trimmed_objective(pos_e + rot_weight * rot_e, crashed, trim, max_crash_rate)
+        out = {"objective": objective, "pos_err": pos, "rot_err": rot, "crash_rate": crash,
                "ms_per_step": float(np.nanmedian(ms)), "episodes": done, "over_budget": False}
         report(out)
     return out
@@ -166,10 +195,12 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
               out_dir: str | Path | None = "docs/measurements/tuned",
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
-              data_dir: str = "data", compile: bool = True) -> dict[str, Any]:
+              data_dir: str = "data", compile: bool = True, trim: float = 0.0,
+              max_crash_rate: float = 1.0) -> dict[str, Any]:
     """Run the search; return (and write to ``out_dir``/<physics>-<model>.json unless None) the result.
 
     ``compile``: each trial's MPPI compiled as in Table 1 (default; False: eager, for quick checks).
+    ``trim`` / ``max_crash_rate``: the objective's robustness (module docstring; defaults: the plain mean).
 
     ``load_model(physics, name)`` default: ``learning.checkpoints.get_model`` from ``models_dir`` /
     ``data_dir``. ``seed`` seeds Optuna's TPE sampler. Ray: a running cluster at ``address`` (or
@@ -189,6 +220,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         raise ConfigError(f"rot_weight={rot_weight!r} must be ≥ 0 (the weight of the rotation error)")
     if max_duration_s is not None and not max_duration_s > 0:
         raise ConfigError(f"max_duration_s={max_duration_s!r} must be > 0 or None (the whole trajectories)")
+    check_robustness(trim, max_crash_rate)
     get_physics(physics)  # ConfigError naming an unknown physics
     q_diagonal({f"q_{b}": 1.0 for b in BLOCKS}, base)
     if load_model is None:
@@ -218,7 +250,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         trainable = tune.with_resources(
             tune.with_parameters(_tune_trainable, physics=physics, model_name=model, load_model=load_model,
                                  n_episodes=n_episodes, max_duration_s=max_duration_s, rot_weight=rot_weight,
-                                 budget=budget, base=base, compile=compile), {"cpu": 1})
+                                 budget=budget, base=base, compile=compile, trim=trim,
+                                 max_crash_rate=max_crash_rate), {"cpu": 1})
         tuner = tune.Tuner(trainable, param_space=search_space(k_choices, t_range),
                            tune_config=tune.TuneConfig(search_alg=search, scheduler=scheduler, num_samples=n_trials,
                                                        metric="objective", mode="min"),
@@ -249,10 +282,14 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         "best": {"K": int(c["K"]), "T": int(c["T"]), "sigma": float(c["sigma"]), "ess": float(c["ess"]),
                  "q_scale": {b: float(c[f"q_{b}"]) for b in BLOCKS}, "q_diag": q_diagonal(c, base)},
         "metrics": {k: best[k] for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step")},
-        "objective": f"pos_err + {rot_weight} * rot_err (mean over episodes)",
+        "objective": (f"pos_err + {rot_weight} * rot_err (mean over episodes)" if trim == 0 else
+                      f"pos_err + {rot_weight} * rot_err per episode, mean without the worst {trim:g} of the "
+                      "episodes") + (f"; + {CRASH_PENALTY} if the crash rate > {max_crash_rate:g}"
+                                     if max_crash_rate < 1 else ""),
         "search": {"n_trials": n_trials, "n_episodes": n_episodes, "max_duration_s": max_duration_s,
                    "task_set": f"eval_tasks(seed={TUNE_SEED})", "rot_weight": rot_weight, "budget_K_T": budget,
-                   "base_preset": base, "sampler": f"optuna TPESampler(seed={seed})",
+                   "base_preset": base, "trim": trim, "max_crash_rate": max_crash_rate,
+                   "sampler": f"optuna TPESampler(seed={seed})",
                    "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "compile": compile, "wall_s": wall,
                    "k_choices": list(k_choices), "t_range": list(t_range)},
         "provenance": _provenance(),
@@ -289,6 +326,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--address", default=None, help="a running Ray cluster (default $RAY_ADDRESS, else local)")
     ap.add_argument("--models-dir", default="models")
     ap.add_argument("--data-dir", default="data")
+    ap.add_argument("--trim", type=float, default=0.0,
+                    help="share of the worst episodes left out of the objective's mean (0, the default: the mean)")
+    ap.add_argument("--max-crash-rate", type=float, default=1.0,
+                    help=f"a trial crashing more often gets +{CRASH_PENALTY} (1, the default: no penalty)")
     ap.add_argument("--no-compile", action="store_true", help="fly the trials eagerly (default: compiled, as Table 1)")
     ap.add_argument("--out-dir", default="docs/measurements/tuned",
                     help="where <physics>-<model>.json goes (notebook 03 flies the ones in docs/measurements/tuned)")
@@ -296,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
                   max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,
                   out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
-                  data_dir=a.data_dir, compile=not a.no_compile)
+                  data_dir=a.data_dir, compile=not a.no_compile, trim=a.trim, max_crash_rate=a.max_crash_rate)
     print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
     print(f"written to {r.get('path')}")
     return 0
