@@ -2,6 +2,7 @@
 
 import pandas as pd
 import pytest
+import torch
 
 from quadmppi.bench import mppi as bench_mppi
 from quadmppi.bench import sim as bench
@@ -72,3 +73,30 @@ def test_bench_main_passes_its_argv_to_the_executor_benchmark(monkeypatch):
     monkeypatch.setattr(bench_executor, "main", lambda argv: got.append(argv) or 0)
     assert bench.main(["executor", "--episodes", "2"]) == 0
     assert got == [["--episodes", "2"]]
+
+
+def test_side_by_side_timing_calls_each_implementation_once_per_round_in_turn():
+    order = []
+    calls = {"a": lambda: order.append("a"), "b": lambda: order.append("b")}
+    timed = bench_mppi._time_side_by_side(calls, repeats=4, warmup=1)
+    assert order == ["a", "b"] + ["a", "b"] * 4  # warm-up, then 4 interleaved rounds
+    assert {k: n for k, (_, n) in timed.items()} == {"a": 4, "b": 4}
+
+
+def test_our_compiled_step_fuses_a_divisor_of_the_horizon_for_one_episode_on_cpu():
+    cpu = torch.device("cpu")
+    assert bench_mppi.ours_chunk(cpu, 30, 1, None) == 10
+    assert bench_mppi.ours_chunk(cpu, 16, 1, None) == 8  # the largest divisor ≤ 10: one graph for the horizon
+    assert bench_mppi.ours_chunk(cpu, 7, 1, None) == 7
+    assert bench_mppi.ours_chunk(cpu, 30, 32, None) is None  # batches: the library's default
+    assert bench_mppi.ours_chunk(torch.device("cuda"), 30, 1, None) is None
+    assert bench_mppi.ours_chunk(cpu, 30, 1, 3) == 3
+    with pytest.raises(ConfigError, match="chunk=0 must be None or an integer ≥ 1"):
+        bench_mppi.bench(chunk=0)
+
+
+@pytest.mark.slow
+def test_the_benchmark_records_the_chunk_of_our_compiled_rows(tmp_path):
+    df = bench_mppi.bench(models=("analytical",), kt=((16, 4),), episodes=(1,), repeats=2, peers=("pytorch_mppi",))
+    ours = df[df.impl == "quadmppi-compiled"]
+    assert ours.chunk.tolist() == [4] and df[df.impl != "quadmppi-compiled"].chunk.isna().all()

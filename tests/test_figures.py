@@ -227,3 +227,19 @@ def test_error_vs_smoothness_draws_every_row_and_the_sweep():
     assert "RPM" in left.get_xlabel() and "(m)" in left.get_ylabel()
     fig2 = error_vs_smoothness(table.drop(columns="du_mean"), None)  # an old table: nothing to draw, no error
     assert not fig2.axes[0].collections
+
+
+def test_benchmark_bars_one_panel_per_horizon_and_the_ratio_above_ours():
+    rows = []
+    for K, T in ((16, 4), (32, 5)):
+        for impl, ms in (("quadmppi", 4.0), ("quadmppi-compiled", 1.0), ("pytorch_mppi", 5.0),
+                         ("pytorch_mppi-compiled", 3.0)):
+            rows.append({"impl": impl, "model": "analytical", "K": K, "T": T, "episodes": 1, "ms_per_step": ms,
+                         "peer_over_ours": 3.0 if impl == "quadmppi-compiled" else np.nan})
+    fig = figures.benchmark_bars(pd.DataFrame(rows))
+    assert len(fig.axes) == 2
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert texts == ["3.0×"]
+    assert len(fig.axes[0].patches) == 4
+    with pytest.raises(ConfigError, match=r"lacks the columns \['peer_over_ours'\]"):
+        figures.benchmark_bars(pd.DataFrame(rows).drop(columns="peer_over_ours"))

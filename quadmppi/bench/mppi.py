@@ -6,7 +6,10 @@ its own ``MPPI.compile()`` (``peer_over_ours``; which one in ``faster_peer``) �
 20.8 ms real-time budget at 48 Hz, and writes
 ``results/bench_mppi.csv``. Both run float32 under ``torch.inference_mode()`` with
 the threads of ``configure_threads(reproducible=False)`` (the available cores, or ``QUADMPPI_THREADS``;
-recorded in the ``threads`` column); each figure is the median of ``repeats`` calls after warm-up. The
+recorded in the ``threads`` column); each figure is the median of ``repeats`` calls after warm-up, and the
+implementations of a row are timed side by side, one call of each per round, so that a shared machine's
+changing speed reaches all of them alike (their ratio is what the row measures). Our compiled MPPI for one
+episode on CPU fuses up to 10 horizon steps per compiled call (:func:`ours_chunk`; ``chunk`` column). The
 peer gets our model's ``step`` on (K, 13) states as its dynamics and our eq. (3) cost as its running
 cost (crash term included) plus the same terminal cost φ = TERMINAL_WEIGHT·q(x_T), added at the last
 horizon step through pytorch_mppi's step-dependent cost (``MPPI_Batched`` 0.9.1 has no
@@ -81,6 +84,55 @@ def _time(fn: Callable[[], object], repeats: int, warmup: int = 3, budget_s: flo
     return 1000 * statistics.median(times), len(times)
 
 
+def _inference(fn: Callable[[], object]) -> object:
+    with torch.inference_mode():
+        return fn()
+
+
+def _time_side_by_side(calls: dict[str, Callable[[], object]], repeats: int, warmup: int = 3,
+                       budget_s: float = 120.0, device: torch.device | None = None) -> dict[str, tuple[float, int]]:
+    """Median ms and count of each call, timed in interleaved rounds (each round calls each one once, in turn).
+
+    Stops after ``repeats`` rounds, or after ``budget_s`` once 5 rounds are done. On CUDA each call waits
+    for the GPU inside its timing.
+    """
+    sync = device is not None and device.type == "cuda"
+    for fn in calls.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in calls}
+    t_end = time.perf_counter() + budget_s
+    for r in range(repeats):
+        for k, fn in calls.items():
+            t0 = time.perf_counter()
+            fn()
+            if sync:
+                torch.cuda.synchronize(device)
+            times[k].append(time.perf_counter() - t0)
+        if time.perf_counter() > t_end and r + 1 >= 5:
+            break
+    return {k: (1000 * statistics.median(v), len(v)) for k, v in times.items()}
+
+
+LATENCY_CHUNK = 10
+"""Horizon steps per compiled call of our CPU MPPI for a single episode (E = 1) in the benchmark."""
+
+
+def ours_chunk(device: torch.device, T: int, E: int, chunk: int | None) -> int | None:
+    """The horizon steps per compiled call the benchmark gives our compiled MPPI (None: the library's default).
+
+    ``chunk`` given: that. Otherwise on CPU with E = 1 (one drone's controller, where the per-call
+    overhead of a compiled call, ≈ 0.1 ms, is a third of a 1024-sample step) the largest divisor of T
+    up to :data:`LATENCY_CHUNK`, so that the rollout is a few calls of one graph; its longer compile shows in
+    ``first_call_s``. Batches (E > 1) and CUDA keep the library's default (``control.mppi.compile_options``).
+    """
+    if chunk is not None:
+        return chunk
+    if device.type != "cpu" or E != 1:
+        return None
+    return max(c for c in range(1, min(T, LATENCY_CHUNK) + 1) if T % c == 0)
+
+
 def matmul_gflops(device: str | torch.device, n: int = 1024) -> float:
     """The machine's float32 matrix-product rate (GFLOP/s): the median time of an n×n ``torch.mm`` on ``device``."""
     a = torch.randn(n, n, device=device)
@@ -93,15 +145,19 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
           kt: tuple[tuple[int, int], ...] = ((1024, 30), (4096, 50)),
           episodes: tuple[int, ...] = (1, 8, 32, 100),
           repeats: int = 20, device: str = "cpu", compile_ours: bool = True, out: str | Path | None = None,
-          max_samples: int = 1 << 17, peers: tuple[str, ...] = PEERS) -> pd.DataFrame:
-    """Run the grid (skipping E·K·T·substep work above ``max_samples``·T for the eager peers).
+          max_samples: int = 1 << 17, peers: tuple[str, ...] = PEERS, chunk: int | None = None) -> pd.DataFrame:
+    """Run the grid (skipping the eager rows where E·K > ``max_samples``).
 
     ``peers``: which of :data:`PEERS` to time (default both: every ratio is against the faster one).
+    ``chunk``: horizon steps per compiled call of our compiled MPPI (default :func:`ours_chunk`).
+    The implementations of one grid row are timed side by side in interleaved rounds.
     """
     from quadmppi.core.errors import ConfigError
 
     if not peers or any(x not in PEERS for x in peers):
         raise ConfigError(f"peers={peers!r} must be a non-empty subset of {PEERS}")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ConfigError(f"chunk={chunk!r} must be None or an integer ≥ 1 (horizon steps per compiled call)")
     from pytorch_mppi import MPPI as PeerMPPI
     from pytorch_mppi import MPPI_Batched as PeerBatched
 
@@ -113,6 +169,7 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
     ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
     half_h = 0.5 * p.collision_height
     rows = []
+    chunks: dict[str, int] = {}
     gpu = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
     for mname in models:
         model = make_model(mname, dev).for_inference()  # the peer rolls out the same folded network
@@ -130,29 +187,27 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                 ref = ref12.expand(E, T, 12).contiguous()
                 cfg = MPPIConfig(K=K, T=T, ess=None, lam=1.0, sigma=0.05)
                 big = E * K > max_samples
-                impls = {"quadmppi": False}
-                if compile_ours:
-                    impls["quadmppi-compiled"] = True
+                calls: dict[str, Callable[[], object]] = {}  # impl → one control step, timed side by side below
+                firsts: dict[str, float] = {}
+                impls = {"quadmppi": False} | ({"quadmppi-compiled": True} if compile_ours else {})
                 for impl, comp in impls.items():
+                    step_chunk = ours_chunk(dev, T, E, chunk) if comp else None
                     ctrl = quad_mppi(model, cfg, q=Q_PRESET, params=p, crash_cost=CRASH_COST,
-                                     terminal_weight=TERMINAL_WEIGHT, n_episodes=E, device=dev, compile=comp)
+                                     terminal_weight=TERMINAL_WEIGHT, n_episodes=E, device=dev, compile=comp,
+                                     chunk=step_chunk)
                     t0 = time.perf_counter()
                     ctrl.command(x0, ref)
-                    first = time.perf_counter() - t0
+                    firsts[impl] = time.perf_counter() - t0
                     if big and not comp:
-                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, first, "skipped: too slow"))
+                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, firsts[impl], "skipped: too slow"))
                         continue
-                    ms, n = _time(lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref), repeats, device=dev)
-                    rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
-                    print(_fmt(rows[-1]), flush=True)
+                    calls[impl] = lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref)
+                    if comp:
+                        chunks[impl] = ctrl.chunk
                 sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
                 u_min = torch.zeros(4, device=dev)
                 u_max = torch.full((4,), p.max_rpm, device=dev)
                 u_init = torch.full((4,), p.hover_rpm, device=dev)
-                if big:
-                    for impl in peers:
-                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
-                    continue
                 # running cost, and at the last step also the terminal cost φ(x_T) = TERMINAL_WEIGHT·q(x_T),
                 # as ours: a per-step factor indexed by t (no Python branch, so torch.compile keeps one graph)
                 step_factor = torch.ones(T, device=dev)
@@ -164,6 +219,9 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                 peer_kw = {"horizon": T, "device": dev, "lambda_": 1.0, "u_min": u_min, "u_max": u_max,
                            "u_init": u_init, "step_dependent_dynamics": True}
                 for impl in peers:
+                    if big:
+                        rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
+                        continue
                     with torch.inference_mode():
                         if E == 1:
                             peer = PeerMPPI(dynamics, peer_cost, 13, sigma, num_samples=K, **peer_kw)
@@ -175,9 +233,13 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                             peer.compile()  # pytorch_mppi's own: torch.compile of its dynamics and cost calls
                         t0 = time.perf_counter()
                         fn()
-                        first = time.perf_counter() - t0
-                        ms, n = _time(fn, repeats, device=dev)
-                    rows.append(_row(impl, mname, K, T, E, gpu, ms, n, first))
+                        firsts[impl] = time.perf_counter() - t0
+                    calls[impl] = lambda fn=fn: _inference(fn)
+                # every implementation of this row is timed in the same rounds, so that a change of the
+                # machine's speed during the row (a shared VM's) reaches all of them alike
+                timed = _time_side_by_side(calls, repeats, device=dev)
+                for impl, (ms, n) in timed.items():
+                    rows.append(_row(impl, mname, K, T, E, gpu, ms, n, firsts[impl], chunk=chunks.get(impl)))
                     print(_fmt(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
     best = faster_peer(df)
@@ -207,10 +269,10 @@ def faster_peer(df: pd.DataFrame) -> dict[tuple[str, int, int, int], tuple[str, 
 
 
 def _row(impl: str, model: str, K: int, T: int, E: int, device: str, ms: float, n: int, first_s: float,
-         note: str = "") -> dict[str, str | int | float]:
+         note: str = "", chunk: int | None = None) -> dict[str, str | int | float]:
     return {"impl": impl, "model": model, "K": K, "T": T, "episodes": E, "device": device, "ms_per_step": ms,
             "ms_per_episode": ms / E, "budget_fraction": ms / BUDGET_MS, "calls": n, "first_call_s": first_s,
-            "note": note}
+            "chunk": chunk if chunk is not None else np.nan, "note": note}
 
 
 def _fmt(r: dict[str, str | int | float]) -> str:
@@ -235,6 +297,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", default="1,8,32,100", help="comma-separated episode counts")
     ap.add_argument("--models", default="analytical,mlp-paper")
     ap.add_argument("--append", action="store_true", help="add the rows to an existing --out file")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help=f"horizon steps per compiled call of ours (default: up to {LATENCY_CHUNK} for E = 1 on CPU, "
+                         "else the library's)")
     args, _ = ap.parse_known_args(argv)
     kw = {"kt": tuple(tuple(int(v) for v in p.split("x")) for p in args.kt.split(",")),
           "episodes": tuple(int(v) for v in args.episodes.split(",")), "models": tuple(args.models.split(","))}
@@ -245,11 +310,11 @@ def main(argv: list[str] | None = None) -> int:
         kw.update(kt=kt, episodes=episodes, max_samples=max_samples)
     if args.max_samples is not None:
         kw["max_samples"] = args.max_samples
-    df = bench(repeats=args.repeats, device=args.device, **kw)
+    df = bench(repeats=args.repeats, device=args.device, chunk=args.chunk, **kw)
     if args.append and Path(args.out).exists():
         df = pd.concat([pd.read_csv(args.out), df], ignore_index=True)
     atomic_write(Path(args.out), lambda t: df.to_csv(t, index=False))
-    show = df[["impl", "model", "K", "T", "episodes", "ms_per_step", "ms_per_episode", "peer_over_ours",
+    show = df[["impl", "model", "K", "T", "episodes", "chunk", "ms_per_step", "ms_per_episode", "peer_over_ours",
                "faster_peer", "budget_fraction", "mlp_gflops"]]
     print(show.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"machine matmul rate: {df.machine_matmul_gflops.iloc[0]:.1f} GFLOP/s")

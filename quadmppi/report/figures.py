@@ -511,3 +511,45 @@ def search_pareto(trials: pd.DataFrame, title: str = "") -> Figure:
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+BENCH_IMPLS = ("quadmppi", "quadmppi-compiled", "pytorch_mppi", "pytorch_mppi-compiled")
+"""The benchmark's implementations, in the order of their bars."""
+
+
+def benchmark_bars(bench: pd.DataFrame) -> Figure:
+    """Milliseconds per MPPI step of each implementation: a panel per (K, T), bars per (model, E), log scale.
+
+    From ``docs/measurements/bench_mppi.csv`` (``bench.mppi``). Above our compiled bar: the ratio against the
+    faster pytorch_mppi of the same row (``peer_over_ours``); rows not timed (too slow) have no bar.
+    """
+    missing = {"impl", "model", "K", "T", "episodes", "ms_per_step", "peer_over_ours"} - set(bench.columns)
+    if missing:
+        raise ConfigError(f"the benchmark table lacks the columns {sorted(missing)}")
+    plt = _plt()
+    kts = list(dict.fromkeys(zip(bench["K"], bench["T"], strict=True)))
+    fig, axes = plt.subplots(1, len(kts), figsize=(6.4 * len(kts), 3.8), squeeze=False)
+    impls = [i for i in BENCH_IMPLS if i in set(bench.impl)]
+    colors = {"quadmppi": "#9ecae1", "quadmppi-compiled": "C0", "pytorch_mppi": "#fdae6b",
+              "pytorch_mppi-compiled": "C1"}
+    w = 0.8 / max(len(impls), 1)
+    for ax, (K, T) in zip(axes[0], kts, strict=True):
+        d = bench[(bench["K"] == K) & (bench["T"] == T)]
+        groups = list(dict.fromkeys(zip(d["model"], d["episodes"], strict=True)))
+        for j, impl in enumerate(impls):
+            rows = d[d.impl == impl].set_index(["model", "episodes"])
+            x = np.arange(len(groups)) + (j - (len(impls) - 1) / 2) * w
+            y = [float(rows.loc[g, "ms_per_step"]) if g in rows.index else np.nan for g in groups]
+            ax.bar(x, y, w, color=colors.get(impl, "0.5"), label=impl)
+            if impl == "quadmppi-compiled":
+                ratio = [float(rows.loc[g, "peer_over_ours"]) if g in rows.index else np.nan for g in groups]
+                for xi, yi, r in zip(x, y, ratio, strict=True):
+                    if np.isfinite(yi) and np.isfinite(r):
+                        ax.text(xi, yi * 1.08, f"{r:.1f}×", ha="center", va="bottom", fontsize=7)
+        ax.set_xticks(np.arange(len(groups)), [f"{m}\nE = {e}" for m, e in groups], fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("ms per MPPI step (median)")
+        ax.set_title(f"K = {K}, T = {T} (n×: faster pytorch_mppi / ours compiled)", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
