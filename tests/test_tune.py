@@ -92,7 +92,8 @@ def test_trimmed_objective_by_hand():
     none = np.zeros(5, dtype=bool)
     assert search.trimmed_objective(scores, none, 0.0, 1.0) == pytest.approx(1.10 / 5)  # the plain mean
     assert search.trimmed_objective(scores, none, 0.2, 1.0) == pytest.approx(0.10 / 4)  # the worst 1 of 5 left out
-    assert search.trimmed_objective(scores, none, 0.1, 1.0) == pytest.approx(1.10 / 5)  # ⌊0.5⌋ = 0 left out
+    assert search.trimmed_objective(scores, none, 0.1, 1.0) == pytest.approx(0.10 / 4)  # ⌊0.5 + ½⌋ = 1 left out
+    assert search.trimmed_objective(scores, none, 0.05, 1.0) == pytest.approx(1.10 / 5)  # ⌊0.25 + ½⌋ = 0
     one = np.array([0, 0, 0, 0, 1], dtype=bool)  # crash rate 0.2
     assert search.trimmed_objective(scores, one, 0.2, 0.2) == pytest.approx(0.025)  # at the limit: no penalty
     assert search.trimmed_objective(scores, one, 0.2, 0.1) == pytest.approx(0.025 + search.CRASH_PENALTY)

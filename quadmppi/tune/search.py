@@ -103,11 +103,14 @@ def _chunks(n: int, rungs: int = RUNGS) -> list[int]:
 
 
 def trimmed_objective(scores: np.ndarray, crashed: np.ndarray, trim: float, max_crash_rate: float) -> float:
-    """The mean of the per-episode ``scores`` without the worst ⌊trim·n⌋, + CRASH_PENALTY if the crash rate > max."""
+    """The mean of the per-episode ``scores`` without the worst ⌊trim·n + ½⌋, + CRASH_PENALTY if the crash rate > max.
+
+    Rounded to the nearest count, so that ASHA's first rungs (a quarter of the episodes) already leave one out.
+    """
     scores = np.sort(np.asarray(scores, dtype=float))
     if scores.size == 0:
         raise ConfigError("trimmed_objective needs at least one episode")
-    keep = scores.size - int(np.floor(trim * scores.size + 1e-9))
+    keep = scores.size - int(np.floor(trim * scores.size + 0.5))
     value = float(scores[:max(keep, 1)].mean())
     return value + (CRASH_PENALTY if float(np.mean(crashed)) > max_crash_rate + 1e-12 else 0.0)
 
