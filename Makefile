@@ -149,14 +149,18 @@ lint: $(STAMP)
 lock: $(STAMP)
 	$(VENV)/bin/pip-compile --strip-extras --no-emit-index-url --no-emit-find-links -q -o environment.lock requirements.in
 
+# Benchmarks run on an otherwise idle machine with OpenMP's spinning workers (BENCH_OMP_WAIT_POLICY): with
+# PASSIVE each parallel region waits for its sleeping threads to wake, and the MLP MPPI step at E = 1 took
+# 11–14 ms instead of 7.2 (measured side by side, docs/DESIGN.md §6.7).
+BENCH_OMP_WAIT_POLICY ?= ACTIVE
 bench: $(STAMP)
-	$(ENVVARS) $(PY) -m quadmppi.bench sim
-	$(ENVVARS) $(PY) -m quadmppi.bench mppi --out docs/measurements/bench_mppi.csv
+	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench sim
+	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench mppi --out docs/measurements/bench_mppi.csv
 
 # The GPU benchmark (README 'GPU'): our MPPI (CUDA graphs) beside pytorch_mppi eager and compiled on one GPU,
 # K 1k…65k × T 30/50, E 1/100; needs a CUDA build of torch (the lock's is CPU-only). Bounded to 9 minutes.
 bench-cuda: $(STAMP)
-	$(ENVVARS) timeout 540 $(PY) -m quadmppi.bench mppi --grid cuda --device cuda --repeats 10 \
+	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) timeout 540 $(PY) -m quadmppi.bench mppi --grid cuda --device cuda --repeats 10 \
 		--out docs/measurements/bench_mppi_cuda.csv
 
 # ---- 00: simulator ------------------------------------------------------------------------------------

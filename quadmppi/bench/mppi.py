@@ -169,7 +169,6 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
     ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
     half_h = 0.5 * p.collision_height
     rows = []
-    chunks: dict[str, int] = {}
     gpu = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
     for mname in models:
         model = make_model(mname, dev).for_inference()  # the peer rolls out the same folded network
@@ -189,6 +188,7 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                 big = E * K > max_samples
                 calls: dict[str, Callable[[], object]] = {}  # impl → one control step, timed side by side below
                 firsts: dict[str, float] = {}
+                chunks: dict[str, int] = {}  # horizon steps per compiled call of our compiled row
                 impls = {"quadmppi": False} | ({"quadmppi-compiled": True} if compile_ours else {})
                 for impl, comp in impls.items():
                     step_chunk = ours_chunk(dev, T, E, chunk) if comp else None
