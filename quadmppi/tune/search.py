@@ -4,11 +4,11 @@
 MPPI's settings (``control.quad.OURS`` with K, T, σ, ESS and Q searched) for one physics × model on a
 **tuning task set disjoint from the evaluation set**: the
 evaluation's task families drawn with :data:`TUNE_SEED` instead of ``EVAL_SEED`` (at low altitude where
-the physics flies there). The objective, minimised, is the **trimmed mean** over episodes of each episode's
-position error (m) + ``rot_weight`` × rotation error (rad): the worst ``trim`` share of the episodes is left
-out, so that one hard episode (a crash under most settings) does not decide the ranking, and a trial whose
-crash rate exceeds ``max_crash_rate`` gets :data:`CRASH_PENALTY` added (a crash is not traded for accuracy);
-``trim`` 0 and ``max_crash_rate`` 1 give the plain mean. Each trial also records its plain means, crash rate
+the physics flies there). The objective, minimised, is the mean over episodes of each episode's position
+error (m) + ``rot_weight`` × rotation error (rad) — by default the plain mean; with ``trim`` > 0 the worst
+``trim`` share of the episodes is left out (a trimmed mean), and with ``max_crash_rate`` < 1 a trial crashing
+more often gets :data:`CRASH_PENALTY` added. (A search on 100 plain-mean episodes beat both robust forms on the
+evaluation set: docs/DESIGN.md §7.14.) Each trial also records its plain means, crash rate
 and ms per MPPI step. The compute budget is
 a constraint on the work, not on the clock (the clock of a shared machine is not reproducible): a trial
 with K·T above ``budget`` sample-steps is not flown and gets :data:`OVER_BUDGET` as its objective. The
