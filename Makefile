@@ -247,16 +247,17 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 # Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
 # K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
-TUNE_TRIALS ?= 40
-TUNE_EPISODES ?= 16
+TUNE_TRIALS ?= 24
+TUNE_EPISODES ?= 100
 TUNE_BUDGET ?= 8192
 # episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
 # at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14).
 TUNE_SECONDS ?= 0
-# the Q preset whose blocks the search scales
-TUNE_BASE ?= controlled
+# the Q preset whose blocks the search scales; Table 1 pairs the searched row with it. The committed search
+# (docs/measurements/tuned/) is these defaults: 24 trials × 100 whole tuning episodes around "tuned", 18 min here
+TUNE_BASE ?= tuned
 # the objective's robustness: the share of worst tuning episodes left out of its mean, and the crash rate above
-# which a trial is penalised (0 and 1: the plain mean, as the committed controlled-base search used)
+# which a trial is penalised (0 and 1: the plain mean, as the committed search used; docs/DESIGN.md §7.14)
 TUNE_TRIM ?= 0
 TUNE_MAX_CRASH ?= 1
 tune: $(TRAINED) | $(STAMP)

@@ -12,7 +12,7 @@ import pytest
 from quadmppi.control.cost import Q_PRESETS
 from quadmppi.control.quad import OURS
 from quadmppi.core.errors import ConfigError
-from quadmppi.evaluation.runner import SEARCHED, Setup, eval_tasks, evaluate, run_table, searched_settings
+from quadmppi.evaluation.runner import SEARCHED, Setup, eval_tasks, evaluate, run_table, search_bases, searched_settings
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.report import figures, tables
 
@@ -95,9 +95,39 @@ def test_searched_vs_hand_is_paired_over_the_same_episodes():
                                    "best": {"K": 256, "T": 16, "sigma": 0.01, "ess": 20.0}}}
     out = tables.searched_vs_hand(ep, t1, res)
     r = out.iloc[0]
+    assert r["hand-tuned preset"] == "controlled"  # a result that does not record its base scaled "controlled"
     assert r["pos change"] == pytest.approx(-0.5) and r["episodes"] == 4 and bool(r["significant"])
-    assert r["controlled: ms/step"] == 10.0 and r["searched: ms/step"] == 8.0
+    assert r["hand-tuned: ms/step"] == 10.0 and r["searched: ms/step"] == 8.0
     assert tables.searched_vs_hand(ep[ep.q_preset == "controlled"], t1, res).empty  # no searched row: left out
+
+
+def test_searched_vs_hand_pairs_with_the_searchs_base_preset():
+    # a search around "tuned" is compared with "tuned", not with Table 1's main preset
+    ep = pd.DataFrame({"physics": "explicit", "model": "analytical", "episode": list(range(3)) * 3,
+                       "q_preset": ["controlled"] * 3 + ["tuned"] * 3 + [SEARCHED] * 3,
+                       "pos_err": [9.0, 9, 9, 2, 2, 2, 1, 1, 1], "rot_err": [0.1] * 9})
+    t1 = pd.DataFrame({"physics": "explicit", "model": "analytical", "controller": "mppi",
+                       "q_preset": ["controlled", "tuned", SEARCHED], "ms_per_step": [10.0, 9.0, 8.0]})
+    res = {"explicit-analytical": {"physics": "explicit", "model": "analytical", "search": {"base_preset": "tuned"},
+                                   "best": {"K": 256, "T": 16, "sigma": 0.01, "ess": 20.0}}}
+    r = tables.searched_vs_hand(ep, t1, res).iloc[0]
+    assert r["hand-tuned preset"] == "tuned" and r["hand-tuned: pos (m)"] == 2.0
+    assert r["pos change"] == pytest.approx(-0.5) and r["hand-tuned: ms/step"] == 9.0
+    bad = {"explicit-analytical": {**res["explicit-analytical"], "search": {"base_preset": "fancy"}}}
+    with pytest.raises(ConfigError, match="base_preset='fancy' unknown; allowed: .*'tuned'"):
+        tables.searched_vs_hand(ep, t1, bad)
+
+
+def test_search_bases_name_each_searched_setups_hand_tuned_peer(tmp_path):
+    write_result(tmp_path / "explicit-analytical.json")  # no base recorded: "controlled"
+    res = json.loads(write_result(tmp_path / "pybullet-analytical.json", physics="pybullet").read_text())
+    res["search"]["base_preset"] = "tuned"
+    (tmp_path / "pybullet-analytical.json").write_text(json.dumps(res))
+    rows = [Setup("explicit", "analytical", "mppi", SEARCHED), Setup("pybullet", "analytical", "mppi", SEARCHED)]
+    assert search_bases(rows, tmp_path) == [Setup("explicit", "analytical", "mppi", "controlled"),
+                                            Setup("pybullet", "analytical", "mppi", "tuned")]
+    with pytest.raises(ConfigError, match="explicit-oracle.json is not a search result"):
+        search_bases([Setup("explicit", "oracle", "mppi", SEARCHED)], tmp_path)
 
 
 def test_a_bad_search_file_is_named(tmp_path):

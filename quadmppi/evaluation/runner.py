@@ -13,6 +13,7 @@ import numpy.typing as npt
 import pandas as pd
 import torch
 
+from quadmppi.control.cost import Q_PRESETS
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
 from quadmppi.control.mppi import ErrorEstimate, HeldTransient, MPPIConfig
 from quadmppi.control.pid import PIDController, PIDGains, default_gains
@@ -288,6 +289,39 @@ def summarize(episodes: pd.DataFrame,
 SEARCHED = "searched"
 """The ``q_preset`` of a row flown with the settings a search found (``quadmppi.tune``): K, T, σ, ESS and Q
 read from ``<searched_dir>/<physics>-<model>.json``, everything else as the table's ``mppi_cfg``."""
+
+
+def search_base(result: dict) -> str:
+    """The Q preset a search result (``quadmppi.tune``'s JSON, loaded) scaled: its hand-tuned peer.
+
+    Results written before the search recorded it scaled "controlled".
+    """
+    base = result.get("search", {}).get("base_preset", "controlled")
+    if base not in Q_PRESETS:
+        raise ConfigError(f"search result of {result.get('physics')}-{result.get('model')}: base_preset={base!r} "
+                          f"unknown; allowed: {tuple(Q_PRESETS)}")
+    return base
+
+
+def search_bases(setups: Sequence[Setup], searched_dir: str | Path) -> list[Setup]:
+    """For each searched setup, the setup of its hand-tuned peer (same physics, model, MPPI; the search's base preset).
+
+    Table 1 flies these on the whole evaluation set beside the searched rows, so that the two are paired over the
+    same episodes. ConfigError names a missing or unreadable result file.
+    """
+    import json
+
+    out = []
+    for s in setups:
+        path = Path(searched_dir) / f"{s.physics}-{s.model}.json"
+        try:
+            res = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
+        peer = Setup(s.physics, s.model, "mppi", search_base(res))
+        if peer not in out:
+            out.append(peer)
+    return out
 
 
 def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: str) -> tuple[MPPIConfig, list[float]]:

@@ -708,17 +708,19 @@ def search_trials(result: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def searched_vs_hand(episodes: pd.DataFrame, table1: pd.DataFrame, results: dict[str, dict],
-                     hand: str = "controlled") -> pd.DataFrame:
+def searched_vs_hand(episodes: pd.DataFrame, table1: pd.DataFrame, results: dict[str, dict]) -> pd.DataFrame:
     """Per searched physics × model on the evaluation set: hand-tuned vs searched, paired over the same episodes.
 
-    Columns: the two rows' mean position and rotation errors, the searched row's position error change
-    (negative: lower) with its 95 % interval, the ms per MPPI step of both, and the searched settings.
-    Search results without a searched row in ``episodes`` are left out.
+    The hand-tuned row is the search's base preset (``evaluation.runner.search_base``), the one whose Q blocks it
+    scaled. Columns: that preset, the two rows' mean position and rotation errors, the searched row's position
+    error change (negative: lower) with its 95 % interval, the ms per MPPI step of both, and the searched
+    settings. Search results without both rows in ``episodes`` are left out.
     """
+    from quadmppi.evaluation.runner import search_base
+
     rows = []
     for res in results.values():
-        ph, m = res["physics"], res["model"]
+        ph, m, hand = res["physics"], res["model"], search_base(res)
         a = episodes[(episodes.physics == ph) & (episodes.model == m) & (episodes.q_preset == hand)]
         b = episodes[(episodes.physics == ph) & (episodes.model == m) & (episodes.q_preset == "searched")]
         if a.empty or b.empty:
@@ -728,11 +730,11 @@ def searched_vs_hand(episodes: pd.DataFrame, table1: pd.DataFrame, results: dict
         p = paired_comparison(both.pos_err.to_numpy(), both.pos_err_s.to_numpy())
         ra, rb = row(table1, ph, m, hand), row(table1, ph, m, "searched")
         best = res["best"]
-        rows.append({"physics": ph, "model": m, "episodes": p.n, f"{hand}: pos (m)": p.mean_a,
-                     "searched: pos (m)": p.mean_b, "pos change": -p.rel_improvement,
+        rows.append({"physics": ph, "model": m, "hand-tuned preset": hand, "episodes": p.n,
+                     "hand-tuned: pos (m)": p.mean_a, "searched: pos (m)": p.mean_b, "pos change": -p.rel_improvement,
                      "95 % CI": f"{-p.rel_ci[1]:+.0%} … {-p.rel_ci[0]:+.0%}", "significant": p.significant,
-                     f"{hand}: rot (rad)": both.rot_err.mean(), "searched: rot (rad)": both.rot_err_s.mean(),
-                     f"{hand}: ms/step": None if ra is None else ra.ms_per_step,
+                     "hand-tuned: rot (rad)": both.rot_err.mean(), "searched: rot (rad)": both.rot_err_s.mean(),
+                     "hand-tuned: ms/step": None if ra is None else ra.ms_per_step,
                      "searched: ms/step": None if rb is None else rb.ms_per_step,
                      "searched K, T, σ, ESS": f"{best['K']}, {best['T']}, {best['sigma']:.4g}, {best['ess']:.3g}"})
     return pd.DataFrame(rows)
