@@ -1,0 +1,90 @@
+"""Where one compiled MPPI step (analytical, K 1024, T 30, E 1, 10 steps per compiled call) spends its time.
+
+Issue 16's target "analytical ≥ 4× the faster peer" against what the peer also has to pay: the same dynamics
+(5 substeps of the explicit physics per step, compiled) and the same amount of mt19937 noise. Every part is
+timed side by side in interleaved rounds (median of 60), so that the VM's speed changes reach all of them.
+
+Run: OMP_WAIT_POLICY=ACTIVE .venv/bin/python docs/measurements/step_floor.py  (session 10: step_floor.txt)
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+import torch
+from pytorch_mppi import MPPI as PeerMPPI
+
+from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model
+from quadmppi.control.cost import Q_PRESETS, crashed, quadratic_cost, state_error
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import quad_mppi
+from quadmppi.core.params import cf2x
+from quadmppi.core.threads import configure_threads
+
+K, T, CHUNK = 1024, 30, 10
+
+
+def main() -> None:
+    """Time the parts side by side and print them, the ratio and the bound."""
+    configure_threads(reproducible=False)
+    torch.set_flush_denormal(True)
+    p = cf2x()
+    model = make_model("analytical", torch.device("cpu")).for_inference()
+    cfg = MPPIConfig(K=K, T=T, ess=None, lam=1.0, sigma=0.05)
+    ctrl = quad_mppi(model, cfg, q=Q_PRESET, params=p, crash_cost=CRASH_COST, terminal_weight=TERMINAL_WEIGHT,
+                     n_episodes=1, device="cpu", compile=True, chunk=CHUNK)
+    x0 = torch.zeros(1, 13)
+    x0[:, 2], x0[:, 6] = 1.0, 1.0
+    ref = torch.tensor([0, 0, 1.0] + [0.0] * 9).expand(1, T, 12).contiguous()
+
+    def dynamics_chunk(s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
+        for _ in range(CHUNK):
+            s = model.step_soa(s, u)
+        return s
+
+    dyn = torch.compile(dynamics_chunk)
+    s = [torch.zeros(1, K) for _ in range(13)]
+    s[2], s[6] = s[2] + 1, s[6] + 1
+    u = [torch.full((1, K), p.hover_rpm) for _ in range(4)]
+
+    # the faster peer as the benchmark builds it: pytorch_mppi 0.9.1 with its own compile()
+    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32)
+    factor = torch.ones(T)
+    factor[-1] += TERMINAL_WEIGHT
+
+    def peer_cost(x: torch.Tensor, _u: torch.Tensor, t: int) -> torch.Tensor:
+        return (quadratic_cost(state_error(x, ref[0, 0]), q)
+                + CRASH_COST * crashed(x, 0.5 * p.collision_height).float()) * factor[t]
+
+    peer = PeerMPPI(lambda x, uu, t: model.step(x, uu), peer_cost, 13, torch.eye(4) * (0.05 * p.hover_rpm) ** 2,
+                    num_samples=K, horizon=T, lambda_=1.0, u_min=torch.zeros(4), u_max=torch.full((4,), p.max_rpm),
+                    u_init=torch.full((4,), p.hover_rpm), step_dependent_dynamics=True)
+    peer.compile()
+    with torch.inference_mode():
+        v = torch.clamp(ctrl.U[..., None] + ctrl.sample_noise(), 0.0, p.max_rpm)
+        calls = {"pytorch_mppi-compiled command": lambda: peer.command(x0[0]),
+                 "our command": lambda: ctrl.command(x0, ref),
+                 "  noise": ctrl.sample_noise,
+                 "  rollout_costs (3 compiled calls)": lambda: ctrl.rollout_costs(x0, v, ref),
+                 "    dynamics only (3 x 10 steps)": lambda: [dyn(s, u) for _ in range(T // CHUNK)]}
+        for fn in calls.values():
+            for _ in range(10):
+                fn()
+        times: dict[str, list[float]] = {k: [] for k in calls}
+        for _ in range(60):
+            for k, fn in calls.items():
+                t0 = time.perf_counter()
+                fn()
+                times[k].append(time.perf_counter() - t0)
+    ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
+    for k, v in ms.items():
+        print(f"{k:36s} {v:7.3f} ms")
+    peer_ms = ms["pytorch_mppi-compiled command"]
+    print(f"peer / ours {peer_ms / ms['our command']:.2f}; 4x needs ours <= {peer_ms / 4:.3f} ms; the dynamics "
+          f"and the noise alone take {ms['    dynamics only (3 x 10 steps)'] + ms['  noise']:.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
