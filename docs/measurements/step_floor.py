@@ -1,22 +1,25 @@
-"""Where one compiled MPPI step (analytical, K 1024, T 30, E 1, 10 steps per compiled call) spends its time.
+"""Where one compiled MPPI step (K 1024, T 30, E 1, 10 steps per compiled call) spends its time.
 
-Issue 16's target "analytical ≥ 4× the faster peer" against what the peer also has to pay: the same dynamics
-(5 substeps of the explicit physics per step, compiled) and the same amount of mt19937 noise. Every part is
-timed side by side in interleaved rounds (median of 60), so that the VM's speed changes reach all of them.
+Issue 16's targets "analytical ≥ 4× the faster peer" and "the MLP step ≤ 6 ms" against what every MPPI
+has to pay: the model's rollout (the analytical model's 5 substeps of the explicit physics per step, or the
+paper's network and eq. (1); compiled on their own) and the noise (mt19937 normals). Every part is timed side
+by side in interleaved rounds (median of 60), so that the VM's speed changes reach all of them.
 
-Run: OMP_WAIT_POLICY=ACTIVE .venv/bin/python docs/measurements/step_floor.py  (session 10: step_floor.txt)
+Run: OMP_WAIT_POLICY=ACTIVE .venv/bin/python docs/measurements/step_floor.py [analytical|mlp-paper]
+(session 10: step_floor.txt)
 """
 
 from __future__ import annotations
 
 import statistics
+import sys
 import time
 
 import numpy as np
 import torch
 from pytorch_mppi import MPPI as PeerMPPI
 
-from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model
+from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops
 from quadmppi.control.cost import Q_PRESETS, crashed, quadratic_cost, state_error
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.quad import quad_mppi
@@ -26,12 +29,12 @@ from quadmppi.core.threads import configure_threads
 K, T, CHUNK = 1024, 30, 10
 
 
-def main() -> None:
+def main(name: str) -> None:
     """Time the parts side by side and print them, the ratio and the bound."""
     configure_threads(reproducible=False)
     torch.set_flush_denormal(True)
     p = cf2x()
-    model = make_model("analytical", torch.device("cpu")).for_inference()
+    model = make_model(name, torch.device("cpu")).for_inference()
     cfg = MPPIConfig(K=K, T=T, ess=None, lam=1.0, sigma=0.05)
     ctrl = quad_mppi(model, cfg, q=Q_PRESET, params=p, crash_cost=CRASH_COST, terminal_weight=TERMINAL_WEIGHT,
                      n_episodes=1, device="cpu", compile=True, chunk=CHUNK)
@@ -39,12 +42,12 @@ def main() -> None:
     x0[:, 2], x0[:, 6] = 1.0, 1.0
     ref = torch.tensor([0, 0, 1.0] + [0.0] * 9).expand(1, T, 12).contiguous()
 
-    def dynamics_chunk(s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
+    def rollout_chunk(s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
         for _ in range(CHUNK):
             s = model.step_soa(s, u)
         return s
 
-    dyn = torch.compile(dynamics_chunk)
+    dyn = torch.compile(rollout_chunk)
     s = [torch.zeros(1, K) for _ in range(13)]
     s[2], s[6] = s[2] + 1, s[6] + 1
     u = [torch.full((1, K), p.hover_rpm) for _ in range(4)]
@@ -68,7 +71,7 @@ def main() -> None:
                  "our command": lambda: ctrl.command(x0, ref),
                  "  noise": ctrl.sample_noise,
                  "  rollout_costs (3 compiled calls)": lambda: ctrl.rollout_costs(x0, v, ref),
-                 "    dynamics only (3 x 10 steps)": lambda: [dyn(s, u) for _ in range(T // CHUNK)]}
+                 "    model rollout only (3 x 10 steps)": lambda: [dyn(s, u) for _ in range(T // CHUNK)]}
         for fn in calls.values():
             for _ in range(10):
                 fn()
@@ -82,9 +85,11 @@ def main() -> None:
     for k, v in ms.items():
         print(f"{k:36s} {v:7.3f} ms")
     peer_ms = ms["pytorch_mppi-compiled command"]
-    print(f"peer / ours {peer_ms / ms['our command']:.2f}; 4x needs ours <= {peer_ms / 4:.3f} ms; the dynamics "
-          f"and the noise alone take {ms['    dynamics only (3 x 10 steps)'] + ms['  noise']:.3f} ms")
+    floor = ms["    model rollout only (3 x 10 steps)"] + ms["  noise"]
+    print(f"{name}: peer / ours {peer_ms / ms['our command']:.2f}; 4x needs ours <= {peer_ms / 4:.3f} ms; the "
+          f"model's rollout and the noise alone take {floor:.3f} ms (machine: float32 1024² product "
+          f"{matmul_gflops('cpu'):.0f} GFLOP/s)")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1] if len(sys.argv) > 1 else "analytical")
