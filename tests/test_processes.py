@@ -13,7 +13,7 @@ import torch
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.executor import ProcessExecutor, SerialExecutor, TasksFailed, get_executor
-from quadmppi.evaluation.runner import Setup, run_table
+from quadmppi.evaluation.runner import Setup, TableRun, run_table, run_tables
 from quadmppi.models.analytical import AnalyticalModel
 
 SETUPS = [Setup("explicit", "none", "pid", "none"), Setup("explicit", "analytical", "mppi", "controlled"),
@@ -81,6 +81,32 @@ def test_a_failing_setup_is_named_and_the_other_setups_complete():
     assert e.value.labels == ["explicit mlp-paper mppi controlled"]
     assert "no checkpoint for explicit-mlp-paper" in str(e.value)
     assert len(e.value.episodes) == 2 * RUN["n_episodes"]  # the two others' rows
+
+
+def test_groups_in_one_map_give_each_groups_own_table(tmp_path):
+    # two groups with other episodes and settings in one map of forked workers = each group's run_table alone
+    other = MPPIConfig(K=16, T=4, sigma=0.02, ess=8.0)
+    kw = {k: v for k, v in RUN.items() if k not in ("n_episodes", "mppi_cfg")}
+    threads = torch.get_num_threads()
+    runs = [TableRun(SETUPS[:2], 2, RUN["mppi_cfg"], trace_dir=tmp_path), TableRun(SETUPS[1:], 1, other)]
+    got = run_tables(runs, load, executor=ProcessExecutor(2, threads_per_task=threads), **kw)
+    for (ep, tm), r in zip(got, runs, strict=True):
+        want, _ = run_table(list(r.setups), load, r.n_episodes, r.mppi_cfg, **kw)
+        pd.testing.assert_frame_equal(results_only(ep), results_only(want), check_exact=True)
+        assert list(tm.q_preset) == [s.q_preset for s in r.setups] and set(tm.n_episodes) == {r.n_episodes}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["explicit-analytical-mppi-controlled.npz",
+                                                          "explicit-none-pid-none.npz"]  # the first group's traces
+    assert run_tables([TableRun([], 3, other), runs[1]], load, **kw)[0][0].empty  # an empty group: empty tables
+
+
+def test_a_failing_setup_in_one_group_keeps_every_groups_completed_rows():
+    runs = [TableRun(SETUPS[:1], 2, RUN["mppi_cfg"]),
+            TableRun([SETUPS[1], Setup("explicit", "mlp-paper", "mppi", "controlled")], 1, RUN["mppi_cfg"])]
+    kw = {k: v for k, v in RUN.items() if k not in ("n_episodes", "mppi_cfg")}
+    with pytest.raises(TasksFailed) as e:
+        run_tables(runs, load, executor="processes", **kw)
+    assert e.value.labels == ["explicit mlp-paper mppi controlled"]
+    assert [len(ep) for ep, _ in e.value.tables] == [2, 1]
 
 
 def test_a_dead_worker_fails_its_task_and_keeps_the_finished_ones():

@@ -420,6 +420,18 @@ def _task_set(name: str, n: int, seed: int, physics: str) -> tuple[list[Trajecto
     return [t.trajectory() for t in gen], cols
 
 
+@dataclass(frozen=True)
+class TableRun:
+    """One group of rows for :func:`run_tables`: setups flown on the same episodes with the same MPPI settings."""
+
+    setups: Sequence[Setup]
+    n_episodes: int
+    """Episodes of the task set, the first ``n_episodes`` of its seeded draw."""
+    mppi_cfg: MPPIConfig
+    trace_dir: str | Path | None = None
+    """Where the first figure-8 episode of each setup is saved (None: nowhere)."""
+
+
 def run_table(
     setups: list[Setup],
     load_model: Callable[[str, str], DynamicsModel],
@@ -449,14 +461,46 @@ def run_table(
     setups, its ``episodes`` / ``times`` holding the others. A setup whose ``q_preset`` is
     :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`).
     """
+    try:
+        return run_tables([TableRun(setups, n_episodes, mppi_cfg, trace_dir)], load_model, seed=seed, device=device,
+                          progress=progress, max_duration_s=max_duration_s, compile=compile, task_set=task_set,
+                          executor=executor, searched_dir=searched_dir)[0]
+    except Exception as e:
+        if hasattr(e, "tables"):
+            e.episodes, e.times = e.tables[0]
+        raise
+
+
+def run_tables(
+    runs: Sequence[TableRun],
+    load_model: Callable[[str, str], DynamicsModel],
+    seed: int = EVAL_SEED,
+    device: str = "cpu",
+    progress: bool = True,
+    max_duration_s: float | None = None,
+    compile: bool = False,
+    task_set: str = "eval",
+    executor: str | Executor = "serial",
+    searched_dir: str | Path | None = None,
+) -> list[tuple[pd.DataFrame, pd.DataFrame]]:
+    """:func:`run_table` for several groups of setups in one map of the executor: (episodes, times) per group.
+
+    Each group's tables are those ``run_table`` gives for it alone (each setup is one task, whatever else
+    runs); one map instead of one per group lets the workers start once, keep what they compiled, and
+    take the next group's setups while another group's longest setup ends. ``TasksFailed`` carries
+    ``tables``, the completed setups' (episodes, times) per group.
+    """
     from dataclasses import asdict
 
     from quadmppi.core.executor import TasksFailed, using_executor
 
     if task_set not in TASK_SETS:
         raise ConfigError(f"task_set={task_set!r} unknown; allowed: {TASK_SETS}")
+    items = [(g, s) for g, r in enumerate(runs) for s in r.setups]
 
-    def one(s: Setup) -> tuple[pd.DataFrame, float, dict[str, list], dict | None]:
+    def one(item: tuple[int, Setup]) -> tuple[pd.DataFrame, float, dict[str, list], dict | None]:
+        g, s = item
+        n_episodes, mppi_cfg, trace_dir = runs[g].n_episodes, runs[g].mppi_cfg, runs[g].trace_dir
         trajs, cols = _task_set(task_set, n_episodes, seed, s.physics)
         model = None if s.controller == "pid" else load_model(s.physics, s.model)
         cfg, q = mppi_cfg, (s.q_preset if s.controller == "mppi" else "controlled")  # the MPPI cost's Q preset
@@ -475,27 +519,33 @@ def run_table(
                      "ref": res.ref[:n, i], "duration": trajs[i].duration}
         return res.episodes, res.wall_s, cols, trace
 
-    frames: dict[int, pd.DataFrame] = {}  # by setup index: the tables come out in setup order whatever the
+    frames: dict[int, pd.DataFrame] = {}  # by item index: the tables come out in setup order whatever the
     times: dict[int, dict] = {}  # order in which the executor hands the results back
 
     def collect(k: int, out: tuple[pd.DataFrame, float, dict[str, list], dict | None]) -> None:
-        s, (episodes, wall_s, cols, trace) = setups[k], out
+        (g, s), (episodes, wall_s, cols, trace) = items[k], out
         df = episodes.assign(**asdict(s), **cols)
         frames[k] = df
-        times[k] = {**asdict(s), "wall_s": wall_s, "n_episodes": n_episodes}
+        times[k] = {**asdict(s), "wall_s": wall_s, "n_episodes": runs[g].n_episodes}
         print(f"{s.physics:14s} {s.controller:4s} {s.model:12s} {s.q_preset:10s} pos {df.pos_err.mean():.4f} m  "
               f"rot {df.rot_err.mean():.4f} rad  crash {df.crashed.mean():.2f}  {wall_s:6.1f} s", flush=True)
         if trace is not None:
-            path = Path(trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
+            path = Path(runs[g].trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
             atomic_write(path, lambda tmp, trace=trace: np.savez_compressed(tmp, **trace))
+
+    def tables() -> list[tuple[pd.DataFrame, pd.DataFrame]]:
+        out = []
+        for g in range(len(runs)):
+            ks = [k for k in sorted(frames) if items[k][0] == g]
+            out.append((pd.concat([frames[k] for k in ks], ignore_index=True) if ks else pd.DataFrame(),
+                        pd.DataFrame([times[k] for k in ks])))
+        return out
 
     try:
         with using_executor(executor) as ex:
-            ex.map(one, setups, [" ".join(asdict(s).values()) for s in setups], on_result=collect,
-                   cost=[setup_cost(s) for s in setups])
+            ex.map(one, items, [" ".join(asdict(s).values()) for _, s in items], on_result=collect,
+                   cost=[setup_cost(s) * runs[g].n_episodes for g, s in items])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
-        e.episodes = pd.concat([frames[k] for k in sorted(frames)], ignore_index=True) if frames else pd.DataFrame()
-        e.times = pd.DataFrame([times[k] for k in sorted(times)])
+        e.tables = tables()
         raise
-    return (pd.concat([frames[k] for k in sorted(frames)], ignore_index=True),
-            pd.DataFrame([times[k] for k in sorted(times)]))
+    return tables()
