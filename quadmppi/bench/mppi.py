@@ -63,27 +63,6 @@ def make_model(name: str, device: str | torch.device) -> AnalyticalModel | Learn
     return m.eval().to(device)
 
 
-def _time(fn: Callable[[], object], repeats: int, warmup: int = 3, budget_s: float = 60.0,
-          device: torch.device | None = None) -> tuple[float, int]:
-    if device is not None and device.type == "cuda":  # a call is done when the GPU is: wait for it inside the timing
-        call = fn
-
-        def fn() -> None:
-            call()
-            torch.cuda.synchronize(device)
-    for _ in range(warmup):
-        fn()
-    times = []
-    t_end = time.perf_counter() + budget_s
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-        if time.perf_counter() > t_end and len(times) >= 5:
-            break
-    return 1000 * statistics.median(times), len(times)
-
-
 def _inference(fn: Callable[[], object]) -> object:
     with torch.inference_mode():
         return fn()
@@ -137,7 +116,7 @@ def matmul_gflops(device: str | torch.device, n: int = 1024) -> float:
     """The machine's float32 matrix-product rate (GFLOP/s): the median time of an n×n ``torch.mm`` on ``device``."""
     a = torch.randn(n, n, device=device)
     b = torch.randn(n, n, device=device)
-    ms, _ = _time(lambda: torch.mm(a, b), 20, device=torch.device(device))
+    ms, _ = _time_side_by_side({"mm": lambda: torch.mm(a, b)}, 20, device=torch.device(device))["mm"]
     return 2 * n**3 / (ms / 1000) / 1e9
 
 
