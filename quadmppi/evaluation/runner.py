@@ -291,6 +291,16 @@ SEARCHED = "searched"
 read from ``<searched_dir>/<physics>-<model>.json``, everything else as the table's ``mppi_cfg``."""
 
 
+def _read_result(path: Path) -> dict:
+    """A search result file (``quadmppi.tune``'s JSON) as a dict; ConfigError names an unreadable file."""
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
+
+
 def search_base(result: dict) -> str:
     """The Q preset a search result (``quadmppi.tune``'s JSON, loaded) scaled: its hand-tuned peer.
 
@@ -309,16 +319,10 @@ def search_bases(setups: Sequence[Setup], searched_dir: str | Path) -> list[Setu
     Table 1 flies these on the whole evaluation set beside the searched rows, so that the two are paired over the
     same episodes. ConfigError names a missing or unreadable result file.
     """
-    import json
-
     out = []
     for s in setups:
-        path = Path(searched_dir) / f"{s.physics}-{s.model}.json"
-        try:
-            res = json.loads(path.read_text())
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
-        peer = Setup(s.physics, s.model, "mppi", search_base(res))
+        result = _read_result(Path(searched_dir) / f"{s.physics}-{s.model}.json")
+        peer = Setup(s.physics, s.model, "mppi", search_base(result))
         if peer not in out:
             out.append(peer)
     return out
@@ -329,20 +333,19 @@ def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: s
 
     ConfigError names the file when it is missing, unreadable, for another physics × model, or lacks a field.
     """
-    import json
     from dataclasses import replace
 
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"no search result {path} for {physics}-{model} (run `make tune` or "
                           f"`python -m quadmppi.tune --physics {physics} --model {model}`)")
+    res = _read_result(path)
     try:
-        res = json.loads(path.read_text())
         best = res["best"]
         got = (res["physics"], res["model"])
         cfg = replace(base, K=int(best["K"]), T=int(best["T"]), sigma=float(best["sigma"]), ess=float(best["ess"]))
         q = [float(v) for v in best["q_diag"]]
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except (ValueError, KeyError, TypeError) as e:
         raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e
     if got != (physics, model):
         raise ConfigError(f"{path} holds the search of {got[0]}-{got[1]}, not {physics}-{model}")
@@ -461,13 +464,14 @@ def run_table(
     setups, its ``episodes`` / ``times`` holding the others. A setup whose ``q_preset`` is
     :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`).
     """
+    from quadmppi.core.executor import TasksFailed
+
     try:
         return run_tables([TableRun(setups, n_episodes, mppi_cfg, trace_dir)], load_model, seed=seed, device=device,
                           progress=progress, max_duration_s=max_duration_s, compile=compile, task_set=task_set,
                           executor=executor, searched_dir=searched_dir)[0]
-    except Exception as e:
-        if hasattr(e, "tables"):
-            e.episodes, e.times = e.tables[0]
+    except TasksFailed as e:  # the other setups completed: their rows go with the error
+        e.episodes, e.times = e.tables[0]
         raise
 
 
