@@ -91,7 +91,7 @@ log("prediction error (m) at each horizon:\n" + pred.pivot_table(index=["physics
                                                                    values="pos_err_m").round(4).to_string())
 
 cfg = MPPIConfig(K=512, T=16, sigma=0.01, ess=20.0, nominal="feedforward", noise_rho=0.8, du_weight=2.4,
-                 observer_gain=0.5)  # notebook 03's defaults (control.quad.OURS with K, T, ESS)
+                 observer_gain=0.5)  # notebook 03's defaults when measured (session 6; before the slope, DESIGN §7.16)
 setups = R.table_setups(PHYS, ["controlled"])
 episodes, times = R.run_table(setups, lambda ph, name: get_model(ph, name, models, data), N_EVAL, cfg, seed=12345,
                               compile=True, progress=False)

@@ -18,7 +18,7 @@ models_dir, data_dir, tuned_dir = sys.argv[1:4]
 torch.set_num_threads(2)
 torch.set_flush_denormal(True)
 cfg = MPPIConfig(K=512, T=16, sigma=0.01, ess=20.0, nominal="feedforward", noise_rho=0.8, du_weight=2.4,
-                 observer_gain=0.5)  # notebook 03's defaults
+                 observer_gain=0.5)  # notebook 03's defaults when measured (session 9; before the slope, DESIGN §7.16)
 setups = [Setup("pybullet-aero", "mlp-residual", "mppi", q) for q in ("tuned", SEARCHED)]
 episodes, times = run_table(setups, lambda ph, m: get_model(ph, m, models_dir, data_dir), 100, cfg, compile=True,
                             progress=False, executor="processes", searched_dir=tuned_dir)

@@ -110,13 +110,23 @@ class FlatPlan:
                ) -> tuple[np.ndarray, np.ndarray]:
         """Reference rows (n, T, 12) at t[k+1 … k+T] and feed-forward RPM (n, T, 4) of steps k … k+T−1.
 
-        sel: the n drones (indices into the N trajectories); acc_offset (n, 3) (world, m/s²) and
-        ang_acc_offset (n, 3) (body, rad/s²): the unmodelled accelerations, constant over the horizon.
+        sel: the n drones (indices into the N trajectories); acc_offset (world, m/s²) and ang_acc_offset
+        (body, rad/s²): the unmodelled accelerations, (n, 3) constant over the horizon or (n, T, 3) one per
+        step.
         """
         if k < 0 or k + T + 1 > self.M:
             raise ConfigError(f"window k={k}, T={T} needs samples up to {k + T + 1}; the plan has {self.M}")
         sel = np.asarray(sel)
-        da, dw = np.asarray(acc_offset, dtype=float)[None], np.asarray(ang_acc_offset, dtype=float)[None]
+
+        def per_step(name: str, a: np.ndarray) -> np.ndarray:  # (1 or T, n, 3), time-major like the samples
+            a = np.asarray(a, dtype=float)
+            if a.shape == (len(sel), 3):
+                return a[None]
+            if a.shape == (len(sel), T, 3):
+                return np.swapaxes(a, 0, 1)
+            raise ConfigError(f"{name} has shape {a.shape}; allowed: ({len(sel)}, 3) or ({len(sel)}, {T}, 3)")
+
+        da, dw = per_step("acc_offset", acc_offset), per_step("ang_acc_offset", ang_acc_offset)
 
         def cut(s: TrajectorySample, lo: int) -> TrajectorySample:
             return TrajectorySample(*(getattr(s, f.name)[lo:lo + T][:, sel] for f in fields(TrajectorySample)))

@@ -64,6 +64,13 @@ class MPPIConfig:
     and every rollout step adds d to them: a constant or slowly varying model error (an unmodelled
     drag, a wrong mass) is then cancelled the way a PID's integral cancels it. Time constant
     ≈ dt/β (β = 0.2 at 48 Hz: 0.1 s)."""
+    observer_slope: float = 0.0
+    """Rate γ ∈ [0, 1) of the regression that lets the estimate vary along the horizon (0: d constant).
+    Per observed component, the one-step error is regressed on the component's own value z (the velocity
+    or body rate the step started from), forgetting at γ per step (memory ≈ 1/γ steps): slope
+    c = cov(z, e) / (var(z) + :data:`SLOPE_RIDGE`), clipped to [:data:`SLOPE_MIN`, 0] (an unmodelled damping
+    or drag takes energy out). A rollout step from a state whose component is z then adds d + c·(z − z₀),
+    z₀ its value now. Needs ``observer_gain`` > 0."""
     include_nominal: bool = True
     """Sample 0 of every episode is the unperturbed nominal sequence."""
     seed: int = 0
@@ -91,6 +98,12 @@ class MPPIConfig:
         if not 0.0 <= self.observer_gain < 1.0:
             raise ConfigError(f"MPPIConfig.observer_gain={self.observer_gain!r} must be in [0, 1) (0: no model-error "
                               "estimate)")
+        if not 0.0 <= self.observer_slope < 1.0:
+            raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} must be in [0, 1) (0: a constant "
+                              "estimate over the horizon)")
+        if self.observer_slope and not self.observer_gain:
+            raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} needs observer_gain > 0 (the slope "
+                              "refines the model-error estimate, which is off)")
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
 
@@ -167,9 +180,84 @@ def blend_error(d: torch.Tensor, x: torch.Tensor, pred: list[torch.Tensor], obse
 
     A drone whose prediction is not finite (a crash, a diverging model), or outside ``mask``, keeps d.
     """
-    err = torch.stack([x[:, i] - pred[i] for i in observe], 0)
-    ok = torch.isfinite(err).all(0) if mask is None else torch.isfinite(err).all(0) & mask
+    err, ok = observed_error(x, pred, observe)
+    ok = ok if mask is None else ok & mask
     return torch.where(ok, (1.0 - gain) * d + gain * err, d)
+
+
+SLOPE_RIDGE = 0.05
+"""Ridge added to var(z) in the estimate's slope regression ((m/s)² for velocities, (rad/s)² for body rates):
+a component that varied by less than ≈ 0.2 m/s (rad/s) within the regression's memory gets a slope near 0."""
+SLOPE_MIN = -0.2
+"""The steepest slope allowed (per control step: an error of −20 % of the component's departure per step)."""
+
+
+class SlopeEstimate:
+    """How the one-step model error changes with the state: e ≈ a + c·z per observed component and drone.
+
+    An exponentially forgotten regression (rate γ per step) of the error e on the component's own value z
+    at the step's start; ``slope`` c = cov(z, e) / (var(z) + :data:`SLOPE_RIDGE`), clipped to
+    [:data:`SLOPE_MIN`, 0]: a damping or drag the model lacks removes energy, so only c ≤ 0 is believed.
+    A drone's first update only sets its means. Shapes (n_obs, N); ``active`` (n_obs,): the components whose
+    slope is used (the others' slope is 0; default all).
+    """
+
+    def __init__(self, rate: float, n_obs: int, n: int, device: torch.device | str = "cpu",
+                 dtype: torch.dtype = torch.float32, active: Sequence[bool] | None = None) -> None:
+        if not 0.0 < rate < 1.0:
+            raise ConfigError(f"rate={rate!r} must be in (0, 1) (the regression's forgetting per step)")
+        if active is not None and len(active) != n_obs:
+            raise ConfigError(f"active has {len(active)} entries for {n_obs} observed components")
+        self.rate = float(rate)
+        self.active = torch.as_tensor([True] * n_obs if active is None else [bool(a) for a in active],
+                                      device=device)[:, None]
+        self.stats = torch.zeros(4, n_obs, n, dtype=dtype, device=device)  # mean z, mean e, var z, cov(z, e)
+        self.started = torch.zeros(n, dtype=torch.bool, device=device)
+
+    def update(self, z: torch.Tensor, e: torch.Tensor, ok: torch.Tensor, sel: torch.Tensor | None = None) -> None:
+        """One step's values z and errors e (n_obs, n) of drones ``sel`` (indices; None: all N, in order).
+
+        Drones where ``ok`` (n,) is False keep their state.
+        """
+        stats, started = (self.stats, self.started) if sel is None else (self.stats[:, :, sel], self.started[sel])
+        g = self.rate
+        mz, me, vz, cze = stats
+        dz, de = z - mz, e - me
+        new = torch.stack([mz + g * dz, me + g * de, (1 - g) * (vz + g * dz * dz), (1 - g) * (cze + g * dz * de)])
+        new = torch.where(started, new, torch.stack([z, e, torch.zeros_like(z), torch.zeros_like(z)]))
+        stats, started = torch.where(ok, new, stats), started | ok
+        if sel is None:
+            self.stats, self.started = stats, started
+        else:
+            self.stats[:, :, sel], self.started[sel] = stats, started
+
+    @property
+    def slope(self) -> torch.Tensor:
+        """The slopes c (n_obs, N), per control step (0 on inactive components)."""
+        c = torch.clamp(self.stats[3] / (self.stats[2] + SLOPE_RIDGE), SLOPE_MIN, 0.0)
+        return torch.where(self.active, c, torch.zeros_like(c))
+
+    def select(self, sel: torch.Tensor) -> None:
+        """Keep the drones ``sel`` (indices) only."""
+        self.stats, self.started = self.stats[:, :, sel].contiguous(), self.started[sel]
+
+
+def sloped_mask(observe: Sequence[int], sloped: Sequence[int] | None) -> list[bool]:
+    """Which of the ``observe`` components get a slope: those in ``sloped`` (state indices; None: all)."""
+    if sloped is None:
+        return [True] * len(observe)
+    extra = sorted(set(int(i) for i in sloped) - set(observe))
+    if extra:
+        raise ConfigError(f"sloped={list(sloped)} must be observed components; {extra} are not in "
+                          f"observe={list(observe)}")
+    return [i in set(int(j) for j in sloped) for i in observe]
+
+
+def observed_error(x: torch.Tensor, pred: list[torch.Tensor], observe: Sequence[int]
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The one-step error x − pred on the ``observe`` components (n_obs, N) and where it is finite (N,)."""
+    err = torch.stack([x[:, i] - pred[i] for i in observe], 0)
+    return err, torch.isfinite(err).all(0)
 
 
 class HeldTransient:
@@ -207,11 +295,15 @@ class ErrorEstimate:
     shrink as episodes end).
     """
 
-    def __init__(self, model: RolloutModel, observe: Sequence[int], gain: float, n: int) -> None:
+    def __init__(self, model: RolloutModel, observe: Sequence[int], gain: float, n: int, slope: float = 0.0,
+                 sloped: Sequence[int] | None = None) -> None:
         if not 0.0 < gain < 1.0:
             raise ConfigError(f"gain={gain!r} must be in (0, 1)")
         self.model, self.observe, self.gain = model, [int(i) for i in observe], float(gain)
         self.d = torch.zeros(len(self.observe), n)
+        # with slope > 0 also how the error changes with the ``sloped`` components (MPPIConfig.observer_slope)
+        self.slope = (SlopeEstimate(slope, len(self.observe), n, active=sloped_mask(self.observe, sloped))
+                      if slope else None)
         self._x: torch.Tensor | None = None  # (n, n_x) and (n, n_u), sized by the first ``applied``
         self._u: torch.Tensor | None = None
         self._seen = torch.zeros(n, dtype=torch.bool)
@@ -233,7 +325,17 @@ class ErrorEstimate:
         if seen.any():
             pred = one_step(self.model, self._x[sel], self._u[sel])
             self.d[:, sel] = blend_error(self.d[:, sel], x, pred, self.observe, self.gain, seen)
+            if self.slope is not None:
+                err, ok = observed_error(x, pred, self.observe)
+                self.slope.update(self._x[sel][:, self.observe].T, err, ok & seen, sel)
         return self.d[:, sel]
+
+    def slopes(self, idx: np.ndarray) -> torch.Tensor:
+        """The slopes c (n_obs, n) of drones ``idx`` (zeros without a slope regression)."""
+        sel = torch.as_tensor(idx)
+        if self.slope is None:
+            return torch.zeros(len(self.observe), len(sel))
+        return self.slope.slope[:, sel]
 
 
 CUDA_CHUNK = 10
@@ -282,6 +384,8 @@ class MPPI:
         observe: the state components (indices into n_x) whose model error is estimated and added
             in the rollouts when ``cfg.observer_gain`` > 0 (for the quadcopter: the velocities and
             body rates); required then.
+        sloped: the observed components whose estimate gets a slope with ``cfg.observer_slope`` (default all;
+            for the quadcopter the velocities).
 
     The number of control channels n_u is the length of whichever of u_min, u_max, u_init,
     noise_scale and cfg.sigma is per channel (they must agree; at least one must be).
@@ -311,6 +415,7 @@ class MPPI:
         chunk: int | None = None,
         noise_scale: float | Sequence[float] | np.ndarray | torch.Tensor | None = None,
         observe: Sequence[int] | None = None,
+        sloped: Sequence[int] | None = None,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
             raise ConfigError(f"n_episodes={n_episodes!r} must be an integer ≥ 1")
@@ -323,6 +428,7 @@ class MPPI:
             raise ConfigError(f"MPPIConfig.observer_gain={cfg.observer_gain} needs observe= distinct state indices "
                               f"≥ 0 (the components whose model error is estimated); got {observe!r}")
         self.observe = obs
+        self._sloped = sloped_mask(obs, sloped)
         if not isinstance(cost, RolloutCost):
             raise ConfigError(f"cost={cost!r} must implement RolloutCost (step(s, ref, dead) and terminal(last, dead))")
         lo, hi = _per_channel("u_min", u_min, allow_inf=True), _per_channel("u_max", u_max, allow_inf=True)
@@ -388,6 +494,8 @@ class MPPI:
         # the model-error estimate d (n_obs, E); the last rollout state (E, n_x + extra) and command (E, n_u)
         # that it and the model's carried extra state (``extra_dim``) are predicted from
         self.d = torch.zeros(len(self.observe), self.E, dtype=self.dtype, device=self.device)
+        self.slope = (SlopeEstimate(self.cfg.observer_slope, len(self.observe), self.E, self.device, self.dtype,
+                                    active=self._sloped) if self.cfg.observer_slope else None)
         self._x_prev: torch.Tensor | None = None
         self._u_prev: torch.Tensor | None = None
         self._x_now: torch.Tensor | None = None  # this step's rollout start state, once _advance has built it
@@ -407,6 +515,8 @@ class MPPI:
         self.last_ess = self.last_ess[sel.cpu()]
         self.nonfinite = self.nonfinite[sel.cpu()]
         self.d = self.d[:, sel].contiguous()
+        if self.slope is not None:
+            self.slope.select(sel)
         if self._x_prev is not None:
             self._x_prev, self._u_prev = self._x_prev[sel], self._u_prev[sel]
         if self._x_now is not None:
@@ -440,15 +550,19 @@ class MPPI:
 
         The steps start from states x (n_x, E, K) under v (n, n_u, E, K) with refs (n, n_ref, E, 1);
         d (n_obs, E, 1) is the model-error estimate added to the observed components after every model
-        step (None: none). Few, stacked arguments keep the per-call guard cost small. Returns the states,
-        the cost's flags, the accumulated cost and the last terminal candidate.
+        step (None: none); with ``cfg.observer_slope`` it is (3, n_obs, E, 1): the estimate, its slope c and
+        the components' values z₀ now, and a step from z adds d + c·(z − z₀). Few, stacked arguments keep
+        the per-call guard cost small. Returns the states, the cost's flags, the accumulated cost and the last
+        terminal candidate.
         """
         s, c = list(x.unbind(0)), S
+        sloped = d is not None and d.dim() == 4
         for t in range(v.shape[0]):
+            before = [s[i] for i in self.observe] if sloped else None
             s = self.model.step_soa(s, list(v[t].unbind(0)))
             if d is not None:
                 for j, i in enumerate(self.observe):
-                    s[i] = s[i] + d[j]
+                    s[i] = s[i] + (d[0, j] + d[1, j] * (before[j] - d[2, j]) if sloped else d[j])
             step_cost, dead, c = self.cost.step(s, list(refs[t].unbind(0)), dead)
             S = S + step_cost
         return torch.stack(s, 0), dead, S, c
@@ -467,6 +581,8 @@ class MPPI:
         dead = torch.zeros(E, K, dtype=torch.bool, device=self.device)
         S = torch.zeros(E, K, dtype=self.dtype, device=self.device)
         d = self.d[:, :, None].contiguous() if self.cfg.observer_gain else None
+        if self.slope is not None:  # (3, n_obs, E, 1): d, its slope c and the components' values now
+            d = torch.stack([d, self.slope.slope[:, :, None], x0[:, self.observe].T[:, :, None]]).contiguous()
         for t in range(0, T, self.chunk):
             s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
         terminal = self.cost.terminal(c, dead)
@@ -596,6 +712,9 @@ class MPPI:
         pred = one_step(self.model, self._x_prev, self._u_prev)
         if self.cfg.observer_gain:
             self.d = blend_error(self.d, x, pred, self.observe, self.cfg.observer_gain)
+        if self.slope is not None:
+            err, ok = observed_error(x, pred, self.observe)
+            self.slope.update(self._x_prev[:, self.observe].T, err, ok)
         if self.extra_dim:
             x = torch.cat([x, torch.stack(pred[x.shape[1]:], -1)], -1)
         return x

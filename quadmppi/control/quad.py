@@ -12,14 +12,21 @@ from quadmppi.control.cost import CRASH_COST, TrackingCost, resolve_q
 from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
 
-OURS = MPPIConfig(sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4, observer_gain=0.5)
-"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15): K 512, T 16, ESS 20, the flatness warm
-start, AR(1) noise ρ 0.8 at σ 1 % of hover, the control-rate weight 2.4 (relative to Q) and the model-error
-estimate β 0.5; the paper's plain form is ``MPPIConfig()``."""
+OURS = MPPIConfig(sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4, observer_gain=0.5,
+                  observer_slope=0.02)
+"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15, §7.16): K 512, T 16, ESS 20, the flatness warm
+start, AR(1) noise ρ 0.8 at σ 1 % of hover, the control-rate weight 2.4 (relative to Q), the model-error
+estimate β 0.5 and its velocity slope (memory ≈ 50 steps ≈ 1 s); the paper's plain form is ``MPPIConfig()``."""
 
 OBSERVED = (7, 8, 9, 10, 11, 12)
 """State components whose model error ``MPPIConfig.observer_gain`` estimates: the velocity (world, m/s)
 and the body rates (rad/s) of the 13-state [pos, quat, vel, ang_vel]."""
+
+
+SLOPED = (7, 8, 9)
+"""Observed components whose estimate varies along the horizon with ``MPPIConfig.observer_slope``: the
+velocities (an unmodelled damping or drag); a slope on the body rates made the paper's network fly worse
+(docs/DESIGN.md §7.16)."""
 
 
 def position_weight(q: str | Sequence[float] | Sequence[Sequence[float]] | np.ndarray) -> float:
@@ -47,7 +54,7 @@ def quad_mppi(
     position weight (:func:`position_weight`; 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
     so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones.
     ``params`` default to the CF2X; ``kw`` go to :class:`MPPI` (n_episodes, device, seeds, compile,
-    chunk, noise_scale, observe: default :data:`OBSERVED`).
+    chunk, noise_scale, observe: default :data:`OBSERVED`, sloped: default :data:`SLOPED`).
     """
     p = params or cf2x()
     cfg = cfg or MPPIConfig()
@@ -56,4 +63,5 @@ def quad_mppi(
     cost = TrackingCost(q, crash_cost, terminal_weight, collision_half_height=0.5 * p.collision_height,
                         device=kw.get("device", "cpu"))
     kw.setdefault("observe", OBSERVED)
+    kw.setdefault("sloped", SLOPED)
     return MPPI(model, cost, cfg, 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)

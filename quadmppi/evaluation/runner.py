@@ -17,7 +17,7 @@ from quadmppi.control.cost import Q_PRESETS
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
 from quadmppi.control.mppi import ErrorEstimate, HeldTransient, MPPIConfig
 from quadmppi.control.pid import PIDController, PIDGains, default_gains
-from quadmppi.control.quad import OBSERVED, quad_mppi
+from quadmppi.control.quad import OBSERVED, SLOPED, quad_mppi
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
@@ -176,7 +176,8 @@ def evaluate(
             # take for a disturbance: HeldTransient)
             ff_ref = AnalyticalModel(sim.params)
             ff_est = ErrorEstimate(HeldTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref, OBSERVED,
-                                   cfg.observer_gain, E)
+                                   cfg.observer_gain, E, slope=cfg.observer_slope, sloped=SLOPED)
+            obs_ref = [i - 1 for i in OBSERVED]  # the observed state components' columns of the reference rows
         elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(trajectories, times[:-1], sim.params)
             ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
@@ -202,7 +203,12 @@ def evaluate(
                 if plan is not None:
                     mppi.update_estimate(x)
                     d = ff_est.update(x, active).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
-                    r_np, ff_np = plan.window(k, horizon, active, d[:, :3], d[:, 3:])
+                    if cfg.observer_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
+                        c = ff_est.slopes(active).T.numpy().astype(np.float64) / DT_CTRL
+                        z_ref = np.swapaxes(ref[k:k + horizon, active][..., obs_ref], 0, 1)
+                        z_now = state.as_array()[active][:, OBSERVED]
+                        d = d[:, None] + c[:, None] * (z_ref - z_now[:, None])
+                    r_np, ff_np = plan.window(k, horizon, active, d[..., :3], d[..., 3:])
                     r_k, u_ff = (torch.as_tensor(a, dtype=torch.float32, device=device) for a in (r_np, ff_np))
                 else:
                     r_k = ref_t[sel, k + 1:k + 1 + horizon]
