@@ -66,8 +66,9 @@ class MPPIConfig:
     ≈ dt/β (β = 0.2 at 48 Hz: 0.1 s)."""
     observer_slope: float = 0.0
     """Rate γ ∈ [0, 1) of the regression that lets the estimate vary along the horizon (0: d constant).
-    Per observed component, the one-step error is regressed on the component's own value z (the velocity
-    or body rate the step started from), forgetting at γ per step (memory ≈ 1/γ steps): slope
+    Per sloped component (``MPPI(sloped=...)``: by default every observed one; for the quadcopter the
+    velocities), the one-step error is regressed on the component's own value z at the step's start,
+    forgetting at γ per step (memory ≈ 1/γ steps): slope
     c = cov(z, e) / (var(z) + :data:`SLOPE_RIDGE`), clipped to [:data:`SLOPE_MIN`, 0] (an unmodelled damping
     or drag takes energy out). A rollout step from a state whose component is z then adds d + c·(z − z₀),
     z₀ its value now. Needs ``observer_gain`` > 0."""
@@ -290,7 +291,8 @@ class ErrorEstimate:
     """The low-passed one-step error of a model on some state components, for N drones.
 
     d ← (1 − β)·d + β·(x − f(x_prev, u_prev)) on the ``observe`` components, per drone; a drone whose
-    prediction is not finite keeps its estimate. ``applied`` records the state a command was computed at
+    prediction is not finite keeps its estimate; with ``slope`` > 0 a :class:`SlopeEstimate` of the
+    ``sloped`` components runs beside it (``slopes``). ``applied`` records the state a command was computed at
     and the command; ``update`` measures the next state. Drones are addressed by index (a batch may
     shrink as episodes end).
     """
