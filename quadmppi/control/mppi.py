@@ -175,14 +175,11 @@ def one_step(model: RolloutModel, x: torch.Tensor, u: torch.Tensor) -> list[torc
     return [c[:, 0] for c in model.step_soa([c[:, None] for c in x.unbind(1)], [c[:, None] for c in u.unbind(1)])]
 
 
-def blend_error(d: torch.Tensor, x: torch.Tensor, pred: list[torch.Tensor], observe: Sequence[int], gain: float,
-                mask: torch.Tensor | None = None) -> torch.Tensor:
-    """(1 − gain)·d + gain·(x − pred) on the ``observe`` components (n_obs, N).
+def blend_error(d: torch.Tensor, err: torch.Tensor, ok: torch.Tensor, gain: float) -> torch.Tensor:
+    """(1 − gain)·d + gain·err (n_obs, N) for the one-step errors ``err`` of :func:`observed_error`.
 
-    A drone whose prediction is not finite (a crash, a diverging model), or outside ``mask``, keeps d.
+    A drone outside ``ok`` (N,) (its prediction not finite — a crash, a diverging model — or not measured) keeps d.
     """
-    err, ok = observed_error(x, pred, observe)
-    ok = ok if mask is None else ok & mask
     return torch.where(ok, (1.0 - gain) * d + gain * err, d)
 
 
@@ -247,11 +244,12 @@ def sloped_mask(observe: Sequence[int], sloped: Sequence[int] | None) -> list[bo
     """Which of the ``observe`` components get a slope: those in ``sloped`` (state indices; None: all)."""
     if sloped is None:
         return [True] * len(observe)
-    extra = sorted(set(int(i) for i in sloped) - set(observe))
+    want = {int(i) for i in sloped}
+    extra = sorted(want - set(observe))
     if extra:
         raise ConfigError(f"sloped={list(sloped)} must be observed components; {extra} are not in "
                           f"observe={list(observe)}")
-    return [i in set(int(j) for j in sloped) for i in observe]
+    return [i in want for i in observe]
 
 
 def observed_error(x: torch.Tensor, pred: list[torch.Tensor], observe: Sequence[int]
@@ -326,9 +324,9 @@ class ErrorEstimate:
         seen = self._seen[sel]
         if seen.any():
             pred = one_step(self.model, self._x[sel], self._u[sel])
-            self.d[:, sel] = blend_error(self.d[:, sel], x, pred, self.observe, self.gain, seen)
+            err, ok = observed_error(x, pred, self.observe)
+            self.d[:, sel] = blend_error(self.d[:, sel], err, ok & seen, self.gain)
             if self.slope is not None:
-                err, ok = observed_error(x, pred, self.observe)
                 self.slope.update(self._x[sel][:, self.observe].T, err, ok & seen, sel)
         return self.d[:, sel]
 
@@ -559,12 +557,17 @@ class MPPI:
         """
         s, c = list(x.unbind(0)), S
         sloped = d is not None and d.dim() == 4
+        # the components whose slope is in use (a constant per controller: inactive ones skip the multiply-add)
+        use = [sloped and a for a in self._sloped]
         for t in range(v.shape[0]):
-            before = [s[i] for i in self.observe] if sloped else None
+            before = [s[i] if u else None for i, u in zip(self.observe, use, strict=True)]
             s = self.model.step_soa(s, list(v[t].unbind(0)))
             if d is not None:
                 for j, i in enumerate(self.observe):
-                    s[i] = s[i] + (d[0, j] + d[1, j] * (before[j] - d[2, j]) if sloped else d[j])
+                    if use[j]:
+                        s[i] = s[i] + (d[0, j] + d[1, j] * (before[j] - d[2, j]))
+                    else:
+                        s[i] = s[i] + (d[0, j] if sloped else d[j])
             step_cost, dead, c = self.cost.step(s, list(refs[t].unbind(0)), dead)
             S = S + step_cost
         return torch.stack(s, 0), dead, S, c
@@ -713,10 +716,10 @@ class MPPI:
             return torch.cat([x, self.model.initial_extra(x)], -1) if self.extra_dim else x
         pred = one_step(self.model, self._x_prev, self._u_prev)
         if self.cfg.observer_gain:
-            self.d = blend_error(self.d, x, pred, self.observe, self.cfg.observer_gain)
-        if self.slope is not None:
             err, ok = observed_error(x, pred, self.observe)
-            self.slope.update(self._x_prev[:, self.observe].T, err, ok)
+            self.d = blend_error(self.d, err, ok, self.cfg.observer_gain)
+            if self.slope is not None:
+                self.slope.update(self._x_prev[:, self.observe].T, err, ok)
         if self.extra_dim:
             x = torch.cat([x, torch.stack(pred[x.shape[1]:], -1)], -1)
         return x

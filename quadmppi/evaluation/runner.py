@@ -198,7 +198,8 @@ def evaluate(
             rpm = hover.copy()
             if len(active):
                 t0 = time.perf_counter()
-                x = torch.as_tensor(state.as_array()[active], dtype=torch.float32)
+                now = state.as_array()[active]  # (n, 13)
+                x = torch.as_tensor(now, dtype=torch.float32)
                 sel = torch.as_tensor(active)
                 if plan is not None:
                     mppi.update_estimate(x)
@@ -206,7 +207,7 @@ def evaluate(
                     if cfg.observer_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
                         c = ff_est.slopes(active).T.numpy().astype(np.float64) / DT_CTRL
                         z_ref = np.swapaxes(ref[k:k + horizon, active][..., obs_ref], 0, 1)
-                        z_now = state.as_array()[active][:, OBSERVED]
+                        z_now = now[:, OBSERVED]
                         d = d[:, None] + c[:, None] * (z_ref - z_now[:, None])
                     r_np, ff_np = plan.window(k, horizon, active, d[..., :3], d[..., 3:])
                     r_k, u_ff = (torch.as_tensor(a, dtype=torch.float32, device=device) for a in (r_np, ff_np))
