@@ -26,7 +26,7 @@ from quadmppi.data.dataset import (
     split_episodes,
 )
 from quadmppi.sim import make_sim
-from quadmppi.tasks.families import TaskSpec
+from quadmppi.tasks.families import TaskSpec, sample_tasks
 
 CFG = DatasetConfig(n_episodes=4, n_drones=4, seed=0)
 """Tiny dataset: 4 episodes (split 2/1/1) of 4 drones (drones 1 and 3 noisy)."""
@@ -66,6 +66,26 @@ def test_same_config_gives_same_file(generated):
 
 def test_number_of_workers_does_not_change_the_file(generated):
     assert file_hash(generated["w2"]) == file_hash(generated["a"])
+
+
+def test_random_drones_follow_the_episode_not_the_worker(tmp_path):
+    """A randomised family draws each episode's drones from (seed, episode): the file is the same for 1 and
+    2 workers (each worker's simulator has flown other episodes before), an episode flown alone in a fresh
+    simulator gives its rows in the file, and another dataset seed draws other drones."""
+    cfg = DatasetConfig(physics="realistic-random", n_episodes=3, n_drones=2, seed=0, noisy_fraction=0.0)
+    tasks = sample_tasks(cfg.n_episodes, np.random.default_rng(cfg.seed),
+                         low_altitude_fraction=cfg.low_altitude_fraction)
+    one = generate_dataset(cfg, tmp_path / "w1", progress=False, workers=1)
+    two = generate_dataset(cfg, tmp_path / "w2", progress=False, workers=2)
+    assert file_hash(one) == file_hash(two)
+    ep2 = load_dataset(one).df.query("episode == 2").reset_index(drop=True)
+    alone = fly_episode(cfg, tasks[2], 2)[ep2.columns].reset_index(drop=True)
+    pd.testing.assert_frame_equal(alone, ep2, check_dtype=False)
+    with pytest.raises(ConfigError, match="seed 1 is not the dataset's seed 0"):
+        fly_episode(cfg, tasks[0], 0, make_sim("realistic-random", 2, seed=1))
+    a = fly_episode(cfg, tasks[0], 0)
+    b = fly_episode(dataclasses.replace(cfg, seed=1), tasks[0], 0)  # same task and no exploration noise
+    assert not np.allclose(a[RPM_COLS].to_numpy(), b[RPM_COLS].to_numpy())
 
 
 # -- schema and labels ---------------------------------------------------------------------------

@@ -134,7 +134,10 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator
     ref = stack_samples(trajs, times)  # (S+1, N, ·)
     pos_d, vel_d, acc_d, yaw_d = ref.pos, ref.vel, ref.acc, ref.yaw
     noisy = noisy_drones(cfg.n_drones, cfg.noisy_fraction)
-    sim = sim or make_sim(cfg.physics, cfg.n_drones)
+    sim = sim or make_sim(cfg.physics, cfg.n_drones, seed=cfg.seed)
+    if sim.seed != cfg.seed:
+        raise ConfigError(f"the simulator's seed {sim.seed} is not the dataset's seed {cfg.seed} (the seed draws "
+                          "the effects)")
     ph = get_physics(cfg.physics)
     pid = PIDController(cfg.n_drones, sim.params, default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
     noise = _band_limited_noise(rng, n_steps, cfg.n_drones, cfg.exploration_noise * sim.params.hover_rpm,
@@ -144,8 +147,10 @@ def fly_episode(cfg: DatasetConfig, task: TaskSpec, episode: int, sim: Simulator
         rpm = pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
         return rpm + noise[k]
 
+    # the episode index, not the simulator's count of resets, picks the drones' effects (a worker's simulator
+    # flies whichever episodes it is given)
     flight = fly(sim, DroneState.hover(pos_d[0], yaw_d[0]), policy, n_steps,
-                 inner=pid.inner_loop)
+                 inner=pid.inner_loop, episode=episode)
     return flight_rows(flight, episode, task, noisy, pos_d)
 
 
@@ -224,16 +229,16 @@ class Dataset:
 
 
 _SIMS: dict = {}
-"""Simulators of this process by (pid, physics, n_drones): a forked worker never reuses its parent's
+"""Simulators of this process by (pid, physics, n_drones, seed): a forked worker never reuses its parent's
 PyBullet connection (the pid differs), and ``generate_dataset`` closes the parent's at the end."""
 
 
 def _episode_job(job: tuple[DatasetConfig, TaskSpec, int]) -> pd.DataFrame:
     """One episode in this process, reusing a simulator per (physics, n_drones)."""
     cfg, task, ep = job
-    key = (os.getpid(), cfg.physics, cfg.n_drones)
+    key = (os.getpid(), cfg.physics, cfg.n_drones, cfg.seed)
     if key not in _SIMS:
-        _SIMS[key] = make_sim(cfg.physics, cfg.n_drones)
+        _SIMS[key] = make_sim(cfg.physics, cfg.n_drones, seed=cfg.seed)
     return fly_episode(cfg, task, ep, _SIMS[key])
 
 

@@ -48,8 +48,12 @@ def fly(
     n_steps: int,
     progress: bool = False,
     inner: InnerLoop | None = None,
+    episode: int | None = None,
 ) -> Flight:
     """Reset ``sim`` to ``start`` and fly ``n_steps`` control steps with ``policy``.
+
+    ``episode``: the episode whose effect draws and noise the simulator uses (``Simulator.reset``; None:
+    one more than its last — which depends on what this simulator flew before).
 
     ``inner`` is a controller's inner loop run at every later physics substep (``Simulator.step``); the
     flight's ``rpm`` is then each control step's mean command.
@@ -60,7 +64,7 @@ def fly(
     """
     if n_steps < 1:
         raise ConfigError(f"n_steps={n_steps} must be ≥ 1")
-    state = sim.reset(start)
+    state = sim.reset(start, episode=episode)
     n = state.n
     states = np.empty((n_steps + 1, n, 13))
     rpms = np.empty((n_steps, n, 4))
