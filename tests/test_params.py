@@ -1,4 +1,6 @@
+import copy
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -22,6 +24,15 @@ def test_motor_positions_follow_official_order(params):
     expected = [(a, -a), (-a, -a), (-a, a), (a, a)]
     for row, (x, y) in zip(params.motor_positions, expected, strict=True):
         assert row[0] == pytest.approx(x, abs=1e-6) and row[1] == pytest.approx(y, abs=1e-6)
+
+
+def test_params_compare_field_by_field(params):
+    twin = copy.deepcopy(params)  # other array objects, the same values
+    assert twin == params and not (twin != params) and params != 1
+    assert replace(params, mass=0.03) != params
+    moved = params.motor_positions.copy()
+    moved[0, 0] += 1e-3
+    assert replace(params, motor_positions=moved) != params
 
 
 def test_missing_property_is_named(tmp_path):

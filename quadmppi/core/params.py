@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 
@@ -110,6 +110,12 @@ class QuadParams:
             shown = motors.tolist() if motors is not None else self.motor_positions
             raise ConfigError(f"QuadParams.motor_positions={shown!r} must be a (4, 3) array of finite numbers (m), "
                               "one row per motor 0..3")
+
+    def __eq__(self, other: object) -> bool:
+        """Field-by-field equality; the motor positions are compared as arrays (the generated ``==`` cannot)."""
+        if not isinstance(other, QuadParams):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
 
     @property
     def weight(self) -> float:

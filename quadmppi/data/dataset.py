@@ -234,7 +234,7 @@ PyBullet connection (the pid differs), and ``generate_dataset`` closes the paren
 
 
 def _episode_job(job: tuple[DatasetConfig, TaskSpec, int]) -> pd.DataFrame:
-    """One episode in this process, reusing a simulator per (physics, n_drones)."""
+    """One episode in this process, reusing a simulator per (physics, n_drones, seed)."""
     cfg, task, ep = job
     key = (os.getpid(), cfg.physics, cfg.n_drones, cfg.seed)
     if key not in _SIMS:

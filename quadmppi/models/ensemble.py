@@ -3,20 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields
 
-import numpy as np
 import torch
 from torch import nn
 
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.params import QuadParams
 from quadmppi.models.learned import MLPResidual
-
-
-def _same_params(a: QuadParams, b: QuadParams) -> bool:
-    """Field-by-field equality of two QuadParams (some fields are arrays)."""
-    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
 
 
 class ResidualEnsemble(MLPResidual):
@@ -39,7 +31,7 @@ class ResidualEnsemble(MLPResidual):
                 raise ConfigError(f"ResidualEnsemble member {i} has history={m.cfg.history}, substeps="
                                   f"{m.cfg.substeps}; member 0 has history={members[0].cfg.history}, substeps="
                                   f"{members[0].cfg.substeps} (the members must carry the same state)")
-            if not _same_params(m.params, members[0].params):
+            if m.params != members[0].params:
                 raise ConfigError(f"ResidualEnsemble member {i} has other QuadParams than member 0 (one "
                                   "analytical base for all)")
         super().__init__(members[0].cfg, members[0].params)
@@ -57,8 +49,7 @@ class ResidualEnsemble(MLPResidual):
 
     def spread(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """The members' standard deviation of the residual accelerations (…, 6) (0 for one member)."""
-        out = self._outputs(x, rpm)
-        return out.std(0, correction=0)
+        return self._outputs(x, rpm).std(0, correction=0)
 
     def predict_soa(self, f: list[torch.Tensor]) -> list[torch.Tensor]:
         """The mean over the members of their outputs (6 tensors) for the feature components ``f``."""
