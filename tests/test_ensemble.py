@@ -82,7 +82,7 @@ def test_mppi_rolls_out_an_ensemble():
 def test_ensemble_members_are_checked():
     with pytest.raises(ConfigError, match="at least one member"):
         ResidualEnsemble([])
-    with pytest.raises(ConfigError, match="history=3"):
+    with pytest.raises(ConfigError, match=r"history, state_history, substeps=\(3, 0, 5\)"):
         ResidualEnsemble([_member(0), _member(1, history=3)])
     paper = build_learned("mlp-paper", MLPConfig.default("mlp-paper"), P)
     with pytest.raises(ConfigError, match="member 1 is a MLPPaper"):

@@ -249,3 +249,86 @@ def test_held_extra_of_the_history_models():
     assert [t.tolist() for t in res.held_extra([torch.zeros(3)] * 12, u)] == [t.tolist() for t in u * 3]
     with pytest.raises(ConfigError, match="history"):
         HeldTransient(AnalyticalModel(P), AnalyticalModel(P))
+
+
+def test_residual_with_motion_history_carries_the_measured_motions():
+    """With ``state_history`` = j the state carries [v, ω] of the j last steps: built from a log they are the
+    logged values (hand-checked here), the step shifts them (today's v, ω first), the SoA step equals the
+    array step, and the network sees the changes v_{t−i} − v_{t−i−1} in today's body frame."""
+    from quadmppi.models.learned import MLPConfig, build_learned
+
+    m = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=2, state_history=3),
+                      P).eval()
+    assert m.extra_dim == 8 + 18 and m.n_in == 14 + 8 + 18
+    f = _logged_flight(Effects(motor=MotorLag(0.05)), n_steps=12)
+    states, rpm = torch.as_tensor(f.states, dtype=torch.float32), torch.as_tensor(f.rpm, dtype=torch.float32)
+    xs = augmented_states(m, states, rpm)
+    k = 7
+    for i in range(3):  # past motion i is the logged [v, ω] of step k − 1 − i
+        torch.testing.assert_close(xs[k, :, 21 + 6 * i:27 + 6 * i], states[k - 1 - i, :, 7:13])
+    torch.testing.assert_close(xs[k, :, 13:17], rpm[k - 1])
+    torch.testing.assert_close(xs[0, :, 21:], states[0, :, 7:13].repeat(1, 3))  # a hover start: no change
+    with torch.no_grad():
+        nxt = m.step(xs[k], rpm[k])
+        soa = torch.stack(m.step_soa(list(xs[k].unbind(-1)), list(rpm[k].unbind(-1))), -1)
+        feats = m.features(xs[k], rpm[k])
+    torch.testing.assert_close(soa, nxt, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(nxt[:, 21:27], xs[k, :, 7:13])  # today's motion is the newest past one
+    torch.testing.assert_close(nxt[:, 27:], xs[k, :, 21:33])  # the others move back one place
+    from quadmppi.core import rotations
+
+    rot = rotations.quat_to_matrix(states[k, :, 3:7])
+    for i in range(3):
+        dv = states[k - i, :, 7:10] - states[k - 1 - i, :, 7:10]
+        torch.testing.assert_close(feats[:, 22 + 6 * i:25 + 6 * i], (rot.transpose(-1, -2) @ dv[..., None])[..., 0])
+        dw = states[k - i, :, 10:13] - states[k - 1 - i, :, 10:13]
+        torch.testing.assert_close(feats[:, 25 + 6 * i:28 + 6 * i], dw)
+    held = m.held_extra(list(xs[k, :, 13:].unbind(-1)), list(rpm[k].unbind(-1)))
+    torch.testing.assert_close(torch.stack(held[8:], -1), xs[k, :, 21:])  # held commands leave the motions
+    with pytest.raises(ConfigError, match="state_history"):
+        MLPConfig(kind="mlp-paper", state_history=1)
+    with pytest.raises(ConfigError, match="state_history"):
+        MLPConfig(kind="mlp-residual", state_history=-2)
+
+
+def test_observed_states_carry_the_estimate_noise_on_what_was_measured():
+    """``LearnedModel.observed`` adds EstimateNoise of the set sizes to the kinematics and to the measured history
+    (past velocities and body rates), never to the commanded history; ``kinematics=False`` leaves the 13 alone."""
+    from quadmppi.core import rotations
+    from quadmppi.models.learned import MLPConfig, build_learned
+    from quadmppi.sim.effects import EstimateNoise
+
+    m = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=1, state_history=2), P)
+    noise = EstimateNoise(pos=(0.01, 0.02, 0.03), att=(0.01, 0.01, 0.02), vel=(0.03, 0.04, 0.05),
+                          ang_vel=(0.1, 0.2, 0.25))
+    x = torch.tensor([[0.1, 0, 1, 0, 0, 0, 1, 0.3, 0, 0, 0, 0, 0.1]], dtype=torch.float64).repeat(40000, 1)
+    x = torch.cat([x, m.initial_extra(x)], -1)
+    gen = torch.Generator().manual_seed(0)
+    y = m.observed(x, noise, gen)
+    d = (y - x).std(0)
+    torch.testing.assert_close(d[0:3], torch.tensor(noise.pos, dtype=d.dtype), rtol=0.02, atol=0)
+    torch.testing.assert_close(d[7:10], torch.tensor(noise.vel, dtype=d.dtype), rtol=0.02, atol=0)
+    torch.testing.assert_close(d[10:13], torch.tensor(noise.ang_vel, dtype=d.dtype), rtol=0.02, atol=0)
+    conj = x[:, 3:7] * torch.tensor([-1.0, -1.0, -1.0, 1.0], dtype=x.dtype)
+    dq = rotations.quat_multiply(conj, y[:, 3:7])  # q⁻¹ ⊗ q ⊗ exp(δθ/2): body-frame δθ ≈ 2·its vector part
+    torch.testing.assert_close((2 * dq[:, :3]).std(0), torch.tensor(noise.att, dtype=d.dtype), rtol=0.02, atol=0)
+    assert torch.all(y[:, 13:17] == x[:, 13:17])  # the past command is known exactly
+    for i in range(2):
+        torch.testing.assert_close(d[17 + 6 * i:20 + 6 * i], torch.tensor(noise.vel, dtype=d.dtype), rtol=0.02, atol=0)
+        torch.testing.assert_close(d[20 + 6 * i:23 + 6 * i], torch.tensor(noise.ang_vel, dtype=d.dtype), rtol=0.02,
+                                   atol=0)
+    z = m.observed(x, noise, gen, kinematics=False)
+    assert torch.all(z[:, :17] == x[:, :17]) and (z[:, 17:] != x[:, 17:]).all()
+    y2 = m.observed(x, noise, torch.Generator().manual_seed(0))
+    assert torch.equal(y, y2)  # the seed decides the draw
+
+
+def test_input_noise_needs_a_physics_with_an_estimate_noise():
+    from quadmppi.data.dataset import Dataset
+    from quadmppi.learning.training import estimate_noise
+    from quadmppi.sim.effects import EstimateNoise
+
+    assert estimate_noise(Dataset(df=None, meta={"config": {"physics": "realistic"}})) == EstimateNoise()
+    assert estimate_noise(Dataset(df=None, meta={"config": {"physics": "realistic-random"}})) == EstimateNoise()
+    with pytest.raises(ConfigError, match="'explicit' has no estimate noise"):
+        estimate_noise(Dataset(df=None, meta={"config": {"physics": "explicit"}}))

@@ -27,6 +27,7 @@ from quadmppi.data.dataset import RPM_COLS, STATE_COLS, Dataset
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.history import augmented_rows
 from quadmppi.models.learned import LEARNED_MODELS, LearnedModel, MLPConfig, build_learned
+from quadmppi.sim.effects import EstimateNoise
 
 
 class TrainingTimeout(RuntimeError):
@@ -78,6 +79,11 @@ class TrainConfig:
     """Cap on training transitions (0: all), drawn with the seed."""
     noise_free_only: bool = False
     """Train on the drones flown without exploration noise only (the paper's data)."""
+    input_noise: bool = False
+    """The network's inputs carry the estimate noise of the dataset's physics (what the controller sees,
+    ``sim.effects.EstimateNoise``, drawn once per sample with the seed); the targets stay the true motion.
+    The one-step phase perturbs the whole input state, the fine-tuning the measured history of each window's
+    start. False: the true states (the paper)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -221,15 +227,18 @@ def train_model(
             f"test_fraction={gen_cfg.get('test_fraction')}: regenerate it with val_fraction > 0 and n_episodes ≥ 3 "
             "(each split gets at least one episode)"
             + ("; or train with noise_free_only=False" if cfg.noise_free_only else ""))
+    noise = estimate_noise(dataset) if cfg.input_noise else None
     x, u, nx = transitions(tr_df, model)
     if cfg.max_samples and len(x) > cfg.max_samples:
         keep = torch.randperm(len(x), generator=gen)[: cfg.max_samples]
         x, u, nx = x[keep], u[keep], nx[keep]
     vx, vu, vnx = transitions(va_df, model)
-    model.fit_normalisers(x, u, nx)
+    val_gen = torch.Generator().manual_seed(cfg.seed + 1)  # the validation's own draw, apart from training's
+    xin, vxin = (x, vx) if noise is None else (model.observed(x, noise, gen), model.observed(vx, noise, val_gen))
+    model.fit_normalisers(x, u, nx, x_in=xin)
     with torch.no_grad():
-        feats, targ = model.in_norm(model.features(x, u)), model.out_norm(model.targets(x, u, nx))
-        vfeats, vtarg = model.in_norm(model.features(vx, vu)), model.out_norm(model.targets(vx, vu, vnx))
+        feats, targ = model.in_norm(model.features(xin, u)), model.out_norm(model.targets(x, u, nx))
+        vfeats, vtarg = model.in_norm(model.features(vxin, vu)), model.out_norm(model.targets(vx, vu, vnx))
     opt = _optimizer(cfg, model.net.parameters(), cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=1)
     history = []
@@ -273,9 +282,22 @@ def train_model(
             "NaN/inf states or RPM, or lower lr")
     model.load_state_dict(best_state)
     if cfg.rollout_steps and cfg.rollout_iters:
-        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline)
+        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline, noise, val_gen)
     model.eval()
     return model, pd.DataFrame(history)
+
+
+def estimate_noise(dataset: Dataset) -> EstimateNoise:
+    """The estimate noise of the physics the dataset was flown in (ConfigError where it has none)."""
+    from quadmppi.sim.physics import get_physics
+
+    name = dataset.meta.get("config", {}).get("physics")
+    fx = get_physics(name).effects
+    noise = getattr(fx, "estimate", None)
+    if noise is None:
+        raise ConfigError(f"input_noise=True, but the dataset's physics {name!r} has no estimate noise (its "
+                          "controller sees the true state); train with input_noise=False")
+    return noise
 
 
 _SCALES = torch.tensor([0.01, 0.02, 0.05, 0.2])  # m, rad, m/s, rad/s: errors of these sizes cost 1
@@ -299,10 +321,12 @@ def rollout_loss(model: DynamicsModel, xs: torch.Tensor, us: torch.Tensor) -> to
 
 
 def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFrame, cfg: TrainConfig,
-                      gen: torch.Generator, progress: bool = False, deadline: _Deadline | None = None) -> list[dict]:
+                      gen: torch.Generator, progress: bool = False, deadline: _Deadline | None = None,
+                      noise: EstimateNoise | None = None, val_gen: torch.Generator | None = None) -> list[dict]:
     """``cfg.rollout_iters`` Adam steps on the rollout loss.
 
     Keeps the weights of the best validation block (validated every 50 iterations and after the last).
+    With ``noise`` each window starts from a history measured with it (``LearnedModel.observed``).
     """
     from tqdm.auto import tqdm
 
@@ -312,6 +336,10 @@ def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFr
     vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps, model=model)
     vsel = torch.randperm(len(vxs), generator=gen)[:2048]
     vxs, vus = vxs[vsel], vus[vsel]
+    if noise is not None and model.measured_history():
+        xs, vxs = xs.clone(), vxs.clone()
+        xs[:, 0] = model.observed(xs[:, 0], noise, gen, kinematics=False)
+        vxs[:, 0] = model.observed(vxs[:, 0], noise, val_gen or gen, kinematics=False)
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.rollout_lr)
     model.net.eval()  # batch-norm statistics stay fixed during fine-tuning
     t0 = deadline.elapsed()

@@ -27,10 +27,11 @@ class ResidualEnsemble(MLPResidual):
         for i, m in enumerate(members):
             if not isinstance(m, MLPResidual) or isinstance(m, ResidualEnsemble):
                 raise ConfigError(f"ResidualEnsemble member {i} is a {type(m).__name__}; allowed: MLPResidual")
-            if m.cfg.history != members[0].cfg.history or m.cfg.substeps != members[0].cfg.substeps:
-                raise ConfigError(f"ResidualEnsemble member {i} has history={m.cfg.history}, substeps="
-                                  f"{m.cfg.substeps}; member 0 has history={members[0].cfg.history}, substeps="
-                                  f"{members[0].cfg.substeps} (the members must carry the same state)")
+            mine, first = (m.cfg.history, m.cfg.state_history, m.cfg.substeps), \
+                (members[0].cfg.history, members[0].cfg.state_history, members[0].cfg.substeps)
+            if mine != first:
+                raise ConfigError(f"ResidualEnsemble member {i} has history, state_history, substeps={mine}; "
+                                  f"member 0 has {first} (the members must carry the same state)")
             if m.params != members[0].params:
                 raise ConfigError(f"ResidualEnsemble member {i} has other QuadParams than member 0 (one "
                                   "analytical base for all)")
@@ -63,6 +64,7 @@ class ResidualEnsemble(MLPResidual):
             return self
         return ResidualEnsemble([m.for_inference() for m in self.members]).eval().requires_grad_(False)
 
-    def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> None:
+    def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor,
+                        x_in: torch.Tensor | None = None) -> None:
         """Refused: train the members one by one, then ensemble them."""
         raise ConfigError("a ResidualEnsemble is not trained as a whole; train its members and ensemble them")

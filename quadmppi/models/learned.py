@@ -14,6 +14,7 @@ from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
+from quadmppi.sim.effects import EstimateNoise
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
 
@@ -35,6 +36,11 @@ class MLPConfig:
     history: int = 0
     """Past commands the model's state carries and its network sees (mlp-residual only; 0: Markov).
     With k > 0 the state is [13 kinematic values, u_{t−1}, …, u_{t−k}] (``models.history``)."""
+    state_history: int = 0
+    """Past measured motions j the state carries after the commands (mlp-residual only; 0: none): [v_{t−1}
+    (world, m/s), ω_{t−1} (body, rad/s), …, v_{t−j}, ω_{t−j}], 6 per step; the network sees their step-to-step
+    changes (the recent accelerations, velocities in today's body frame), from which it can tell a drone's
+    motor lag and latency apart."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -48,9 +54,12 @@ class MLPConfig:
             raise ConfigError(f"batch_norm={self.batch_norm!r} must be True or False")
         if isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 0:
             raise ConfigError(f"history={self.history!r} must be an integer ≥ 0 (past commands; 0: Markov)")
-        if self.history and self.kind != "mlp-residual":
-            raise ConfigError(f"history={self.history} is for 'mlp-residual' only; {self.kind!r} is the paper's "
-                              "Markov network")
+        if isinstance(self.state_history, bool) or not isinstance(self.state_history, int) or self.state_history < 0:
+            raise ConfigError(f"state_history={self.state_history!r} must be an integer ≥ 0 (past motions; 0: none)")
+        for name in ("history", "state_history"):
+            if getattr(self, name) and self.kind != "mlp-residual":
+                raise ConfigError(f"{name}={getattr(self, name)} is for 'mlp-residual' only; {self.kind!r} is the "
+                                  "paper's Markov network")
 
     @classmethod
     def default(cls, kind: str) -> MLPConfig:
@@ -261,6 +270,33 @@ class LearnedModel(DynamicsModel):
         out = self.out_norm.inverse(self.net(self.in_norm(x).reshape(-1, self.n_in)))
         return list(out.reshape(*x.shape[:-1], self.n_out).unbind(-1))
 
+    def observed(self, x: torch.Tensor, noise: EstimateNoise, gen: torch.Generator, kinematics: bool = True
+                 ) -> torch.Tensor:
+        """States x (M, state_dim) as a controller with this estimate noise sees them (a new tensor).
+
+        The noise of ``sim.effects.EstimateNoise`` (white, drawn from ``gen``) on the 13 kinematic values
+        (position, attitude as q ⊗ exp(δθ), velocity, body rates) when ``kinematics``, and on every part
+        of the history that was measured rather than commanded (``measured_history``).
+        """
+        out = x.clone()
+        std = {k: torch.tensor(getattr(noise, k), dtype=x.dtype) for k in ("pos", "att", "vel", "ang_vel")}
+
+        def draw(s: torch.Tensor) -> torch.Tensor:
+            return s * torch.randn((x.shape[0], 3), generator=gen, dtype=x.dtype)
+
+        if kinematics:
+            out[:, 0:3] += draw(std["pos"])
+            out[:, 3:7] = rotations.quat_multiply(x[:, 3:7], rotations.rotvec_to_quat(draw(std["att"])))
+            out[:, 7:10] += draw(std["vel"])
+            out[:, 10:13] += draw(std["ang_vel"])
+        for start, kind in self.measured_history():
+            out[:, start:start + 3] += draw(std[kind])
+        return out
+
+    def measured_history(self) -> list[tuple[int, str]]:
+        """(first column, 'vel' | 'ang_vel') of each measured triple in the state's history (none here)."""
+        return []
+
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13): ``integrate`` of the ``predict``-ed output; no input checks."""
         return self.integrate(x, rpm, self.predict(x, rpm))
@@ -285,10 +321,14 @@ class LearnedModel(DynamicsModel):
             raise ConfigError("this is a frozen inference copy (for_inference()); train the original model")
         return super().train(mode)
 
-    def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> None:
-        """Fit input and output normalisation on training transitions."""
+    def fit_normalisers(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor,
+                        x_in: torch.Tensor | None = None) -> None:
+        """Fit input and output normalisation on training transitions.
+
+        The inputs' from ``x_in`` when given (the states as the network sees them, e.g. with estimate noise).
+        """
         with torch.no_grad():
-            self.in_norm.fit(self.features(x, rpm), self.norm_mode)
+            self.in_norm.fit(self.features(x if x_in is None else x_in, rpm), self.norm_mode)
             self.out_norm.fit(self.targets(x, rpm, x_next), self.norm_mode)
 
 
@@ -353,9 +393,11 @@ class MLPResidual(LearnedModel):
     Inputs (14), standardised per channel: body-frame gravity direction Rᵀe_z (continuous attitude,
     yaw-invariant), body-frame velocity, body rates, rpm/MAX_RPM, and a height feature
     0.1/(max(z, 0)+0.1) for ground proximity; with ``cfg.history`` = k also the k past commands
-    /MAX_RPM carried in its state (14 + 4k inputs; the motors' lag and latency live there). Outputs: a
-    residual linear acceleration in the body frame at t and a residual body angular acceleration, held
-    over the step and integrated inside the analytical model's substeps (quaternion exponential map).
+    /MAX_RPM carried in its state (the motors' lag and latency live there), with ``cfg.state_history`` = j
+    the j last changes of velocity (rotated into today's body frame) and body rates (14 + 4k + 6j inputs).
+    Outputs: a residual linear acceleration in the body frame at t and a residual body angular
+    acceleration, held over the step and integrated inside the analytical model's substeps (quaternion
+    exponential map).
     """
 
     norm_mode = "standard"
@@ -363,29 +405,65 @@ class MLPResidual(LearnedModel):
     def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
         super().__init__(cfg, params)
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
-        self.extra_dim = 4 * cfg.history
+        self.n_cmd, self.n_motion = 4 * cfg.history, 6 * cfg.state_history
+        self.extra_dim = self.n_cmd + self.n_motion
 
     @property
     def n_in(self) -> int:
-        """Network inputs: 14, plus 4 per past command."""
-        return 14 + 4 * self.cfg.history
+        """Network inputs: 14, plus 4 per past command and 6 per past motion."""
+        return 14 + 4 * self.cfg.history + 6 * self.cfg.state_history
+
+    def measured_history(self) -> list[tuple[int, str]]:
+        """The past motions: v_{t−i} at 13 + 4k + 6(i − 1), ω_{t−i} three columns after."""
+        first = 13 + self.n_cmd
+        return [(first + 6 * i + 3 * j, ("vel", "ang_vel")[j]) for i in range(self.cfg.state_history) for j in (0, 1)]
 
     def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Every past command u (``DynamicsModel.held_extra``)."""
-        return list(u) * self.cfg.history
+        """Every past command u, the past motions kept (``DynamicsModel.held_extra``)."""
+        return list(u) * self.cfg.history + list(extra[self.n_cmd:])
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
-        """A hover start: every past command the hover speed."""
-        return x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
+        """A hover start: every past command the hover speed, every past motion today's (no change)."""
+        out = x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
+        if self.n_motion:
+            out[..., self.n_cmd:] = x[..., 7:13].repeat(*([1] * (x.dim() - 1)), self.cfg.state_history)
+        return out
+
+    def _motion_changes(self, now: list[torch.Tensor], past: list[torch.Tensor],
+                        rot_t: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The j changes [Rᵀ(v_{t−i} − v_{t−i−1}), ω_{t−i} − ω_{t−i−1}] (6j components).
+
+        From today's v, ω (6) and the past motions (6j); ``rot_t`` is Rᵀ (9 components, row-major).
+        """
+        out, cur = [], now
+        for i in range(self.cfg.state_history):
+            prev = past[6 * i:6 * i + 6]
+            d = [c - p for c, p in zip(cur, prev, strict=True)]
+            out += [rot_t[3 * r] * d[0] + rot_t[3 * r + 1] * d[1] + rot_t[3 * r + 2] * d[2] for r in range(3)] + d[3:]
+            cur = prev
+        return out
+
+    def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor]
+                    ) -> list[torch.Tensor]:
+        """The extra state after a step: u and the commands shifted, today's v, ω (6) and the motions shifted."""
+        k, c = self.cfg.history, self.n_cmd
+        cmds = (list(u) + list(extra[:c - 4])) if k else []
+        motion = (list(now) + list(extra[c:c + self.n_motion - 6])) if self.n_motion else []
+        return cmds + motion
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
-        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM] (…, n_in)."""
+        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM, motion changes]."""
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
         v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
         height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
         m = self.params.max_rpm
-        return torch.cat([g_body, v_body, x[..., 10:13], rpm / m, height, x[..., 13:] / m], -1)
+        parts = [g_body, v_body, x[..., 10:13], rpm / m, height, x[..., 13:13 + self.n_cmd] / m]
+        if self.n_motion:
+            rot_t = list(rot.transpose(-1, -2).reshape(*rot.shape[:-2], 9).unbind(-1))
+            ch = self._motion_changes(list(x[..., 7:13].unbind(-1)), list(x[..., 13 + self.n_cmd:].unbind(-1)), rot_t)
+            parts.append(torch.stack(ch, -1))
+        return torch.cat(parts, -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         """Residual accelerations (…, 6) of x_next over the analytical step: linear (body frame at t), angular.
@@ -403,14 +481,16 @@ class MLPResidual(LearnedModel):
     def integrate(self, x: torch.Tensor, rpm: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
         """The analytical step with the residual accelerations ``out`` added inside its substeps.
 
-        The past commands shift by one: ``rpm`` becomes u_{t−1}.
+        The history shifts by one: ``rpm`` becomes u_{t−1}, today's v, ω the last motion.
         """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
         nxt = self.base.step(x[..., :13], rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
         if not self.extra_dim:
             return nxt
-        return torch.cat([nxt, rpm.to(nxt.dtype), x[..., 13:9 + self.extra_dim]], -1)
+        ex = self._next_extra(list(x[..., 7:13].unbind(-1)), list(x[..., 13:].unbind(-1)),
+                              list(rpm.to(nxt.dtype).unbind(-1)))
+        return torch.cat([nxt, torch.stack(ex, -1)], -1)
 
     def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
         """The MPPI layout: features from the components, residual added inside the substeps."""
@@ -419,11 +499,15 @@ class MLPResidual(LearnedModel):
         ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
         inv = 1.0 / self.params.max_rpm
         height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
-        ox, oy, oz, dx, dy, dz = self.predict_soa([r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv,
-                                                   u[2] * inv, u[3] * inv, height, *[c * inv for c in s[13:]]])
+        c = self.n_cmd
+        feats = [r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv, u[2] * inv, u[3] * inv, height,
+                 *[v * inv for v in s[13:13 + c]]]
+        if self.n_motion:
+            feats += self._motion_changes(s[7:13], s[13 + c:], [r00, r10, r20, r01, r11, r21, r02, r12, r22])
+        ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
-        return self.base.step_soa(s[:13], u, extra) + list(u)[:self.extra_dim] + s[13:9 + self.extra_dim]
+        return self.base.step_soa(s[:13], u, extra) + self._next_extra(s[7:13], s[13:], u)
 
 
 def build_learned(kind: str, cfg: MLPConfig | None = None, params: QuadParams | None = None) -> LearnedModel:
