@@ -229,6 +229,7 @@ P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p 
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
 $(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done \
 		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) $(SEARCHED) \
+		$(wildcard docs/measurements/realistic_figure8/traces/*.npz) \
 		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
