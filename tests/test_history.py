@@ -332,3 +332,29 @@ def test_input_noise_needs_a_physics_with_an_estimate_noise():
     assert estimate_noise(Dataset(df=None, meta={"config": {"physics": "realistic-random"}})) == EstimateNoise()
     with pytest.raises(ConfigError, match="'explicit' has no estimate noise"):
         estimate_noise(Dataset(df=None, meta={"config": {"physics": "explicit"}}))
+
+
+def test_the_motions_mppi_carries_are_the_ones_built_from_the_log():
+    """A residual network with past commands and motions, flown by MPPI: the history it carries at every step
+    equals augmented_states over the logged flight (the measured v, ω of the steps before, the commands applied)."""
+    from quadmppi.models.learned import MLPConfig, build_learned
+
+    torch.manual_seed(0)
+    model = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=2,
+                                                    state_history=2), P).eval()
+    sim = make_sim("explicit", 1)
+    m = quad_mppi(model, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
+    ref = torch.zeros(1, 6, 12)
+    ref[..., 2] = 1.0
+    carried = []
+
+    def policy(k, state):
+        u = m.command(state.as_array(), ref)
+        carried.append(m._x_prev[0, 13:].clone())
+        return u
+
+    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 10)
+    xs = augmented_states(model, torch.as_tensor(f.states, dtype=torch.float32),
+                          torch.as_tensor(f.rpm, dtype=torch.float32))
+    np.testing.assert_allclose(torch.stack(carried).numpy(), xs[:-1, 0, 13:].numpy(), rtol=1e-5, atol=1e-5)
+    assert torch.stack(carried)[3:, 8:].abs().max() > 0  # the drone moved: the motions are not all zero
