@@ -68,13 +68,13 @@ for n in ("analytical", "residual h4 s0", "residual h4 s4"):
           f"crash={d.crashed.mean():.2f} du={d.du_mean.mean():.1f}", d.pos_err.round(3).tolist(), flush=True)
 # trained on what the controller sees: inputs with the world's estimate noise
 noisy = dataclasses.replace(TrainConfig.default("mlp-residual"), input_noise=True)
-for j in (4, 0):
+for h, j in ((4, 4), (4, 0), (4, 8), (8, 8)):
     m, _ = train_model("mlp-residual", ds, noisy,
-                       MLPConfig(kind="mlp-residual", batch_norm=False, history=4, state_history=j), progress=False)
+                       MLPConfig(kind="mlp-residual", batch_norm=False, history=h, state_history=j), progress=False)
     pe = prediction_error(m, test)
-    print(f"input_noise h4 s{j}: prediction pos err (m) by horizon",
+    print(f"input_noise h{h} s{j}: prediction pos err (m) by horizon",
           pe.set_index("horizon_s").pos_err_m.round(4).to_dict(), flush=True)
     d = R.evaluate(ph, "mppi", trajs, model=m.for_inference(), mppi_cfg=OURS, progress=False).episodes
-    print(f"input_noise h4 s{j}: eval mppi", f"pos={d.pos_err.mean():.4f} rot={d.rot_err.mean():.4f} "
+    print(f"input_noise h{h} s{j}: eval mppi", f"pos={d.pos_err.mean():.4f} rot={d.rot_err.mean():.4f} "
           f"crash={d.crashed.mean():.2f} du={d.du_mean.mean():.1f}", d.pos_err.round(3).tolist(), flush=True)
 print("total", f"{time.time() - t0:.0f}s")
