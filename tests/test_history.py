@@ -59,12 +59,9 @@ def test_markov_models_keep_their_states():
         augmented_states(AnalyticalModel(P), x, torch.as_tensor(f.rpm[:-2]))
 
 
-def test_the_history_mppi_carries_is_the_one_built_from_the_log():
-    # MPPI flies a motor-lag drone with the motor-lag model; the extra state it carries at every step
-    # equals augmented_states over the logged flight
-    fx = Effects(motor=MotorLag(0.05), latency=Latency(6))
-    model = MotorLagModel(P, tau_s=0.05, latency_substeps=6)
-    sim = make_sim("explicit", 1, effects=fx)
+def _carried_and_built(model, sim, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """MPPI with ``model`` flies one drone of ``sim`` to hover at 1 m: the extra state it carried at each step, and
+    the one augmented_states builds over the logged flight, both (n_steps, extra_dim)."""
     m = quad_mppi(model, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
     ref = torch.zeros(1, 6, 12)
     ref[..., 2] = 1.0
@@ -75,10 +72,19 @@ def test_the_history_mppi_carries_is_the_one_built_from_the_log():
         carried.append(m._x_prev[0, 13:].clone())
         return u
 
-    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 12)
+    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, n_steps)
     xs = augmented_states(model, torch.as_tensor(f.states, dtype=torch.float32),
                           torch.as_tensor(f.rpm, dtype=torch.float32))
-    np.testing.assert_allclose(torch.stack(carried).numpy(), xs[:-1, 0, 13:].numpy(), rtol=1e-5)
+    return torch.stack(carried).numpy(), xs[:-1, 0, 13:].numpy()
+
+
+def test_the_history_mppi_carries_is_the_one_built_from_the_log():
+    # MPPI flies a motor-lag drone with the motor-lag model; the extra state it carries at every step
+    # equals augmented_states over the logged flight
+    fx = Effects(motor=MotorLag(0.05), latency=Latency(6))
+    model = MotorLagModel(P, tau_s=0.05, latency_substeps=6)
+    carried, built = _carried_and_built(model, make_sim("explicit", 1, effects=fx), 12)
+    np.testing.assert_allclose(carried, built, rtol=1e-5)
 
 
 def test_motor_lag_mppi_tracks_a_lagged_drone_better_than_the_markov_model():
@@ -342,19 +348,6 @@ def test_the_motions_mppi_carries_are_the_ones_built_from_the_log():
     torch.manual_seed(0)
     model = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=2,
                                                     state_history=2), P).eval()
-    sim = make_sim("explicit", 1)
-    m = quad_mppi(model, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
-    ref = torch.zeros(1, 6, 12)
-    ref[..., 2] = 1.0
-    carried = []
-
-    def policy(k, state):
-        u = m.command(state.as_array(), ref)
-        carried.append(m._x_prev[0, 13:].clone())
-        return u
-
-    f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 10)
-    xs = augmented_states(model, torch.as_tensor(f.states, dtype=torch.float32),
-                          torch.as_tensor(f.rpm, dtype=torch.float32))
-    np.testing.assert_allclose(torch.stack(carried).numpy(), xs[:-1, 0, 13:].numpy(), rtol=1e-5, atol=1e-5)
-    assert torch.stack(carried)[3:, 8:].abs().max() > 0  # the drone moved: the motions are not all zero
+    carried, built = _carried_and_built(model, make_sim("explicit", 1), 10)
+    np.testing.assert_allclose(carried, built, rtol=1e-5, atol=1e-5)
+    assert np.abs(carried[3:, 8:]).max() > 0  # the drone moved: the motions are not all zero
