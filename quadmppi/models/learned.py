@@ -14,7 +14,7 @@ from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
-from quadmppi.sim.effects import EstimateNoise
+from quadmppi.sim.effects import EstimateNoise, add_estimate_noise
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
 
@@ -278,19 +278,14 @@ class LearnedModel(DynamicsModel):
         (position, attitude as q ⊗ exp(δθ), velocity, body rates) when ``kinematics``, and on every part
         of the history that was measured rather than commanded (``measured_history``).
         """
-        out = x.clone()
         std = {k: torch.tensor(getattr(noise, k), dtype=x.dtype) for k in ("pos", "att", "vel", "ang_vel")}
 
-        def draw(s: torch.Tensor) -> torch.Tensor:
-            return s * torch.randn((x.shape[0], 3), generator=gen, dtype=x.dtype)
+        def draw() -> torch.Tensor:
+            return torch.randn((x.shape[0], 3), generator=gen, dtype=x.dtype)
 
-        if kinematics:
-            out[:, 0:3] += draw(std["pos"])
-            out[:, 3:7] = rotations.quat_multiply(x[:, 3:7], rotations.rotvec_to_quat(draw(std["att"])))
-            out[:, 7:10] += draw(std["vel"])
-            out[:, 10:13] += draw(std["ang_vel"])
+        out = add_estimate_noise(x, std, draw) if kinematics else x.clone()
         for start, kind in self.measured_history():
-            out[:, start:start + 3] += draw(std[kind])
+            out[:, start:start + 3] += std[kind] * draw()
         return out
 
     def measured_history(self) -> list[tuple[int, str]]:

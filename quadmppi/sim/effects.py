@@ -27,6 +27,7 @@ Order in every physics substep: latency buffer → battery scale → motor lag �
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -604,12 +605,19 @@ class EffectState:
 
     def observe(self, x: np.ndarray) -> np.ndarray:
         """Flat states (N, 13) plus estimate noise (a new array)."""
-        s, r = self.noise_std, self.rng_noise
-        n = x.shape[0]
-        out = x.copy()
-        out[:, 0:3] += s["pos"] * r.standard_normal((n, 3))
-        dq = rotations.rotvec_to_quat(s["att"] * r.standard_normal((n, 3)))
-        out[:, 3:7] = rotations.quat_multiply(x[:, 3:7], dq)
-        out[:, 7:10] += s["vel"] * r.standard_normal((n, 3))
-        out[:, 10:13] += s["ang_vel"] * r.standard_normal((n, 3))
-        return out
+        return add_estimate_noise(x, self.noise_std, lambda: self.rng_noise.standard_normal((x.shape[0], 3)))
+
+
+def add_estimate_noise(x: rotations.Array, std: dict, normal: Callable[[], rotations.Array]) -> rotations.Array:
+    """Kinematic states x (N, ≥ 13; numpy or torch) plus estimate noise, as a new array (columns past 13 kept).
+
+    ``std`` holds the standard deviations 'pos' (m), 'att' (rad, a body-frame rotation vector: q ⊗ exp(δθ)),
+    'vel' (m/s) and 'ang_vel' (rad/s), each (3,) or (N, 3); ``normal()`` draws (N, 3) standard normals, called
+    in that order (the one definition of the noise the controller sees, ``EstimateNoise``).
+    """
+    out = x.clone() if hasattr(x, "clone") else x.copy()  # torch / numpy
+    out[:, 0:3] += std["pos"] * normal()
+    out[:, 3:7] = rotations.quat_multiply(x[:, 3:7], rotations.rotvec_to_quat(std["att"] * normal()))
+    out[:, 7:10] += std["vel"] * normal()
+    out[:, 10:13] += std["ang_vel"] * normal()
+    return out
