@@ -316,6 +316,23 @@ def test_generalisation_statements_by_hand():
         figures.generalisation_bars(fam, "pybullet")
 
 
+def test_smoothness_against_the_pid_counts_all_episodes_and_those_neither_crashed():
+    # 4 episodes; the PID crashes in episode 3 with a chattering 100 RPM/step; MPPI 30 everywhere
+    base = {"physics": "explicit", "q_preset": "none", "model": "none", "controller": "pid"}
+    pid = [{**base, "episode": i, "du_mean": d, "crashed": i == 3} for i, d in enumerate([10.0, 20.0, 10.0, 100.0])]
+    mppi = [{**base, "model": "analytical", "controller": "mppi", "q_preset": "controlled", "episode": i,
+             "du_mean": 30.0, "crashed": False} for i in range(4)]
+    few = [{**r, "q_preset": "tuned"} for r in mppi[:2]]  # a row of fewer episodes: the PID's first two
+    out = report.smoothness_vs_pid(pd.DataFrame(pid + mppi + few)).set_index("q_preset")
+    assert out.loc["controlled", "ratio, all"] == pytest.approx(30.0 / 35.0)
+    assert out.loc["controlled", "ratio, neither crashed"] == pytest.approx(30.0 / (40.0 / 3))
+    assert out.loc["controlled", "neither crashed"] == 3
+    assert out.loc["controlled", "PID |Δu|, neither crashed"] == pytest.approx(40 / 3)
+    assert not out.loc["controlled", "within"]  # 0.86× over all, 2.25× without the crash
+    assert out.loc["tuned", "ratio, all"] == pytest.approx(2.0) and out.loc["tuned", "within"]
+    assert list(out.index) == ["controlled", "tuned"]
+
+
 def test_plain_vs_ours_pairs_rows():
     cols = dict(controller="mppi", q_preset="controlled", n_episodes=20, rot_err_mean=0.1, crash_rate=0.0)
     key = {"physics": "explicit", "model": "analytical"}

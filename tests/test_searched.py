@@ -35,6 +35,17 @@ def test_searched_settings_replace_k_t_sigma_ess_and_keep_the_rest(tmp_path):
     assert q == Q
 
 
+def test_a_result_that_records_its_fixed_settings_flies_them_whatever_the_base(tmp_path):
+    path = write_result(tmp_path / "r.json")
+    res = json.loads(path.read_text()) | {"fixed": {"du_weight": 9.0, "noise_rho": 0.5, "nominal": "feedforward"}}
+    path.write_text(json.dumps(res))
+    cfg, _ = searched_settings(path, BASE, "explicit", "analytical")
+    assert cfg == replace(BASE, K=16, T=4, sigma=0.02, ess=10.0, du_weight=9.0, noise_rho=0.5)
+    path.write_text(json.dumps(res | {"fixed": {"du_wieght": 9.0}}))
+    with pytest.raises(ConfigError, match="r.json is not a search result"):
+        searched_settings(path, BASE, "explicit", "analytical")
+
+
 def test_searched_settings_name_the_bad_file(tmp_path):
     with pytest.raises(ConfigError, match="no search result .*missing.json for explicit-analytical.*make tune"):
         searched_settings(tmp_path / "missing.json", BASE, "explicit", "analytical")

@@ -73,6 +73,9 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
     assert saved["search"]["task_set"] == f"eval_tasks(seed={search.TUNE_SEED})"
     assert saved["search"]["compile"] is False
     assert r["best"] == saved["best"]
+    from quadmppi.control.quad import OURS  # the settings the search held fixed, so its row can fly them later
+    assert saved["fixed"]["du_weight"] == OURS.du_weight and saved["fixed"]["nominal"] == OURS.nominal
+    assert set(saved["fixed"]).isdisjoint({"K", "T", "sigma", "ess", "seed"})
 
 
 @pytest.mark.slow

@@ -12,10 +12,10 @@ from quadmppi.control.cost import CRASH_COST, TrackingCost, resolve_q
 from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
 
-OURS = MPPIConfig(sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4, observer_gain=0.5,
+OURS = MPPIConfig(sigma=0.0075, nominal="feedforward", noise_rho=0.8, du_weight=6.0, observer_gain=0.5,
                   observer_slope=0.02)
-"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15, §7.16): K 512, T 16, ESS 20, the flatness warm
-start, AR(1) noise ρ 0.8 at σ 1 % of hover, the control-rate weight 2.4 (relative to Q), the model-error
+"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15–§7.17): K 512, T 16, ESS 20, the flatness warm
+start, AR(1) noise ρ 0.8 at σ 0.75 % of hover, the control-rate weight 6 (relative to Q), the model-error
 estimate β 0.5 and its velocity slope (memory ≈ 50 steps ≈ 1 s); the paper's plain form is ``MPPIConfig()``."""
 
 OBSERVED = (7, 8, 9, 10, 11, 12)
@@ -51,7 +51,7 @@ def quad_mppi(
     height is params.collision_height / 2.
 
     ``cfg.du_weight`` is relative here: the control-rate cost's weight is cfg.du_weight × Q's mean
-    position weight (:func:`position_weight`; 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
+    position weight (:func:`position_weight`; e.g. 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
     so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones.
     ``params`` default to the CF2X; ``kw`` go to :class:`MPPI` (n_episodes, device, seeds, compile,
     chunk, noise_scale, observe: default :data:`OBSERVED`, sloped: default :data:`SLOPED`).

@@ -336,8 +336,11 @@ def search_bases(setups: Sequence[Setup], searched_dir: str | Path) -> list[Setu
 
 
 def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: str) -> tuple[MPPIConfig, list[float]]:
-    """``base`` with the searched K, T, σ, ESS of the search result at ``path``, and its Q diagonal.
+    """The MPPI settings of the search result at ``path`` and its Q diagonal.
 
+    The searched K, T, σ, ESS on the settings the search held fixed (its ``fixed``: the rate weight, noise
+    colour, … of ``OURS`` when it ran), so that the row flies what the search found even after ``OURS``
+    changed; a result without ``fixed`` (written before it was recorded) takes them from ``base``.
     ConfigError names the file when it is missing, unreadable, for another physics × model, or lacks a field.
     """
     from dataclasses import replace
@@ -350,7 +353,9 @@ def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: s
     try:
         best = res["best"]
         got = (res["physics"], res["model"])
-        cfg = replace(base, K=int(best["K"]), T=int(best["T"]), sigma=float(best["sigma"]), ess=float(best["ess"]))
+        fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in res.get("fixed", {}).items()}
+        cfg = replace(base, **fixed, K=int(best["K"]), T=int(best["T"]), sigma=float(best["sigma"]),
+                      ess=float(best["ess"]))
         q = [float(v) for v in best["q_diag"]]
     except (ValueError, KeyError, TypeError) as e:
         raise ConfigError(f"{path} is not a search result of quadmppi.tune ({type(e).__name__}: {e})") from e

@@ -646,6 +646,32 @@ def plain_vs_ours(table1: pd.DataFrame, plain: pd.DataFrame) -> pd.DataFrame:
     return out.set_index(keys)
 
 
+def smoothness_vs_pid(episodes: pd.DataFrame, limit: float = 2.0) -> pd.DataFrame:
+    """Every MPPI row's mean |Δu| against the PID's on the same episodes (the first n of its physics' PID episodes).
+
+    Two ratios of means: over all the row's episodes, and over those that neither controller crashed — a
+    crashing drone's commands chatter (a crashed PID line at 80–180 RPM per step against ≈ 15 in flight), so
+    the first ratio flatters whichever controller crashes less. ``within`` says whether both are ≤ ``limit``.
+    """
+    from quadmppi.models.registry import NO_MODEL
+
+    keys = ["physics", "model", "q_preset"]
+    rows = []
+    for (ph, model, q), g in episodes[episodes.controller == "mppi"].groupby(keys, sort=False):
+        pid = episodes[(episodes.physics == ph) & (episodes.model == NO_MODEL)].set_index("episode")
+        g = g.set_index("episode")
+        if pid.empty or not g.index.isin(pid.index).all():
+            continue
+        p = pid.loc[g.index]
+        ok = ~(g.crashed.to_numpy(bool) | p.crashed.to_numpy(bool))
+        m_all, p_all, m_ok, p_ok = g.du_mean.mean(), p.du_mean.mean(), g.du_mean[ok].mean(), p.du_mean[ok].mean()
+        rows.append([ph, model, q, len(g), int(ok.sum()), m_all, p_all, m_all / p_all, m_ok, p_ok, m_ok / p_ok,
+                     bool(m_all / p_all <= limit and m_ok / p_ok <= limit)])
+    return pd.DataFrame(rows, columns=keys + ["episodes", "neither crashed", "MPPI |Δu|", "PID |Δu|", "ratio, all",
+                                             "MPPI |Δu|, neither crashed", "PID |Δu|, neither crashed",
+                                             "ratio, neither crashed", "within"])
+
+
 def generalisation_families(families: pd.DataFrame, metric: str = "pos_err_mean") -> pd.DataFrame:
     """``metric`` per setup (rows) and shape family × start (columns), from ``results/gen_families.csv``."""
     f = families.assign(setup=[_row_label(m) for m in families["model"]])

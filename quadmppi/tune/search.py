@@ -61,7 +61,7 @@ CRASH_PENALTY = 1.0
 """Added to the objective of a trial whose crash rate exceeds ``max_crash_rate`` (m; above any tracking error)."""
 K_CHOICES = (128, 256, 512, 1024)
 SIGMA_RANGE = (0.003, 0.05)
-"""σ (a fraction of hover RPM) searched around our MPPI's 0.01 (``control.quad.OURS``)."""
+"""σ (a fraction of hover RPM) searched around our MPPI's 0.0075 (``control.quad.OURS``)."""
 T_RANGE = (8, 32)
 
 
@@ -77,6 +77,18 @@ def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int
                              "sigma": tune.loguniform(*SIGMA_RANGE), "ess": tune.loguniform(5.0, 100.0)}
     space |= {f"q_{b}": tune.loguniform(0.25, 4.0) for b in BLOCKS}
     return space
+
+
+SEARCHED_FIELDS = ("K", "T", "sigma", "ess")
+"""The ``MPPIConfig`` fields a search varies (with Q); the others it holds at ``OURS``' values."""
+
+
+def fixed_settings() -> dict[str, Any]:
+    """The ``MPPIConfig`` fields a search holds fixed, at ``OURS``' values (recorded in its result as ``fixed``)."""
+    from dataclasses import asdict
+
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(OURS).items()
+            if k not in SEARCHED_FIELDS and k != "seed"}
 
 
 def hand_point(K: int = 512, T: int = 16) -> dict[str, Any]:
@@ -284,6 +296,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         "physics": physics, "model": model,
         "best": {"K": int(c["K"]), "T": int(c["T"]), "sigma": float(c["sigma"]), "ess": float(c["ess"]),
                  "q_scale": {b: float(c[f"q_{b}"]) for b in BLOCKS}, "q_diag": q_diagonal(c, base)},
+        "fixed": fixed_settings(),
         "metrics": {k: best[k] for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step")},
         "objective": (f"pos_err + {rot_weight} * rot_err (mean over episodes)" if trim == 0 else
                       f"pos_err + {rot_weight} * rot_err per episode, mean without the worst {trim:g} of the "
