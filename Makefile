@@ -263,7 +263,9 @@ TUNE_TRIM ?= 0
 TUNE_MAX_CRASH ?= 1
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
-		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) \
+		prev=docs/measurements/tuned/$${t%%:*}-$${t#*:}.json; start=; \
+		if [ -f $$prev ]; then start="--start-from $$prev"; fi; \
+		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) $$start \
 			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
 			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) \
 			--models-dir $(MODELS) \

@@ -90,6 +90,33 @@ def test_the_hand_tuned_setting_is_the_first_trial(tmp_path, monkeypatch):
     assert r["best"]["q_diag"] == pytest.approx(list(Q_PRESETS["controlled"]))  # base: Table 1's main preset
 
 
+@pytest.mark.slow
+def test_a_previous_best_is_the_second_trial(tmp_path, monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    prev = {"physics": "explicit", "model": "analytical", "search": {"base_preset": "controlled"},
+            "best": {"K": 512, "T": 16, "sigma": 0.02, "ess": 30.0,
+                     "q_scale": {"pos": 2.0, "rpy": 0.5, "vel": 1.0, "rate": 1.0}}}
+    (tmp_path / "prev.json").write_text(json.dumps(prev))
+    r = search.tune_mppi("explicit", "analytical", load_model=_loader(), n_trials=2, n_episodes=1,
+                         max_duration_s=0.2, k_choices=(512,), t_range=(16, 16), budget=8192, num_cpus=1,
+                         out_dir=None, compile=False, start_from=tmp_path / "prev.json")
+    hand, second = r["trials"]
+    assert hand["hand"] and not hand["previous"]
+    assert second["previous"] and second["config"]["sigma"] == pytest.approx(0.02)
+    assert second["config"]["q_pos"] == pytest.approx(2.0) and r["search"]["started_from"].endswith("prev.json")
+
+
+def test_a_bad_previous_result_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="start_from=.*missing.json.* is not a search result"):
+        search.previous_point(tmp_path / "missing.json", "explicit", "analytical", "controlled")
+    other = {"physics": "pybullet", "model": "analytical", "search": {"base_preset": "tuned"},
+             "best": {"K": 8, "T": 4, "sigma": 0.01, "ess": 5.0, "q_scale": dict.fromkeys(search.BLOCKS, 1.0)}}
+    (tmp_path / "o.json").write_text(json.dumps(other))
+    with pytest.raises(ConfigError, match="search of pybullet-analytical around 'tuned', not explicit-analytical"):
+        search.previous_point(tmp_path / "o.json", "explicit", "analytical", "controlled")
+    assert search.previous_point(tmp_path / "o.json", "pybullet", "analytical", "tuned")["K"] == 8
+
+
 def test_trimmed_objective_by_hand():
     scores = np.array([0.01, 0.02, 0.03, 0.04, 1.0])  # one hard episode
     none = np.zeros(5, dtype=bool)

@@ -91,6 +91,30 @@ def fixed_settings() -> dict[str, Any]:
             if k not in SEARCHED_FIELDS and k != "seed"}
 
 
+def previous_point(path: str | Path, physics: str, model: str, base: str) -> dict[str, Any]:
+    """The best setting of the search result at ``path`` as a point of the search space (K, T, σ, ESS, Q scales).
+
+    ConfigError names the file when it is missing, unreadable, or a search of another physics × model or base.
+    """
+    path = Path(path)
+    try:
+        res = json.loads(path.read_text())
+        best, got = res["best"], (res["physics"], res["model"], res["search"]["base_preset"])
+        point = {"K": int(best["K"]), "T": int(best["T"]), "sigma": float(best["sigma"]), "ess": float(best["ess"]),
+                 **{f"q_{b}": float(best["q_scale"][b]) for b in BLOCKS}}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"start_from={str(path)!r} is not a search result of quadmppi.tune "
+                          f"({type(e).__name__}: {e})") from e
+    if got != (physics, model, base):
+        raise ConfigError(f"start_from={str(path)!r} is the search of {got[0]}-{got[1]} around {got[2]!r}, "
+                          f"not {physics}-{model} around {base!r}")
+    return point
+
+
+def _same(config: dict[str, Any], point: dict[str, Any]) -> bool:
+    return all(np.isclose(float(config[k]), float(v)) for k, v in point.items())
+
+
 def hand_point(K: int = 512, T: int = 16) -> dict[str, Any]:
     """The hand-tuned setting as a point of the search space: notebook 03's K, T with ``OURS``' σ, ESS, Q as is."""
     return {"K": K, "T": T, "sigma": OURS.sigma, "ess": OURS.ess, **{f"q_{b}": 1.0 for b in BLOCKS}}
@@ -211,8 +235,12 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
               data_dir: str = "data", compile: bool = True, trim: float = 0.0,
-              max_crash_rate: float = 1.0) -> dict[str, Any]:
+              max_crash_rate: float = 1.0, start_from: str | Path | None = None) -> dict[str, Any]:
     """Run the search; return (and write to ``out_dir``/<physics>-<model>.json unless None) the result.
+
+    The first trial is the hand-tuned setting (:func:`hand_point`); ``start_from``, a previous result of this
+    physics × model and base preset, adds its best setting as the second (a search of the same budget then
+    keeps what an earlier one found when the fixed settings change; recorded as ``search.started_from``).
 
     ``compile``: each trial's MPPI compiled as in Table 1 (default; False: eager, for quick checks).
     ``trim`` / ``max_crash_rate``: the objective's robustness (module docstring; defaults: the plain mean).
@@ -238,6 +266,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
     check_robustness(trim, max_crash_rate)
     get_physics(physics)  # ConfigError naming an unknown physics
     q_diagonal({f"q_{b}": 1.0 for b in BLOCKS}, base)
+    previous = previous_point(start_from, physics, model, base) if start_from is not None else None
     if load_model is None:
         from functools import partial
 
@@ -258,6 +287,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(8, max(1, n_trials // 2)))
         hand = hand_point()
         start = [hand] if hand["K"] in k_choices and t_range[0] <= hand["T"] <= t_range[1] else []
+        if previous is not None and previous["K"] in k_choices and t_range[0] <= previous["T"] <= t_range[1]:
+            start.append(previous)
         # the hand-tuned setting is the first trial: the reference the search must beat (or converge to)
         search = OptunaSearch(sampler=sampler, metric="objective", mode="min", points_to_evaluate=start or None)
         scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
@@ -283,7 +314,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
                        **{k: m.get(k) for k in ("objective", "pos_err", "rot_err", "crash_rate", "ms_per_step",
                                                 "episodes", "over_budget")},
                        "stopped_early": bool(m.get("episodes", 0) < n_episodes), "error": str(r.error or ""),
-                       "hand": bool(start) and all(np.isclose(float(r.config[k]), float(v)) for k, v in hand.items())})
+                       "hand": bool(start) and _same(r.config, hand),
+                       "previous": previous is not None and _same(r.config, previous)})
     shutil.rmtree(storage, ignore_errors=True)
     full = [t for t in trials if not t["stopped_early"] and not t["over_budget"] and not t["error"]
             and t["objective"] is not None]
@@ -307,7 +339,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
                    "base_preset": base, "trim": trim, "max_crash_rate": max_crash_rate,
                    "sampler": f"optuna TPESampler(seed={seed})",
                    "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "compile": compile, "wall_s": wall,
-                   "k_choices": list(k_choices), "t_range": list(t_range)},
+                   "k_choices": list(k_choices), "t_range": list(t_range),
+                   "started_from": None if start_from is None else str(start_from)},
         "provenance": _provenance(),
         "trials": trials,
     }
@@ -347,13 +380,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-crash-rate", type=float, default=1.0,
                     help=f"a trial crashing more often gets +{CRASH_PENALTY} (1, the default: no penalty)")
     ap.add_argument("--no-compile", action="store_true", help="fly the trials eagerly (default: compiled, as Table 1)")
+    ap.add_argument("--start-from", default=None,
+                    help="a previous search result of this physics × model × base: its best is the second trial")
     ap.add_argument("--out-dir", default="docs/measurements/tuned",
                     help="where <physics>-<model>.json goes (notebook 03 flies the ones in docs/measurements/tuned)")
     a = ap.parse_args(argv)
     r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
                   max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,
                   out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
-                  data_dir=a.data_dir, compile=not a.no_compile, trim=a.trim, max_crash_rate=a.max_crash_rate)
+                  data_dir=a.data_dir, compile=not a.no_compile, trim=a.trim, max_crash_rate=a.max_crash_rate,
+                  start_from=a.start_from)
     print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
     print(f"written to {r.get('path')}")
     return 0
