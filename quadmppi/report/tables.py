@@ -656,17 +656,18 @@ def smoothness_vs_pid(episodes: pd.DataFrame, limit: float = 2.0) -> pd.DataFram
     from quadmppi.models.registry import NO_MODEL
 
     keys = ["physics", "model", "q_preset"]
+    pids = {ph: g.set_index("episode") for ph, g in episodes[episodes.model == NO_MODEL].groupby("physics")}
     rows = []
     for (ph, model, q), g in episodes[episodes.controller == "mppi"].groupby(keys, sort=False):
-        pid = episodes[(episodes.physics == ph) & (episodes.model == NO_MODEL)].set_index("episode")
         g = g.set_index("episode")
-        if pid.empty or not g.index.isin(pid.index).all():
+        if ph not in pids or not g.index.isin(pids[ph].index).all():
             continue
-        p = pid.loc[g.index]
+        p = pids[ph].loc[g.index]
         ok = ~(g.crashed.to_numpy(bool) | p.crashed.to_numpy(bool))
         m_all, p_all, m_ok, p_ok = g.du_mean.mean(), p.du_mean.mean(), g.du_mean[ok].mean(), p.du_mean[ok].mean()
-        rows.append([ph, model, q, len(g), int(ok.sum()), m_all, p_all, m_all / p_all, m_ok, p_ok, m_ok / p_ok,
-                     bool(m_all / p_all <= limit and m_ok / p_ok <= limit)])
+        r_all, r_ok = m_all / p_all, m_ok / p_ok
+        rows.append([ph, model, q, len(g), int(ok.sum()), m_all, p_all, r_all, m_ok, p_ok, r_ok,
+                     bool(r_all <= limit and r_ok <= limit)])
     return pd.DataFrame(rows, columns=keys + ["episodes", "neither crashed", "MPPI |Δu|", "PID |Δu|", "ratio, all",
                                              "MPPI |Δu|, neither crashed", "PID |Δu|, neither crashed",
                                              "ratio, neither crashed", "within"])

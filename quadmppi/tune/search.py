@@ -286,10 +286,10 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
     try:
         sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(8, max(1, n_trials // 2)))
         hand = hand_point()
-        start = [hand] if hand["K"] in k_choices and t_range[0] <= hand["T"] <= t_range[1] else []
-        if previous is not None and previous["K"] in k_choices and t_range[0] <= previous["T"] <= t_range[1]:
-            start.append(previous)
-        # the hand-tuned setting is the first trial: the reference the search must beat (or converge to)
+        # the hand-tuned setting is the first trial: the reference the search must beat (or converge to); a
+        # previous result's best the second (each only where the space holds its K and T)
+        start = [p for p in (hand, previous) if p is not None and p["K"] in k_choices
+                 and t_range[0] <= p["T"] <= t_range[1]]
         search = OptunaSearch(sampler=sampler, metric="objective", mode="min", points_to_evaluate=start or None)
         scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
                                   reduction_factor=2)
