@@ -53,15 +53,23 @@ def _fast_clock(monkeypatch, factor: float):
     monkeypatch.setattr(time, "perf_counter", lambda: t0 + factor * (real() - t0))
 
 
+def _jumping_clock(monkeypatch, step_s: float):
+    """time.perf_counter that also jumps ``step_s`` ahead at every reading (an ever slower machine, deterministic)."""
+    import itertools
+
+    real, calls = time.perf_counter, itertools.count(1)
+    monkeypatch.setattr(time, "perf_counter", lambda: real() + step_s * next(calls))
+
+
 # -- deterministic budgets --------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("kind", ["mlp-paper", "mlp-residual"])
-def test_same_seed_gives_bit_identical_weights_under_a_5x_faster_clock(kind, ds, monkeypatch):
-    cfg = _small(kind)
+def test_same_seed_gives_bit_identical_weights_under_a_jumping_clock(kind, ds, monkeypatch):
+    cfg = _small(kind, max_seconds=math.inf)  # no safety cap: the fake clock passes any
     ref, ref_hist = train_model(kind, ds, cfg, progress=False)
     with monkeypatch.context() as m:
-        _fast_clock(m, 5.0)
+        _jumping_clock(m, 1000.0)  # every reading of the clock 1000 s after the one before
         fast, fast_hist = train_model(kind, ds, cfg, progress=False)
     a, b = ref.state_dict(), fast.state_dict()
     assert a.keys() == b.keys()
@@ -69,7 +77,8 @@ def test_same_seed_gives_bit_identical_weights_under_a_5x_faster_clock(kind, ds,
         assert torch.equal(a[name], b[name]), name
     cols = ["phase", "epoch", "train_loss", "val_loss", "lr"]
     pd.testing.assert_frame_equal(ref_hist[cols], fast_hist[cols])
-    assert (fast_hist["wall_s"].max() > ref_hist["wall_s"].max())  # the fake clock did run faster
+    # the fake clock was read (a record ≥ 1000 s after the start); the real run took less than that
+    assert fast_hist["wall_s"].max() >= 1000.0 > ref_hist["wall_s"].max()
     if kind == "mlp-residual":
         assert list(ref_hist[ref_hist.phase == "rollout"].epoch) == [0, 50, 60]
 
