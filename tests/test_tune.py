@@ -46,6 +46,40 @@ def test_bad_settings_are_named():
         search.search_space(k_choices=(0,))
 
 
+def test_the_ranges_bound_the_space_and_a_degenerate_one_holds_its_value():
+    space = search.search_space(k_choices=(256, 512), t_range=(10, 16), sigma_range=(0.004, 0.015),
+                                ess_range=(20.0, 20.0), q_range=(0.5, 2.0))
+    assert space["ess"] == 20.0  # lo = hi: a constant, not a domain
+    assert (space["sigma"].lower, space["sigma"].upper) == (0.004, 0.015)
+    assert all((space[f"q_{b}"].lower, space[f"q_{b}"].upper) == (0.5, 2.0) for b in search.BLOCKS)
+    assert space["K"].categories == [256, 512] and (space["T"].lower, space["T"].upper) == (10, 17)  # randint: hi open
+    for name, bad, msg in (("q_range", (2.0, 1.0), "must be .lo, hi. with 0 < lo ≤ hi"),
+                           ("sigma_range", (0.0, 0.01), "must be .lo, hi. with 0 < lo ≤ hi"),
+                           ("ess_range", ("a", 3), "must be a pair .lo, hi. of numbers")):
+        with pytest.raises(ConfigError, match=rf"{name}=.*{msg}"):
+            search.search_space(**{name: bad})
+
+
+def test_a_start_point_outside_the_space_is_recognised():
+    hand = search.hand_point()  # K 512, T 16, OURS' σ and ESS, every scale 1
+    assert search.in_space(hand) and search.in_space(hand, q_range=(0.5, 2.0), t_range=(10, 16))
+    assert not search.in_space(hand, k_choices=(256,)) and not search.in_space(hand, t_range=(8, 15))
+    assert not search.in_space(hand, q_range=(1.5, 2.0)) and not search.in_space(hand, sigma_range=(0.01, 0.02))
+    assert not search.in_space(hand, ess_range=(5.0, 19.0))
+
+
+def test_the_command_line_passes_the_ranges(monkeypatch):
+    got = {}
+    monkeypatch.setattr(search, "tune_mppi", lambda *a, **kw: got.update(kw) or {"physics": "x", "model": "y",
+                                                                                  "best": {}, "metrics": {}})
+    search.main(["--k-choices", "256,512", "--t-range", "10", "16", "--q-range", "0.5", "2", "--sigma-range",
+                 "0.004", "0.015", "--ess-range", "10", "40"])
+    assert got["k_choices"] == (256, 512) and got["t_range"] == (10, 16) and got["q_range"] == (0.5, 2.0)
+    assert got["sigma_range"] == (0.004, 0.015) and got["ess_range"] == (10.0, 40.0)
+    with pytest.raises(ConfigError, match="k_choices='256,x' must be comma-separated integers"):
+        search.main(["--k-choices", "256,x"])
+
+
 def test_over_budget_trial_is_not_flown():
     got = []
     out = search.trial({"K": 64, "T": 10}, "explicit", "analytical", _loader(), 2, 0.2, 0.1, budget=100,
@@ -72,6 +106,7 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
     assert {"git_commit", "ray", "optuna", "torch", "created_utc"} <= set(saved["provenance"])
     assert saved["search"]["task_set"] == f"eval_tasks(seed={search.TUNE_SEED})"
     assert saved["search"]["compile"] is False
+    assert saved["search"]["q_range"] == list(search.Q_RANGE) and saved["search"]["t_range"] == [3, 4]
     assert r["best"] == saved["best"]
     from quadmppi.control.quad import OURS  # the settings the search held fixed, so its row can fly them later
     assert saved["fixed"]["du_weight"] == OURS.du_weight and saved["fixed"]["nominal"] == OURS.nominal

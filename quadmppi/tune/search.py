@@ -63,20 +63,57 @@ K_CHOICES = (128, 256, 512, 1024)
 SIGMA_RANGE = (0.003, 0.05)
 """σ (a fraction of hover RPM) searched around our MPPI's 0.0075 (``control.quad.OURS``)."""
 T_RANGE = (8, 32)
+ESS_RANGE = (5.0, 100.0)
+Q_RANGE = (0.25, 4.0)
+"""The factor on each of Q's blocks."""
 
 
-def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE) -> dict[str, Any]:
-    """Tune's search space: K from ``k_choices``, T in ``t_range`` (inclusive), σ, ESS and the Q block scales."""
+def _range(name: str, r: tuple[float, float]) -> tuple[float, float]:
+    """A (lo, hi) range of positive numbers, lo ≤ hi; ConfigError names it otherwise."""
+    try:
+        lo, hi = (float(v) for v in r)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{name}={r!r} must be a pair (lo, hi) of numbers") from e
+    if not 0 < lo <= hi < float("inf"):
+        raise ConfigError(f"{name}={r!r} must be (lo, hi) with 0 < lo ≤ hi")
+    return lo, hi
+
+
+def _log(lo: float, hi: float) -> Any:  # noqa: ANN401 - a Tune domain or a constant
+    from ray import tune
+
+    return lo if lo == hi else tune.loguniform(lo, hi)
+
+
+def search_space(k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
+                 sigma_range: tuple[float, float] = SIGMA_RANGE, ess_range: tuple[float, float] = ESS_RANGE,
+                 q_range: tuple[float, float] = Q_RANGE) -> dict[str, Any]:
+    """Tune's search space: K from ``k_choices``, T in ``t_range`` (inclusive), σ, ESS, Q's block scales.
+
+    σ, ESS and the scales are log-uniform in their ranges; a range with lo = hi holds that value.
+    """
     from ray import tune
 
     if not k_choices or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in k_choices):
         raise ConfigError(f"k_choices={k_choices!r} must be integers ≥ 1")
     if len(t_range) != 2 or not 1 <= t_range[0] <= t_range[1]:
         raise ConfigError(f"t_range={t_range!r} must be (lo, hi) with 1 ≤ lo ≤ hi")
+    sigma, ess, q = _range("sigma_range", sigma_range), _range("ess_range", ess_range), _range("q_range", q_range)
     space: dict[str, Any] = {"K": tune.choice(list(k_choices)), "T": tune.randint(t_range[0], t_range[1] + 1),
-                             "sigma": tune.loguniform(*SIGMA_RANGE), "ess": tune.loguniform(5.0, 100.0)}
-    space |= {f"q_{b}": tune.loguniform(0.25, 4.0) for b in BLOCKS}
+                             "sigma": _log(*sigma), "ess": _log(*ess)}
+    space |= {f"q_{b}": _log(*q) for b in BLOCKS}
     return space
+
+
+def in_space(point: dict[str, Any], k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
+             sigma_range: tuple[float, float] = SIGMA_RANGE, ess_range: tuple[float, float] = ESS_RANGE,
+             q_range: tuple[float, float] = Q_RANGE) -> bool:
+    """Whether a point (K, T, σ, ESS, Q scales) lies in the search space of these ranges."""
+    def inside(v: float, r: tuple[float, float]) -> bool:
+        return r[0] * (1 - 1e-9) <= float(v) <= r[1] * (1 + 1e-9)
+
+    return (point["K"] in k_choices and t_range[0] <= point["T"] <= t_range[1] and inside(point["sigma"], sigma_range)
+            and inside(point["ess"], ess_range) and all(inside(point[f"q_{b}"], q_range) for b in BLOCKS))
 
 
 SEARCHED_FIELDS = ("K", "T", "sigma", "ess")
@@ -235,13 +272,17 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
               data_dir: str = "data", compile: bool = True, trim: float = 0.0,
-              max_crash_rate: float = 1.0, start_from: str | Path | None = None) -> dict[str, Any]:
+              max_crash_rate: float = 1.0, start_from: str | Path | None = None,
+              sigma_range: tuple[float, float] = SIGMA_RANGE, ess_range: tuple[float, float] = ESS_RANGE,
+              q_range: tuple[float, float] = Q_RANGE) -> dict[str, Any]:
     """Run the search; return (and write to ``out_dir``/<physics>-<model>.json unless None) the result.
 
     The first trial is the hand-tuned setting (:func:`hand_point`); ``start_from``, a previous result of this
     physics × model and base preset, adds its best setting as the second (a search of the same budget then
     keeps what an earlier one found when the fixed settings change; recorded as ``search.started_from``).
 
+    ``k_choices``, ``t_range``, ``sigma_range``, ``ess_range``, ``q_range``: the search space (:func:`search_space`;
+    a start point outside it is not flown).
     ``compile``: each trial's MPPI compiled as in Table 1 (default; False: eager, for quick checks).
     ``trim`` / ``max_crash_rate``: the objective's robustness (module docstring; defaults: the plain mean).
 
@@ -264,6 +305,9 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
     if max_duration_s is not None and not max_duration_s > 0:
         raise ConfigError(f"max_duration_s={max_duration_s!r} must be > 0 or None (the whole trajectories)")
     check_robustness(trim, max_crash_rate)
+    space = dict(k_choices=tuple(k_choices), t_range=tuple(t_range), sigma_range=tuple(sigma_range),
+                 ess_range=tuple(ess_range), q_range=tuple(q_range))
+    param_space = search_space(**space)  # ConfigError naming a bad range, before Ray starts
     get_physics(physics)  # ConfigError naming an unknown physics
     q_diagonal({f"q_{b}": 1.0 for b in BLOCKS}, base)
     previous = previous_point(start_from, physics, model, base) if start_from is not None else None
@@ -288,8 +332,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         hand = hand_point()
         # the hand-tuned setting is the first trial: the reference the search must beat (or converge to); a
         # previous result's best the second (each only where the space holds its K and T)
-        start = [p for p in (hand, previous) if p is not None and p["K"] in k_choices
-                 and t_range[0] <= p["T"] <= t_range[1]]
+        start = [p for p in (hand, previous) if p is not None and in_space(p, **space)]
         search = OptunaSearch(sampler=sampler, metric="objective", mode="min", points_to_evaluate=start or None)
         scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
                                   reduction_factor=2)
@@ -298,7 +341,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
                                  n_episodes=n_episodes, max_duration_s=max_duration_s, rot_weight=rot_weight,
                                  budget=budget, base=base, compile=compile, trim=trim,
                                  max_crash_rate=max_crash_rate), {"cpu": 1})
-        tuner = tune.Tuner(trainable, param_space=search_space(k_choices, t_range),
+        tuner = tune.Tuner(trainable, param_space=param_space,
                            tune_config=tune.TuneConfig(search_alg=search, scheduler=scheduler, num_samples=n_trials,
                                                        metric="objective", mode="min"),
                            run_config=tune.RunConfig(storage_path=storage, name="mppi", verbose=0))
@@ -339,7 +382,8 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
                    "base_preset": base, "trim": trim, "max_crash_rate": max_crash_rate,
                    "sampler": f"optuna TPESampler(seed={seed})",
                    "scheduler": "ASHA on episodes done", "threads_per_trial": 1, "compile": compile, "wall_s": wall,
-                   "k_choices": list(k_choices), "t_range": list(t_range),
+                   "k_choices": list(k_choices), "t_range": list(t_range), "sigma_range": list(sigma_range),
+                   "ess_range": list(ess_range), "q_range": list(q_range),
                    "started_from": None if start_from is None else str(start_from)},
         "provenance": _provenance(),
         "trials": trials,
@@ -357,6 +401,13 @@ def _load(physics: str, name: str, models_dir: str, data_dir: str) -> DynamicsMo
     from quadmppi.learning.checkpoints import get_model
 
     return get_model(physics, name, models_dir, data_dir, "cpu")
+
+
+def _ints(name: str, text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError as e:
+        raise ConfigError(f"{name}={text!r} must be comma-separated integers, e.g. 256,512") from e
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -379,6 +430,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of the worst episodes left out of the objective's mean (0, the default: the mean)")
     ap.add_argument("--max-crash-rate", type=float, default=1.0,
                     help=f"a trial crashing more often gets +{CRASH_PENALTY} (1, the default: no penalty)")
+    ap.add_argument("--k-choices", default=",".join(map(str, K_CHOICES)), help="K values searched, comma-separated")
+    ap.add_argument("--t-range", type=int, nargs=2, default=T_RANGE, metavar=("LO", "HI"),
+                    help="T searched (inclusive)")
+    ap.add_argument("--sigma-range", type=float, nargs=2, default=SIGMA_RANGE, metavar=("LO", "HI"),
+                    help="σ searched (a fraction of hover RPM, log-uniform)")
+    ap.add_argument("--ess-range", type=float, nargs=2, default=ESS_RANGE, metavar=("LO", "HI"))
+    ap.add_argument("--q-range", type=float, nargs=2, default=Q_RANGE, metavar=("LO", "HI"),
+                    help="the factor on each of Q's four blocks (log-uniform)")
     ap.add_argument("--no-compile", action="store_true", help="fly the trials eagerly (default: compiled, as Table 1)")
     ap.add_argument("--start-from", default=None,
                     help="a previous search result of this physics × model × base: its best is the second trial")
@@ -389,7 +448,8 @@ def main(argv: list[str] | None = None) -> int:
                   max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,
                   out_dir=a.out_dir, num_cpus=a.num_cpus, address=a.address, models_dir=a.models_dir,
                   data_dir=a.data_dir, compile=not a.no_compile, trim=a.trim, max_crash_rate=a.max_crash_rate,
-                  start_from=a.start_from)
+                  start_from=a.start_from, k_choices=_ints("k_choices", a.k_choices), t_range=tuple(a.t_range),
+                  sigma_range=tuple(a.sigma_range), ess_range=tuple(a.ess_range), q_range=tuple(a.q_range))
     print(json.dumps({k: r[k] for k in ("physics", "model", "best", "metrics")}, indent=1))
     print(f"written to {r.get('path')}")
     return 0
