@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from gymnasium.utils.env_checker import check_env
 
@@ -467,6 +468,35 @@ def test_realistic_random_draws_are_seeded_and_recorded(params):
         return np.array([sim.step(np.full((6, 4), params.hover_rpm)).as_array() for _ in range(10)])
 
     np.testing.assert_array_equal(replay(a), replay(b))
+
+
+@pytest.mark.parametrize("physics", ["realistic", "realistic-random"])
+def test_a_drone_draws_the_same_whatever_the_batch_size(physics, params):
+    """Drone i's effects, gusts and estimate noise come from its own stream: in a batch of 2 or of 5 the first
+    two drones fly bit for bit alike (an evaluation's episode is the same in a 2-episode trace and in the table)."""
+    def flight(n):
+        sim = make_sim(physics, n, seed=4)
+        sim.reset(hover(n), episode=3)
+        u = np.full((n, 4), params.hover_rpm)
+        seen = [sim.observe(sim.step(u)).as_array() for _ in range(12)]  # gusts and noise at every step
+        return sim.draws, np.array([sim.step(u).as_array() for _ in range(12)]), np.array(seen)
+
+    (d2, x2, o2), (d5, x5, o5) = flight(2), flight(5)
+    pd.testing.assert_frame_equal(d2.reset_index(drop=True), d5.iloc[:2].reset_index(drop=True))
+    np.testing.assert_array_equal(x2, x5[:, :2])
+    np.testing.assert_array_equal(o2, o5[:, :2])
+    assert not np.array_equal(o5[:, 0], o5[:, 1])  # and the drones differ from each other
+
+
+def test_drone_streams_check_their_shape():
+    streams = fx.DroneStreams((1, 2), 3)
+    assert streams.standard_normal((3, 4)).shape == (3, 4)
+    np.testing.assert_array_equal(fx.DroneStreams((1, 2), 3).standard_normal((3, 2))[1],
+                                  np.random.default_rng([1, 2, 1]).standard_normal(2))
+    with pytest.raises(ConfigError, match=r"shape \(2, 4\) for 3 drones"):
+        streams.standard_normal((2, 4))
+    with pytest.raises(ConfigError, match="2 streams for n=3 drones"):
+        RandomEffects().draw(fx.DroneStreams((0,), 2), 3)
 
 
 def test_env_accepts_the_staged_physics():

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.state import DroneState, crash_flags
-from quadmppi.sim.effects import Effects, EffectsSpec, EffectState, describe, resolve
+from quadmppi.sim.effects import DroneStreams, Effects, EffectsSpec, EffectState, describe, resolve
 
 InnerLoop = Callable[[DroneState], np.ndarray]
 """inner(state) -> RPM (N, 4) for the next physics substep, from the (observed) state between substeps."""
@@ -26,10 +26,11 @@ class Simulator(ABC):
     and frozen where it crashed; the rest of the batch flies on.
 
     ``effects`` (``quadmppi.sim.effects``: motor lag, latency, battery sag, parameter spread, wind,
-    estimate noise) are off by default, and then every step is exactly the ideal world's. Episode e
-    (the e-th ``reset``, or ``reset(..., episode=e)``) draws a random family's drones from
-    ``default_rng([seed, e, 0])``, its gusts from ``[seed, e, 1]`` and its estimate noise from
-    ``[seed, e, 2]``, so an episode replays bit-identically; :attr:`draws` records every episode's drones.
+    estimate noise) are off by default, and then every step is exactly the ideal world's. In episode e
+    (the e-th ``reset``, or ``reset(..., episode=e)``) drone i draws its random family's effects from
+    ``default_rng([seed, e, 0, i])``, its gusts from ``[seed, e, 1, i]`` and its estimate noise from
+    ``[seed, e, 2, i]`` (``effects.DroneStreams``), so an episode replays bit-identically and a drone's draws do
+    not depend on how many drones fly beside it; :attr:`draws` records every episode's drones.
     """
 
     physics_hz: int = PHYSICS_HZ
@@ -109,7 +110,7 @@ class Simulator(ABC):
         """Resolve the effects of ``episode`` (a random family draws its drones) into :attr:`_fx`."""
         if self.effects is None:
             return
-        rngs = [np.random.default_rng([self.seed, episode, k]) for k in range(3)]
+        rngs = [DroneStreams((self.seed, episode, k), self.n_drones) for k in range(3)]
         drones = resolve(self.effects, self.n_drones, rngs[0], self.params)
         self._fx = None if drones is None else EffectState(drones, self.params, rngs[1], rngs[2], self.dt)
 

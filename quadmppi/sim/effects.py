@@ -399,30 +399,50 @@ class RandomEffects:
                                   f"{'0' if floor == 0 else '0 <'} ≤ low ≤ high")
         _positive("RandomEffects", "gust_height", self.gust_height, "m")
 
-    def draw(self, rng: np.random.Generator, n: int, params: QuadParams | None = None) -> list[Effects]:
-        """Effects of ``n`` drones drawn from ``rng`` (the same rng state gives the same drones).
+    def draw(self, rng: np.random.Generator | DroneStreams, n: int, params: QuadParams | None = None) -> list[Effects]:
+        """Effects of ``n`` drones, each drawn in turn (the same rng state gives the same drones).
 
-        ``params`` (default CF2X) are the nominal parameters the factors scale (for the Izz cap).
+        ``rng``: one generator for all, or :class:`DroneStreams` (drone i from its own stream, so that a drone
+        is the same however many share the batch). ``params`` (default CF2X) are the nominal parameters the
+        factors scale (for the Izz cap).
         """
         params = params or cf2x()
-        u = rng.uniform
-        tau = u(*self.tau_s, size=n)
-        lat = rng.integers(self.latency_substeps[0], self.latency_substeps[1] + 1, size=n)
-        mass, ixy, iz, kf, km = (u(*r, size=n) for r in (self.mass, self.inertia, self.inertia, self.kf, self.km))
+        rngs = rng.rngs if isinstance(rng, DroneStreams) else [rng] * n
+        if len(rngs) != n:
+            raise ConfigError(f"draw: {len(rngs)} streams for n={n} drones (one each)")
         ix, iy, izz = params.inertia
-        # Izz' ≤ Ixx' + Iyy' (Ixx' ≤ Iyy' + Izz' holds: Ixx = Iyy), 1e-9 inside so that rounding in
-        # ParamSpread.apply cannot push a capped draw over the bound
-        iz = np.minimum(iz, ixy * (ix + iy) / izz * (1.0 - 1e-9))
-        speed, heading = u(*self.wind_speed, size=n), u(0.0, 2 * math.pi, size=n)
         out = []
-        for i in range(n):
-            steady = (speed[i] * math.cos(heading[i]), speed[i] * math.sin(heading[i]), 0.0)
-            gust = DrydenGust.low_altitude(float(speed[i]), self.gust_height) if speed[i] > 0 else None
-            out.append(Effects(MotorLag(float(tau[i])), Latency(int(lat[i])), self.battery,
-                               ParamSpread(float(mass[i]), (float(ixy[i]), float(ixy[i]), float(iz[i])), float(kf[i]),
-                                           float(km[i])),
+        for g in rngs:
+            u = g.uniform
+            tau, lat = u(*self.tau_s), int(g.integers(self.latency_substeps[0], self.latency_substeps[1] + 1))
+            mass, ixy, iz, kf, km = (u(*r) for r in (self.mass, self.inertia, self.inertia, self.kf, self.km))
+            # Izz' ≤ Ixx' + Iyy' (Ixx' ≤ Iyy' + Izz' holds: Ixx = Iyy), 1e-9 inside so that rounding in
+            # ParamSpread.apply cannot push a capped draw over the bound
+            iz = min(iz, ixy * (ix + iy) / izz * (1.0 - 1e-9))
+            speed, heading = u(*self.wind_speed), u(0.0, 2 * math.pi)
+            steady = (speed * math.cos(heading), speed * math.sin(heading), 0.0)
+            gust = DrydenGust.low_altitude(float(speed), self.gust_height) if speed > 0 else None
+            out.append(Effects(MotorLag(float(tau)), Latency(lat), self.battery,
+                               ParamSpread(float(mass), (float(ixy), float(ixy), float(iz)), float(kf), float(km)),
                                Wind(steady, gust), self.estimate))
         return out
+
+
+class DroneStreams:
+    """One random stream per drone, drone i's from ``default_rng([*key, i])``.
+
+    What a drone draws (its parameters, gusts, estimate noise) then depends on the key and its index only,
+    not on how many drones share the simulator (an evaluation flies its episodes as the drones of one batch).
+    """
+
+    def __init__(self, key: tuple[int, ...], n: int) -> None:
+        self.rngs = [np.random.default_rng([*key, i]) for i in range(n)]
+
+    def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Standard normals of ``shape`` = (N, …), row i from drone i's stream."""
+        if shape[0] != len(self.rngs):
+            raise ConfigError(f"standard_normal: shape {shape} for {len(self.rngs)} drones (the first axis)")
+        return np.stack([g.standard_normal(shape[1:]) for g in self.rngs])
 
 
 EffectsSpec = Effects | RandomEffects | list[Effects] | tuple[Effects, ...] | None
@@ -444,7 +464,7 @@ def describe(effects: Effects) -> dict[str, float]:
             "battery_initial_drawn_c": b.initial_drawn if b else nan}
 
 
-def resolve(spec: EffectsSpec, n: int, rng: np.random.Generator, params: QuadParams | None = None
+def resolve(spec: EffectsSpec, n: int, rng: np.random.Generator | DroneStreams, params: QuadParams | None = None
             ) -> list[Effects] | None:
     """Per-drone effects of one episode (``rng`` draws a random family around ``params``); None when all are off."""
     if spec is None:
@@ -473,7 +493,7 @@ class GustField:
     L_d L_dᵀ = ∫₀^Δt e^{Aτ} Q e^{Aᵀτ} dτ (Van Loan), Q = π·BBᵀ. Started from the stationary distribution.
     """
 
-    def __init__(self, gusts: list[DrydenGust | None], axes: np.ndarray, rng: np.random.Generator,
+    def __init__(self, gusts: list[DrydenGust | None], axes: np.ndarray, rng: np.random.Generator | DroneStreams,
                  dt: float = DT_PHYSICS) -> None:
         from scipy.linalg import expm, solve_continuous_lyapunov
 
@@ -524,8 +544,8 @@ def wind_force_body(params: QuadParams, rpm: np.ndarray, rot: np.ndarray, wind: 
 class EffectState:
     """The effects' state of N drones during one episode: motor speeds, latency buffer, charge, gusts."""
 
-    def __init__(self, drones: list[Effects], params: QuadParams, rng_gust: np.random.Generator,
-                 rng_noise: np.random.Generator, dt: float = DT_PHYSICS) -> None:
+    def __init__(self, drones: list[Effects], params: QuadParams, rng_gust: np.random.Generator | DroneStreams,
+                 rng_noise: np.random.Generator | DroneStreams, dt: float = DT_PHYSICS) -> None:
         n = len(drones)
         self.drones = drones
         self.dt = dt
