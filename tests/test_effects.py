@@ -493,6 +493,11 @@ def test_drone_streams_check_their_shape():
     assert streams.standard_normal((3, 4)).shape == (3, 4)
     np.testing.assert_array_equal(fx.DroneStreams((1, 2), 3).standard_normal((3, 2))[1],
                                   np.random.default_rng([1, 2, 1]).standard_normal(2))
+    # cut into calls of any size, each drone's values are its own generator's sequence
+    many = fx.DroneStreams((1, 2), 3)
+    got = np.concatenate([many.standard_normal((3, k)) for k in (5, 1000, 3, 2000)], axis=1)
+    for i in range(3):
+        np.testing.assert_array_equal(got[i], np.random.default_rng([1, 2, i]).standard_normal(3008))
     with pytest.raises(ConfigError, match=r"shape \(2, 4\) for 3 drones"):
         streams.standard_normal((2, 4))
     with pytest.raises(ConfigError, match="2 streams for n=3 drones"):

@@ -435,14 +435,27 @@ class DroneStreams:
     not on how many drones share the simulator (an evaluation flies its episodes as the drones of one batch).
     """
 
+    BLOCK = 1024
+    """Normals drawn ahead per drone at a time (a drone's sequence is the same however it is cut)."""
+
     def __init__(self, key: tuple[int, ...], n: int) -> None:
         self.rngs = [np.random.default_rng([*key, i]) for i in range(n)]
+        self._buf = np.empty((n, 0))
+        self._pos = 0
 
     def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:
-        """Standard normals of ``shape`` = (N, …), row i from drone i's stream."""
+        """Standard normals of ``shape`` = (N, …), row i the next values of drone i's stream."""
         if shape[0] != len(self.rngs):
             raise ConfigError(f"standard_normal: shape {shape} for {len(self.rngs)} drones (the first axis)")
-        return np.stack([g.standard_normal(shape[1:]) for g in self.rngs])
+        k = math.prod(shape[1:])
+        if self._pos + k > self._buf.shape[1]:  # every drone draws alike, so one position serves all
+            more = max(k, self.BLOCK)
+            self._buf = np.concatenate([self._buf[:, self._pos:],
+                                        np.stack([g.standard_normal(more) for g in self.rngs])], axis=1)
+            self._pos = 0
+        out = self._buf[:, self._pos:self._pos + k]
+        self._pos += k
+        return out.reshape(shape)
 
 
 EffectsSpec = Effects | RandomEffects | list[Effects] | tuple[Effects, ...] | None
