@@ -248,26 +248,29 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 # Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
 # K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
-TUNE_TRIALS ?= 24
+TUNE_TRIALS ?= 32
 TUNE_EPISODES ?= 100
 TUNE_BUDGET ?= 8192
 # episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
 # at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14).
 TUNE_SECONDS ?= 0
 # the Q preset whose blocks the search scales; Table 1 pairs the searched row with it. The committed search
-# (docs/measurements/tuned/) is these defaults: 24 trials × 100 whole tuning episodes around "tuned", 18 min here
+# (docs/measurements/tuned/) is these defaults: 32 trials × 100 whole tuning episodes around "tuned"
 TUNE_BASE ?= tuned
-# the objective's robustness: the share of worst tuning episodes left out of its mean, and the crash rate above
-# which a trial is penalised (0 and 1: the plain mean, as the committed search used; docs/DESIGN.md §7.14)
-TUNE_TRIM ?= 0
+# the objective's robustness: the share of worst tuning episodes left out of its mean (5 %: the 3 tuning
+# episodes that crash under almost every setting no longer decide the search), and the crash rate above which a
+# trial is penalised (1: none — a limit judged on ASHA's partial rungs stopped the hand-tuned trial; DESIGN §7.14)
+TUNE_TRIM ?= 0.05
 TUNE_MAX_CRASH ?= 1
+# the space around the hand-tuned point: K, T, σ, ESS and Q's block factors (quadmppi.tune --help)
+TUNE_SPACE ?= --k-choices 256,512 --t-range 10 16 --sigma-range 0.004 0.015 --ess-range 10 40 --q-range 0.5 2
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		prev=docs/measurements/tuned/$${t%%:*}-$${t#*:}.json; start=; \
 		if [ -f $$prev ]; then start="--start-from $$prev"; fi; \
 		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) $$start \
 			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
-			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) \
+			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) $(TUNE_SPACE) \
 			--models-dir $(MODELS) \
 			--data-dir $(DATA) \
 			--out-dir docs/measurements/tuned; done
