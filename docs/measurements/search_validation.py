@@ -20,49 +20,53 @@ N = 100
 PHYSICS, MODEL = "pybullet-aero", "mlp-residual"
 
 
-def fly(args: tuple[str, str, str, dict]) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
-    """One setting on the validation set: (label, position and rotation errors, crashed, ms per step)."""
+def fly(args: tuple[str, str, str, str | None]) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
+    """One setting on the validation set: (label, position and rotation errors, crashed, ms per step).
+
+    ``path`` None: the hand-tuned point; else a search result, flown as Table 1 flies it (``searched_settings``).
+    """
     import torch
 
     import quadmppi.evaluation.runner as R
     from quadmppi.control.quad import OURS
     from quadmppi.learning.checkpoints import get_model
-    from quadmppi.tune.search import q_diagonal
+    from quadmppi.tune.search import hand_point, q_diagonal
 
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    label, models_dir, data_dir, c = args
-    cfg = replace(OURS, **c.get("fixed", {}), K=int(c["K"]), T=int(c["T"]), sigma=float(c["sigma"]),
-                  ess=float(c["ess"]))
+    label, models_dir, data_dir, path = args
+    if path is None:
+        cfg, q = replace(OURS, K=512, T=16), q_diagonal(hand_point(), "tuned")
+    else:
+        cfg, q = R.searched_settings(path, OURS, PHYSICS, MODEL)
     trajs, _ = R._task_set("eval", N, VALIDATION_SEED, PHYSICS)
     model = get_model(PHYSICS, MODEL, models_dir, data_dir)
-    e = R.evaluate(PHYSICS, "mppi", trajs, model=model, mppi_cfg=cfg, q=q_diagonal(c, "tuned"), compile=True,
-                   progress=False).episodes
+    e = R.evaluate(PHYSICS, "mppi", trajs, model=model, mppi_cfg=cfg, q=q, compile=True, progress=False).episodes
     return label, e.pos_err.to_numpy(), e.rot_err.to_numpy(), e.crashed.to_numpy(), float(e.ms_per_step.iloc[0])
 
 
-def point(path: str) -> dict:
-    """A search result's best setting (with the settings it held fixed) as a point of the search space."""
-    r = json.load(open(path))
-    b = r["best"]
-    fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in r.get("fixed", {}).items()}
-    return {"K": b["K"], "T": b["T"], "sigma": b["sigma"], "ess": b["ess"], "fixed": fixed,
-            **{f"q_{k}": v for k, v in b["q_scale"].items()}, "objective": r.get("objective", "")}
+def describe(path: str | None) -> str:
+    """K, T, σ, ESS of the hand-tuned point or of a search result's best, and the result's objective."""
+    from quadmppi.tune.search import hand_point
+
+    if path is None:
+        c, objective = hand_point(), ""
+    else:
+        r = json.load(open(path))
+        c, objective = r["best"], r.get("objective", "")
+    return f"K {c['K']} T {c['T']} σ {c['sigma']:.4f} ESS {c['ess']:.1f}  {objective}"
 
 
 if __name__ == "__main__":
     from quadmppi.evaluation.stats import paired_comparison
-    from quadmppi.tune.search import hand_point
 
     models_dir, data_dir, paths = sys.argv[1], sys.argv[2], sys.argv[3:]
-    jobs = [("hand-tuned", models_dir, data_dir, hand_point())]
-    jobs += [(p, models_dir, data_dir, point(p)) for p in paths]
+    jobs = [("hand-tuned", models_dir, data_dir, None)] + [(p, models_dir, data_dir, p) for p in paths]
     with ProcessPoolExecutor(2) as ex:
         out = list(ex.map(fly, jobs))
     _, hand, _, _, _ = out[0]
     for (label, pos, rot, crashed, ms), job in zip(out, jobs, strict=True):
-        c = job[3]
-        print(f"{label}: K {c['K']} T {c['T']} σ {c['sigma']:.4f} ESS {c['ess']:.1f}  {c.get('objective', '')}")
+        print(f"{label}: {describe(job[3])}")
         print(f"  pos mean {pos.mean():.5f} m  median {np.median(pos):.5f}  rot {rot.mean():.4f} rad  "
               f"crashed {crashed.sum()}/{len(crashed)}  {ms:.2f} ms/step")
         if label != "hand-tuned":

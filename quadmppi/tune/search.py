@@ -331,7 +331,7 @@ def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], Dynamic
         sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(8, max(1, n_trials // 2)))
         hand = hand_point()
         # the hand-tuned setting is the first trial: the reference the search must beat (or converge to); a
-        # previous result's best the second (each only where the space holds its K and T)
+        # previous result's best the second (each only where it lies in the space)
         start = [p for p in (hand, previous) if p is not None and in_space(p, **space)]
         search = OptunaSearch(sampler=sampler, metric="objective", mode="min", points_to_evaluate=start or None)
         scheduler = ASHAScheduler(time_attr="episodes", max_t=n_episodes, grace_period=_chunks(n_episodes)[0],
