@@ -17,9 +17,10 @@ from quadmppi.models.learned import MLPConfig, build_learned
 P = cf2x()
 
 
-def _member(seed: int, history: int = 2):
+def _member(seed: int, history: int = 2, motor_taus: tuple[float, ...] = ()):
     torch.manual_seed(seed)
-    m = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=history), P).eval()
+    m = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=history,
+                                                motor_taus=motor_taus), P).eval()
     with torch.no_grad():  # outputs of a size that moves the state: residuals of ~1 m/s², ~10 rad/s²
         m.out_norm.scale.fill_(3.0)
         m.out_norm.shift.normal_(0.0, 1.0)
@@ -82,8 +83,10 @@ def test_mppi_rolls_out_an_ensemble():
 def test_ensemble_members_are_checked():
     with pytest.raises(ConfigError, match="at least one member"):
         ResidualEnsemble([])
-    with pytest.raises(ConfigError, match=r"history, state_history, substeps=\(3, 0, 5\)"):
+    with pytest.raises(ConfigError, match=r"history, state_history, substeps, motor_taus=\(3, 0, 5, \(\)\)"):
         ResidualEnsemble([_member(0), _member(1, history=3)])
+    with pytest.raises(ConfigError, match=r"motor_taus=\(2, 0, 5, \(0.07,\)\)"):
+        ResidualEnsemble([_member(0), _member(1, motor_taus=(0.07,))])
     paper = build_learned("mlp-paper", MLPConfig.default("mlp-paper"), P)
     with pytest.raises(ConfigError, match="member 1 is a MLPPaper"):
         ResidualEnsemble([_member(0), paper])

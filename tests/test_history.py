@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -297,6 +299,52 @@ def test_residual_with_motion_history_carries_the_measured_motions():
         MLPConfig(kind="mlp-residual", state_history=-2)
 
 
+@pytest.mark.parametrize("history, state_history", [(0, 0), (2, 1)])
+def test_motor_estimates_are_the_simulated_motor_speeds_of_a_lag_without_latency(history, state_history):
+    """With ``motor_taus`` the state carries each τ's commands filtered as first-order motors follow them. Built
+    from a log of a drone whose motors lag with that τ (and no latency) the estimate is the simulator's own motor
+    speed at every step; the other τ is its hand-computed filter. The step and the SoA step shift it the same way,
+    the network sees it /MAX_RPM, a held command settles it at u, and it gets no estimate noise."""
+    from quadmppi.models.learned import MLPConfig, build_learned
+    from quadmppi.sim.effects import EstimateNoise
+
+    cfg = MLPConfig(kind="mlp-residual", batch_norm=False, history=history, state_history=state_history,
+                    motor_taus=(0.05, 0.12))
+    m = build_learned("mlp-residual", cfg, P).eval()
+    first = 13 + 4 * history + 6 * state_history
+    assert m.extra_dim == first - 13 + 8 and m.n_in == 14 + 4 * history + 6 * state_history + 8
+    f = _logged_flight(Effects(motor=MotorLag(0.05)), n_steps=12)
+    states, rpm = torch.as_tensor(f.states), torch.as_tensor(f.rpm)
+    xs = augmented_states(m.double(), states, rpm)
+    np.testing.assert_allclose(xs[:, :, first:first + 4].numpy(), f.motor_rpm, rtol=1e-12)  # the drone's motors
+    a = math.exp(-(1 / 48) / 0.12)
+    hand = np.empty_like(f.motor_rpm)
+    hand[0] = P.hover_rpm
+    for k in range(len(f.rpm)):
+        hand[k + 1] = f.rpm[k] + (hand[k] - f.rpm[k]) * a
+    np.testing.assert_allclose(xs[:, :, first + 4:].numpy(), hand, rtol=1e-12)
+    k = 7
+    with torch.no_grad():
+        nxt = m.step(xs[k], rpm[k])
+        soa = torch.stack(m.step_soa(list(xs[k].unbind(-1)), list(rpm[k].unbind(-1))), -1)
+        feats = m.features(xs[k], rpm[k])
+    torch.testing.assert_close(soa, nxt, rtol=1e-9, atol=1e-6)
+    torch.testing.assert_close(nxt[:, first:], xs[k + 1, :, first:])
+    torch.testing.assert_close(feats[:, -8:], xs[k, :, first:] / P.max_rpm)
+    held = m.held_extra(list(xs[k, :, 13:].unbind(-1)), list(rpm[k].unbind(-1)))
+    torch.testing.assert_close(torch.stack(held[first - 13:], -1), rpm[k].repeat(1, 2))
+    if state_history:  # a held command keeps the motions
+        torch.testing.assert_close(torch.stack(held[4 * history:first - 13], -1), xs[k, :, 13 + 4 * history:first])
+    y = m.observed(xs[k], EstimateNoise(), torch.Generator().manual_seed(0))
+    assert torch.equal(y[:, first:], xs[k, :, first:])  # commanded, not measured
+    for bad in ((0.0,), (-0.1,), (float("nan"),), (True,), (0.1,) * 9, 0.1):
+        with pytest.raises(ConfigError, match="motor_taus"):
+            MLPConfig(kind="mlp-residual", motor_taus=bad)
+    with pytest.raises(ConfigError, match="motor_taus"):
+        MLPConfig(kind="mlp-paper", motor_taus=(0.05,))
+    assert MLPConfig.from_dict(cfg.as_dict() | {"motor_taus": [0.05, 0.12]}) == cfg  # as a checkpoint stores it
+
+
 def test_observed_states_carry_the_estimate_noise_on_what_was_measured():
     """``LearnedModel.observed`` adds EstimateNoise of the set sizes to the kinematics and to the measured history
     (past velocities and body rates), never to the commanded history; ``kinematics=False`` leaves the 13 alone."""
@@ -342,12 +390,13 @@ def test_input_noise_needs_a_physics_with_an_estimate_noise():
 
 def test_the_motions_mppi_carries_are_the_ones_built_from_the_log():
     """A residual network with past commands and motions, flown by MPPI: the history it carries at every step
-    equals augmented_states over the logged flight (the measured v, ω of the steps before, the commands applied)."""
+    equals augmented_states over the logged flight (the measured v, ω of the steps before, the commands applied, the
+    motor estimates filtered from them)."""
     from quadmppi.models.learned import MLPConfig, build_learned
 
     torch.manual_seed(0)
     model = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=2,
-                                                    state_history=2), P).eval()
+                                                    state_history=2, motor_taus=(0.07,)), P).eval()
     carried, built = _carried_and_built(model, make_sim("explicit", 1), 10)
     np.testing.assert_allclose(carried, built, rtol=1e-5, atol=1e-5)
     assert np.abs(carried[3:, 8:]).max() > 0  # the drone moved: the motions are not all zero

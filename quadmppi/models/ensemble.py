@@ -27,11 +27,10 @@ class ResidualEnsemble(MLPResidual):
         for i, m in enumerate(members):
             if not isinstance(m, MLPResidual) or isinstance(m, ResidualEnsemble):
                 raise ConfigError(f"ResidualEnsemble member {i} is a {type(m).__name__}; allowed: MLPResidual")
-            mine, first = (m.cfg.history, m.cfg.state_history, m.cfg.substeps), \
-                (members[0].cfg.history, members[0].cfg.state_history, members[0].cfg.substeps)
+            mine, first = ((c.history, c.state_history, c.substeps, c.motor_taus) for c in (m.cfg, members[0].cfg))
             if mine != first:
-                raise ConfigError(f"ResidualEnsemble member {i} has history, state_history, substeps={mine}; "
-                                  f"member 0 has {first} (the members must carry the same state)")
+                raise ConfigError(f"ResidualEnsemble member {i} has history, state_history, substeps, "
+                                  f"motor_taus={mine}; member 0 has {first} (the members must carry the same state)")
             if m.params != members[0].params:
                 raise ConfigError(f"ResidualEnsemble member {i} has other QuadParams than member 0 (one "
                                   "analytical base for all)")

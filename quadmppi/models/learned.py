@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import asdict, dataclass, fields
 
 import torch
@@ -41,6 +42,11 @@ class MLPConfig:
     (world, m/s), ω_{t−1} (body, rad/s), …, v_{t−j}, ω_{t−j}], 6 per step; the network sees their step-to-step
     changes (the recent accelerations, velocities in today's body frame), from which it can tell a drone's
     motor lag and latency apart."""
+    motor_taus: tuple[float, ...] = ()
+    """Time constants τ (s, each > 0) of motor-speed estimates the state carries after the motions (mlp-residual
+    only; (): none): per τ the commands filtered as first-order motors would follow them, m ← u + (m − u)·e^(−Δt/τ)
+    over each control step (4 RPM per τ, hover at a start); the network sees m/MAX_RPM. A bank of τ spanning a
+    family's motor lags summarises every past command, where k past commands reach back only k steps."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -56,7 +62,13 @@ class MLPConfig:
             raise ConfigError(f"history={self.history!r} must be an integer ≥ 0 (past commands; 0: Markov)")
         if isinstance(self.state_history, bool) or not isinstance(self.state_history, int) or self.state_history < 0:
             raise ConfigError(f"state_history={self.state_history!r} must be an integer ≥ 0 (past motions; 0: none)")
-        for name in ("history", "state_history"):
+        taus = self.motor_taus
+        if isinstance(taus, list):  # a checkpoint's plain data stores the tuple as a list
+            object.__setattr__(self, "motor_taus", taus := tuple(taus))
+        if not isinstance(taus, tuple) or len(taus) > 8 or any(
+                isinstance(t, bool) or not isinstance(t, int | float) or not 0 < t < 10 for t in taus):
+            raise ConfigError(f"motor_taus={taus!r} must be a tuple of at most 8 time constants in (0, 10) s")
+        for name in ("history", "state_history", "motor_taus"):
             if getattr(self, name) and self.kind != "mlp-residual":
                 raise ConfigError(f"{name}={getattr(self, name)} is for 'mlp-residual' only; {self.kind!r} is the "
                                   "paper's Markov network")
@@ -389,7 +401,9 @@ class MLPResidual(LearnedModel):
     yaw-invariant), body-frame velocity, body rates, rpm/MAX_RPM, and a height feature
     0.1/(max(z, 0)+0.1) for ground proximity; with ``cfg.history`` = k also the k past commands
     /MAX_RPM carried in its state (the motors' lag and latency live there), with ``cfg.state_history`` = j
-    the j last changes of velocity (rotated into today's body frame) and body rates (14 + 4k + 6j inputs).
+    the j last changes of velocity (rotated into today's body frame) and body rates, with ``cfg.motor_taus``
+    (F time constants) F motor-speed estimates /MAX_RPM, the commands filtered by first-order motors
+    (14 + 4k + 6j + 4F inputs).
     Outputs: a residual linear acceleration in the body frame at t and a residual body angular
     acceleration, held over the step and integrated inside the analytical model's substeps (quaternion
     exponential map).
@@ -400,13 +414,14 @@ class MLPResidual(LearnedModel):
     def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
         super().__init__(cfg, params)
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
-        self.n_cmd, self.n_motion = 4 * cfg.history, 6 * cfg.state_history
-        self.extra_dim = self.n_cmd + self.n_motion
+        self.n_cmd, self.n_motion, self.n_filter = 4 * cfg.history, 6 * cfg.state_history, 4 * len(cfg.motor_taus)
+        self.extra_dim = self.n_cmd + self.n_motion + self.n_filter
+        self.decays = tuple(math.exp(-self.dt / tau) for tau in cfg.motor_taus)
 
     @property
     def n_in(self) -> int:
-        """Network inputs: 14, plus 4 per past command and 6 per past motion."""
-        return 14 + 4 * self.cfg.history + 6 * self.cfg.state_history
+        """Network inputs: 14, plus 4 per past command, 6 per past motion and 4 per motor-speed estimate."""
+        return 14 + 4 * self.cfg.history + 6 * self.cfg.state_history + 4 * len(self.cfg.motor_taus)
 
     def measured_history(self) -> list[tuple[int, str]]:
         """The past motions: v_{t−i} at 13 + 4k + 6(i − 1), ω_{t−i} three columns after."""
@@ -414,14 +429,16 @@ class MLPResidual(LearnedModel):
         return [(first + 6 * i + 3 * j, ("vel", "ang_vel")[j]) for i in range(self.cfg.state_history) for j in (0, 1)]
 
     def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Every past command u, the past motions kept (``DynamicsModel.held_extra``)."""
-        return list(u) * self.cfg.history + list(extra[self.n_cmd:])
+        """Every past command u, the motions kept, the motor estimates settled at u (``DynamicsModel.held_extra``)."""
+        c, n = self.n_cmd, self.n_motion
+        return list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * len(self.decays)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
-        """A hover start: every past command the hover speed, every past motion today's (no change)."""
+        """A hover start: every past command and motor estimate the hover speed, every past motion today's."""
         out = x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
         if self.n_motion:
-            out[..., self.n_cmd:] = x[..., 7:13].repeat(*([1] * (x.dim() - 1)), self.cfg.state_history)
+            out[..., self.n_cmd:self.n_cmd + self.n_motion] = x[..., 7:13].repeat(*([1] * (x.dim() - 1)),
+                                                                                  self.cfg.state_history)
         return out
 
     def _motion_changes(self, now: list[torch.Tensor], past: list[torch.Tensor],
@@ -440,24 +457,37 @@ class MLPResidual(LearnedModel):
 
     def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor]
                     ) -> list[torch.Tensor]:
-        """The extra state after a step: u and the commands shifted, today's v, ω (6) and the motions shifted."""
-        k, c = self.cfg.history, self.n_cmd
+        """The extra state after a step.
+
+        u and the commands shifted, today's v, ω (6) and the motions shifted, each motor estimate
+        m ← u + (m − u)·e^(−Δt/τ).
+        """
+        k, c, n = self.cfg.history, self.n_cmd, self.n_motion
         cmds = (list(u) + list(extra[:c - 4])) if k else []
-        motion = (list(now) + list(extra[c:c + self.n_motion - 6])) if self.n_motion else []
-        return cmds + motion
+        motion = (list(now) + list(extra[c:c + n - 6])) if n else []
+        filt = [u[j] + (extra[c + n + 4 * i + j] - u[j]) * a for i, a in enumerate(self.decays) for j in range(4)]
+        return cmds + motion + filt
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
-        """[Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM, motion changes]."""
+        """The network inputs before normalisation (…, n_in).
+
+        [Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM, motion changes, motor
+        estimates/MAX_RPM].
+        """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
         v_body = (x[..., 7:10].unsqueeze(-2) @ rot).squeeze(-2)
         height = 0.1 / (torch.clamp(x[..., 2:3], min=0.0) + 0.1)
         m = self.params.max_rpm
-        parts = [g_body, v_body, x[..., 10:13], rpm / m, height, x[..., 13:13 + self.n_cmd] / m]
-        if self.n_motion:
+        c, n = self.n_cmd, self.n_motion
+        parts = [g_body, v_body, x[..., 10:13], rpm / m, height, x[..., 13:13 + c] / m]
+        if n:
             rot_t = list(rot.transpose(-1, -2).reshape(*rot.shape[:-2], 9).unbind(-1))
-            ch = self._motion_changes(list(x[..., 7:13].unbind(-1)), list(x[..., 13 + self.n_cmd:].unbind(-1)), rot_t)
+            ch = self._motion_changes(list(x[..., 7:13].unbind(-1)), list(x[..., 13 + c:13 + c + n].unbind(-1)),
+                                      rot_t)
             parts.append(torch.stack(ch, -1))
+        if self.n_filter:
+            parts.append(x[..., 13 + c + n:] / m)
         return torch.cat(parts, -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
@@ -494,11 +524,12 @@ class MLPResidual(LearnedModel):
         ubx, uby, ubz = r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz
         inv = 1.0 / self.params.max_rpm
         height = 0.1 / (torch.clamp(pz, min=0.0) + 0.1)
-        c = self.n_cmd
+        c, n = self.n_cmd, self.n_motion
         feats = [r20, r21, r22, ubx, uby, ubz, wx, wy, wz, u[0] * inv, u[1] * inv, u[2] * inv, u[3] * inv, height,
                  *[v * inv for v in s[13:13 + c]]]
-        if self.n_motion:
-            feats += self._motion_changes(s[7:13], s[13 + c:], [r00, r10, r20, r01, r11, r21, r02, r12, r22])
+        if n:
+            feats += self._motion_changes(s[7:13], s[13 + c:13 + c + n], [r00, r10, r20, r01, r11, r21, r02, r12, r22])
+        feats += [v * inv for v in s[13 + c + n:]]
         ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
