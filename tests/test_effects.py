@@ -488,6 +488,36 @@ def test_a_drone_draws_the_same_whatever_the_batch_size(physics, params):
     assert not np.array_equal(o5[:, 0], o5[:, 1])  # and the drones differ from each other
 
 
+@pytest.mark.parametrize("physics", ["realistic-random", "explicit-random"])
+def test_a_drone_of_a_batch_flies_alone_with_its_index(physics, params):
+    """``drone_ids=[i]``: drone i of a batch alone, with its draws, gusts and estimate noise (the per-drone oracle
+    flies each evaluation episode so). Equal to rounding: the batch's vectorised sums group differently."""
+    def sim_of(n, **kw):
+        if physics == "explicit-random":
+            return make_sim("explicit", n, effects=RandomEffects(), seed=4, **kw)
+        return make_sim(physics, n, seed=4, **kw)
+
+    u = params.hover_rpm * (1 + 0.05 * np.random.default_rng(1).standard_normal((30, 5, 4)))
+    runs = []
+    for sim, rows in ((sim_of(5), slice(None)), (sim_of(1, drone_ids=[3]), slice(3, 4))):
+        sim.reset(hover(sim.n_drones), episode=2)
+        seen = np.array([sim.observe(sim.step(u[k, rows])).as_array() for k in range(30)])
+        runs.append((sim.draws, sim.drone_effects, np.array(sim.state().as_array()), seen))
+        sim.close()
+    (d5, e5, x5, o5), (d1, e1, x1, o1) = runs
+    assert e1 == [e5[3]] and list(d1.drone) == [3]
+    pd.testing.assert_frame_equal(d1.reset_index(drop=True), d5.iloc[3:4].reset_index(drop=True))
+    np.testing.assert_allclose(x1[0], x5[3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(o1[:, 0], o5[:, 3], rtol=0, atol=1e-12)
+    assert np.abs(o1[:, 0] - o5[:, 2]).max() > 1e-3  # and not like its neighbour
+
+
+@pytest.mark.parametrize("ids", [[1], [0, 0], [0, -1], [0, True], (0.0, 1), 3, "01"])
+def test_drone_ids_are_checked(ids):
+    with pytest.raises(ConfigError, match=r"drone_ids=.* must be 2 distinct integers ≥ 0"):
+        make_sim("explicit", 2, drone_ids=ids)
+
+
 def test_drone_streams_check_their_shape():
     streams = fx.DroneStreams((1, 2), 3)
     assert streams.standard_normal((3, 4)).shape == (3, 4)
@@ -502,6 +532,9 @@ def test_drone_streams_check_their_shape():
         streams.standard_normal((2, 4))
     with pytest.raises(ConfigError, match="2 streams for n=3 drones"):
         RandomEffects().draw(fx.DroneStreams((0,), 2), 3)
+    picked = fx.DroneStreams((1, 2), [2, 0])  # given indices: their streams, in that order
+    np.testing.assert_array_equal(picked.standard_normal((2, 3)),
+                                  [np.random.default_rng([1, 2, i]).standard_normal(3) for i in (2, 0)])
 
 
 def test_env_accepts_the_staged_physics():

@@ -445,6 +445,53 @@ def test_soa_cost_agrees_with_the_matrix_form():
         torch.testing.assert_close(soa_cost(s, r, torch.tensor(q)), want, rtol=1e-5, atol=1e-4)
 
 
+def test_tilt_cost_is_its_formula_above_the_limit_only():
+    """w·max(0, cos θ_max − cos θ)², θ the angle of body z from world z; hand values at 30°, 60° and 90°."""
+    lim, w = np.pi / 4, 1000.0
+    base, tilted = TrackingCost("controlled"), TrackingCost("controlled", tilt_limit=lim, tilt_weight=w)
+    ref = list(_ref(1)[0][:, None])
+    dead = torch.zeros(1, dtype=torch.bool)
+    for deg, roll_pitch in ((30, (np.radians(30), 0.0)), (60, (0.0, np.radians(60))), (90, (np.radians(90), 0.0)),
+                            (60, (np.radians(45), np.radians(45)))):
+        x = list(_state(rpy=(*roll_pitch, 0.3))[:, None])
+        cos_tilt = np.cos(roll_pitch[0]) * np.cos(roll_pitch[1])
+        want = w * max(0.0, np.cos(lim) - cos_tilt) ** 2
+        got = (tilted.step(x, ref, dead)[0] - base.step(x, ref, dead)[0]).item()
+        assert got == pytest.approx(want, rel=1e-4, abs=1e-3), deg
+        assert (want > 0) == (cos_tilt < np.cos(lim))
+    assert tilted.step(x, ref, dead)[2] > base.step(x, ref, dead)[2]  # also in the terminal candidate q(x_T)
+    # quad_mppi: the weight is relative to Q's mean position weight, like du_weight
+    cost = quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=2, ess=None, tilt_limit=0.5, tilt_weight=2.0),
+                     q="controlled").cost
+    assert cost.tilt_weight == pytest.approx(2.0 * (125 + 125 + 1000) / 3)
+    assert cost.tilt_cos == pytest.approx(np.cos(0.5))
+    assert quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=2, ess=None)).cost.tilt_weight == 0.0
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"tilt_weight": 1.0}, "tilt_weight=1.0 needs a tilt_limit"), ({"tilt_limit": 0.0}, r"tilt_limit=0.0 must be an"),
+    ({"tilt_limit": 3.2}, r"in \(0, π\)"), ({"tilt_limit": 1.0, "tilt_weight": -1.0}, "tilt_weight=-1.0 must be ≥ 0"),
+    ({"tilt_limit": float("nan")}, "tilt_limit=nan")])
+def test_bad_tilt_settings_are_named(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        MPPIConfig(**kw)
+    with pytest.raises(ConfigError, match=match):
+        TrackingCostConfig(**kw)
+
+
+def test_a_tilt_cost_flies_a_hard_turn_at_a_smaller_tilt():
+    """Closed loop: the tilt term keeps MPPI's peak tilt lower on a fast line start (explicit physics)."""
+    from quadmppi.evaluation.runner import evaluate
+    from quadmppi.tasks.trajectories import Line
+
+    line = [Line(np.array([0.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0]), speed=2.0)]
+    cfg = MPPIConfig(K=128, T=12, sigma=0.05)
+    tilt = {w: evaluate("explicit", "mppi", line, model=AnalyticalModel(P), progress=False, max_duration_s=0.6,
+                        mppi_cfg=MPPIConfig(K=128, T=12, sigma=0.05, tilt_limit=0.2, tilt_weight=w) if w else cfg
+                        ).episodes.tilt_max.iloc[0] for w in (0.0, 50.0)}
+    assert tilt[0.0] > 0.6 and tilt[50.0] < 0.5 * tilt[0.0], tilt  # 0.83 → 0.28 rad when written
+
+
 @pytest.mark.parametrize("chunk", [0, -2, 1.5, True])
 def test_bad_chunk_is_rejected(model, chunk):
     with pytest.raises(ConfigError, match="chunk"):

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from quadmppi.control.cost import RolloutCost
+from quadmppi.control.cost import RolloutCost, check_tilt
 from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.validation import check_fields
@@ -53,6 +53,12 @@ class MPPIConfig:
     over the horizon, δ_t = u_t − u_ff,t the departure from the feed-forward ('plain': from 0, so
     δ = u), δ_{−1} that of the command applied last (cost units; scale = the noise scale; 0: none).
     The feed-forward's own changes are not penalised."""
+    tilt_limit: float | None = None
+    """Tilt θ_max (rad) above which the quadcopter's cost adds a tilt term (``quad_mppi``: ``TrackingCost``'s
+    tilt_limit; None: none). A sampler setting only in that it shapes the cost quad_mppi builds."""
+    tilt_weight: float = 0.0
+    """Weight of that tilt term, like ``du_weight`` relative to Q's mean position weight in ``quad_mppi``
+    (cost units per (cos θ_max − cos θ)² and step per unit of that weight; 0: none)."""
     nominal: str = "plain"
     """'plain': the paper's form, the shifted nominal sequence is filled with ``u_init`` (hover);
     'feedforward': the nominal is the feed-forward ``u_ff`` passed to ``command`` plus MPPI's
@@ -105,6 +111,9 @@ class MPPIConfig:
         if self.observer_slope and not self.observer_gain:
             raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} needs observer_gain > 0 (the slope "
                               "refines the model-error estimate, which is off)")
+        if not self.tilt_weight >= 0.0:
+            raise ConfigError(f"MPPIConfig.tilt_weight={self.tilt_weight!r} must be ≥ 0 (0: no tilt cost)")
+        check_tilt("MPPIConfig", self.tilt_limit, self.tilt_weight)
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
 

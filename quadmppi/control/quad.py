@@ -52,7 +52,8 @@ def quad_mppi(
 
     ``cfg.du_weight`` is relative here: the control-rate cost's weight is cfg.du_weight × Q's mean
     position weight (:func:`position_weight`; e.g. 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
-    so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones.
+    so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones; ``cfg.tilt_weight``
+    likewise (the cost's tilt term above ``cfg.tilt_limit``).
     ``params`` default to the CF2X; ``kw`` go to :class:`MPPI` (n_episodes, device, seeds, compile,
     chunk, noise_scale, observe: default :data:`OBSERVED`, sloped: default :data:`SLOPED`).
     """
@@ -61,7 +62,8 @@ def quad_mppi(
     if cfg.du_weight:  # relative to the tracking cost, so that one setting fits every Q
         cfg = replace(cfg, du_weight=cfg.du_weight * position_weight(q))
     cost = TrackingCost(q, crash_cost, terminal_weight, collision_half_height=0.5 * p.collision_height,
-                        device=kw.get("device", "cpu"))
+                        device=kw.get("device", "cpu"), tilt_limit=cfg.tilt_limit,
+                        tilt_weight=cfg.tilt_weight * position_weight(q))
     kw.setdefault("observe", OBSERVED)
     kw.setdefault("sloped", SLOPED)
     return MPPI(model, cost, cfg, 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Self
 
 import numpy as np
@@ -31,6 +31,8 @@ class Simulator(ABC):
     ``default_rng([seed, e, 0, i])``, its gusts from ``[seed, e, 1, i]`` and its estimate noise from
     ``[seed, e, 2, i]`` (``effects.DroneStreams``), so an episode replays bit-identically and a drone's draws do
     not depend on how many drones fly beside it; :attr:`draws` records every episode's drones.
+    ``drone_ids`` (default 0 … N − 1) are the indices i of the N drones: drone i of a batch flies alone,
+    with the same draws, gusts and noise, in a simulator with ``n_drones=1, drone_ids=[i]``.
     """
 
     physics_hz: int = PHYSICS_HZ
@@ -39,9 +41,15 @@ class Simulator(ABC):
     dt: float = DT_PHYSICS
 
     def __init__(self, n_drones: int, params: QuadParams | None = None, effects: EffectsSpec = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, drone_ids: Sequence[int] | None = None) -> None:
         if isinstance(n_drones, bool) or not isinstance(n_drones, (int, np.integer)) or n_drones < 1:
             raise ConfigError(f"n_drones={n_drones!r} must be a positive integer")
+        ids = list(range(n_drones)) if drone_ids is None else list(drone_ids) if isinstance(
+            drone_ids, Sequence | np.ndarray) else None
+        if (ids is None or len(ids) != n_drones or len(set(ids)) != len(ids)
+                or any(isinstance(i, bool) or not isinstance(i, int | np.integer) or i < 0 for i in ids)):
+            raise ConfigError(f"drone_ids={drone_ids!r:.80} must be {n_drones} distinct integers ≥ 0 (one per "
+                              "drone: the index of its random streams), or None (0 … n_drones − 1)")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigError(f"seed={seed!r} must be an integer ≥ 0 (it seeds the effects' draws and noise)")
         self.n_drones = int(n_drones)
@@ -51,6 +59,7 @@ class Simulator(ABC):
         self._frozen: np.ndarray | None = None  # flat (N, 13) states at the moment of crash
         self.effects = effects
         self.seed = int(seed)
+        self.drone_ids = tuple(int(i) for i in ids)
         self._episode = 0
         self._draws: list[dict[str, float]] = []
         self._fx: EffectState | None = None
@@ -81,7 +90,8 @@ class Simulator(ABC):
         self._start_episode(int(episode))
         self._episode = int(episode) + 1
         if self._fx is not None:
-            self._draws += [{"episode": int(episode), "drone": i, **describe(e)} for i, e in enumerate(self._fx.drones)]
+            self._draws += [{"episode": int(episode), "drone": i, **describe(e)}
+                            for i, e in zip(self.drone_ids, self._fx.drones, strict=True)]
         motor = self._check_motor_rpm(motor_rpm)
         self._motor = motor
         self._substep_motor = np.tile(motor, (self.substeps, 1, 1))
@@ -110,7 +120,7 @@ class Simulator(ABC):
         """Resolve the effects of ``episode`` (a random family draws its drones) into :attr:`_fx`."""
         if self.effects is None:
             return
-        rngs = [DroneStreams((self.seed, episode, k), self.n_drones) for k in range(3)]
+        rngs = [DroneStreams((self.seed, episode, k), self.drone_ids) for k in range(3)]
         drones = resolve(self.effects, self.n_drones, rngs[0], self.params)
         self._fx = None if drones is None else EffectState(drones, self.params, rngs[1], rngs[2], self.dt)
 

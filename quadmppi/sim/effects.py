@@ -27,7 +27,7 @@ Order in every physics substep: latency buffer → battery scale → motor lag �
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -433,14 +433,16 @@ class DroneStreams:
 
     What a drone draws (its parameters, gusts, estimate noise) then depends on the key and its index only,
     not on how many drones share the simulator (an evaluation flies its episodes as the drones of one batch).
+    ``ids``: the drones' indices i (a count n: 0 … n − 1), so drone i of a batch can also fly alone.
     """
 
     BLOCK = 1024
     """Normals drawn ahead per drone at a time (a drone's sequence is the same however it is cut)."""
 
-    def __init__(self, key: tuple[int, ...], n: int) -> None:
-        self.rngs = [np.random.default_rng([*key, i]) for i in range(n)]
-        self._buf = np.empty((n, 0))
+    def __init__(self, key: tuple[int, ...], ids: int | Sequence[int]) -> None:
+        ids = range(ids) if isinstance(ids, int | np.integer) else ids
+        self.rngs = [np.random.default_rng([*key, int(i)]) for i in ids]
+        self._buf = np.empty((len(self.rngs), 0))
         self._pos = 0
 
     def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:

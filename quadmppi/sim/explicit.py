@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from quadmppi.core import rotations
@@ -36,8 +38,8 @@ class ExplicitSim(Simulator):
     """
 
     def __init__(self, n_drones: int, params: QuadParams | None = None, effects: EffectsSpec = None,
-                 seed: int = 0) -> None:
-        super().__init__(n_drones, params, effects, seed)
+                 seed: int = 0, drone_ids: Sequence[int] | None = None) -> None:
+        super().__init__(n_drones, params, effects, seed, drone_ids)
         self._x = np.zeros((self.n_drones, 13))
         self._x[:, 6] = 1.0
         self._inertia = np.asarray(self.params.inertia)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 
 import numpy as np
 import pybullet as p
@@ -72,8 +73,9 @@ class PyBulletSim(Simulator):
         damping: float = PYBULLET_DEFAULT_DAMPING,
         effects: EffectsSpec = None,
         seed: int = 0,
+        drone_ids: Sequence[int] | None = None,
     ) -> None:
-        super().__init__(n_drones, params, effects, seed)
+        super().__init__(n_drones, params, effects, seed, drone_ids)
         if not isinstance(aero, tuple | list):
             raise ConfigError(f"aero={aero!r} must be a tuple or list of effect names (e.g. ('drag',)), "
                               f"each one of {AERO_EFFECTS}")
