@@ -14,7 +14,7 @@ from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.learned import LEARNED_MODELS
-from quadmppi.sim.effects import Effects
+from quadmppi.sim.effects import Effects, RandomEffects
 from quadmppi.sim.physics import Physics, get_physics
 
 NO_MODEL = "none"
@@ -75,7 +75,11 @@ def physical_model(name: str, physics: str | Physics, device: str | torch.device
     if spec.learned:
         raise ConfigError(f"model={name!r} is learned; load it from its checkpoint")
     if not spec.available_for(ph):
-        raise ConfigError(f"model={name!r} has no definition for physics={ph.name!r}; "
+        each = ""
+        if isinstance(ph.effects, RandomEffects):
+            each = (" (its drones differ: quadmppi.evaluation.per_drone.drone_oracle(physics, i) is drone i's exact "
+                    "model, evaluate_each_drone flies each episode with its own)")
+        raise ConfigError(f"model={name!r} has no definition for physics={ph.name!r}{each}; "
                           f"physics with an oracle: {_oracle_physics()}")
     if spec.oracle and isinstance(ph.effects, Effects):  # a realistic drone: motors, latency, battery, wind
         from quadmppi.models.history import exact_model
