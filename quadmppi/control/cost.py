@@ -157,7 +157,9 @@ class RolloutCost(Protocol):
 
 
 def check_tilt(owner: str, limit: float | None, weight: float) -> None:
-    """ConfigError unless ``limit`` is None or an angle in (0, π) (rad), and a ``weight`` > 0 has a limit."""
+    """ConfigError unless weight ≥ 0, limit is None or in (0, π) rad, and a weight > 0 comes with a limit."""
+    if not weight >= 0.0:
+        raise ConfigError(f"{owner}.tilt_weight={weight!r} must be ≥ 0 (0: no tilt cost)")
     if limit is not None and not 0.0 < limit < math.pi:
         raise ConfigError(f"{owner}.tilt_limit={limit!r} must be an angle in (0, π) rad (or None: no tilt cost)")
     if weight and limit is None:
@@ -190,7 +192,7 @@ class TrackingCostConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        for name in ("crash_cost", "terminal_weight", "tilt_weight"):
+        for name in ("crash_cost", "terminal_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"TrackingCostConfig.{name}={getattr(self, name)!r} must be ≥ 0")
         check_tilt("TrackingCostConfig", self.tilt_limit, self.tilt_weight)

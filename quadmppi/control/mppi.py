@@ -111,8 +111,6 @@ class MPPIConfig:
         if self.observer_slope and not self.observer_gain:
             raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} needs observer_gain > 0 (the slope "
                               "refines the model-error estimate, which is off)")
-        if not self.tilt_weight >= 0.0:
-            raise ConfigError(f"MPPIConfig.tilt_weight={self.tilt_weight!r} must be ≥ 0 (0: no tilt cost)")
         check_tilt("MPPIConfig", self.tilt_limit, self.tilt_weight)
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
