@@ -121,6 +121,7 @@ def evaluate(
     compile: bool = False,
     pid_gains: PIDGains | None = None,
     drone_ids: Sequence[int] | None = None,
+    sim_seed: int = 0,
 ) -> EvalResult:
     """Fly every trajectory once (one drone each, all in one batch) from hover at its start.
 
@@ -135,7 +136,9 @@ def evaluate(
     The PID flies with ``pid_gains`` (default: ``default_gains(Physics.pid_inner_hz)``) and,
     where the physics asks for it (``Physics.pid_inner_hz``), its attitude loop at the physics rate.
     ``drone_ids`` are the simulated drones' indices (``Simulator``; default 0 … E − 1): ``[i]`` flies episode i
-    of a larger batch alone, on the same drone with the same gusts and estimate noise.
+    of a larger batch alone, on the same drone with the same gusts and estimate noise. ``sim_seed`` seeds the
+    simulator's draws (``Simulator``: drone i of episode 0 draws from ``[sim_seed, 0, ·, i]``); the default 0 is
+    the evaluation's own.
     """
     if controller not in ("pid", "mppi"):
         raise ConfigError(f"controller={controller!r} unknown; allowed: ('pid', 'mppi')")
@@ -154,7 +157,7 @@ def evaluate(
     ref = np.stack([reference(tr, times) for tr in trajectories], axis=1)  # (S+1+T, E, 12)
     first = stack_samples(trajectories, times[:1])  # (1, E, ·)
     start = DroneState.hover(first.pos[0], first.yaw[0])
-    sim = make_sim(physics, E, drone_ids=drone_ids)
+    sim = make_sim(physics, E, drone_ids=drone_ids, seed=sim_seed)
     step_ms: list[float] = []
     inner = None
     if controller == "pid":
