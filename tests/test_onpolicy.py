@@ -1,4 +1,4 @@
-"""On-policy data aggregation (quadmppi/data/onpolicy.py) and the evaluation's simulator seed."""
+"""On-policy data aggregation (quadmppi/evaluation/onpolicy.py) and the evaluation's simulator seed."""
 
 import json
 
@@ -10,7 +10,7 @@ from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL
 from quadmppi.data.dataset import COLUMNS, DatasetConfig, generate_dataset, load_dataset
-from quadmppi.data.onpolicy import ONPOLICY_SEED, OnPolicyConfig, aggregate, episode_rows, fly_onpolicy
+from quadmppi.evaluation.onpolicy import ONPOLICY_SEED, OnPolicyConfig, aggregate, episode_rows, fly_onpolicy
 from quadmppi.evaluation.runner import eval_tasks, evaluate
 from quadmppi.learning.training import transitions
 from quadmppi.models.analytical import AnalyticalModel

@@ -1,14 +1,14 @@
 """Issue 13: on-policy data for `realistic-random` (data aggregation, session 18).
 
-The twelve-motion network crashes 3 % of the evaluation flights on drones that the per-drone oracle flies
-(session 17): MPPI flies it to tilts of 0.7–1 rad that the PID bootstrap data seldom holds. Here MPPI with the
-network flies 300 training tasks on drones of their own (``data.onpolicy``: seed 4711 for tasks and drones, disjoint
-from the dataset's drones, the evaluation's and its tasks), the flights join the dataset (``aggregate``) and the
-network is trained again with the same recipe; a second round flies the new network (seed 4712) and trains once more.
-The rounds are chosen against the twelve-motion network on 32 episodes of seed 777; the best is flown on the
-evaluation set (seed 12345, 100, `OURS`) only if it beats it there, and paired with the session-16/17 rows (oracle per
-drone included). Run after `realistic_random_oracle.py`: `.venv/bin/python docs/measurements/realistic_onpolicy.py
-[base_dir] [work_dir]` (output in realistic_onpolicy.txt).
+The twelve-motion network crashes 3 % of the evaluation flights on drones that the per-drone oracle flies (session
+17): MPPI flies it to tilts of 0.7–1 rad that the PID bootstrap data seldom holds. Here MPPI with the network flies
+300 training tasks on drones of their own (``evaluation.onpolicy``: seed 4711 for tasks and drones, disjoint from
+the dataset's drones, the evaluation's and its tasks), the flights join the dataset (``aggregate``) and the network
+is trained again with the same recipe; a second round flies the new network (seed 4712) and trains once more. The
+rounds are chosen against the twelve-motion network on 32 episodes of seed 777; the best is flown on the evaluation
+set (seed 12345, 100, `OURS`) only if it beats it there (fewer crashes, then a lower error), paired with the
+session-16/17 rows (oracle per drone included). Run after `realistic_random_oracle.py`: `.venv/bin/python
+docs/measurements/realistic_onpolicy.py [base_dir] [work_dir]` (output in realistic_onpolicy.txt).
 """
 import dataclasses
 import sys
@@ -22,7 +22,7 @@ import quadmppi.evaluation.runner as R
 from quadmppi.control.quad import OURS
 from quadmppi.core.threads import configure_threads
 from quadmppi.data.dataset import load_dataset
-from quadmppi.data.onpolicy import ONPOLICY_SEED, OnPolicyConfig, aggregate, fly_onpolicy
+from quadmppi.evaluation.onpolicy import ONPOLICY_SEED, OnPolicyConfig, aggregate, fly_onpolicy
 from quadmppi.evaluation.stats import paired_from_episodes
 from quadmppi.learning.checkpoints import load_model, save_model
 from quadmppi.learning.prediction import prediction_error

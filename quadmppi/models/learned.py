@@ -151,26 +151,38 @@ class IdentityNorm(nn.Module):
         return y
 
 
+PRODUCTS = ("float32", "bfloat16")
+"""The number formats a folded network's matrix products can run in (``LearnedModel.for_inference``)."""
+
+
 class FoldedMLP(nn.Module):
     """Linear → tanh layers from (W (out, in), b (out,)) pairs; the inference form of a trained net.
 
     On CPU under ``torch.compile`` tanh is computed as sign(x)·(1 − e)/(1 + e) with e = exp(−2|x|)
     (within 1e-7 of tanh), which Inductor vectorises about 3× faster than its own tanh.
+    ``products``: the format of the matrix products ('float32', or 'bfloat16': weights and layer inputs rounded to
+    bfloat16's 8-bit mantissa, results and everything else in float32; fast on CPUs with AVX-512 BF16 or AMX and on
+    GPUs, slow where the CPU emulates it).
     """
 
-    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]], products: str = "float32") -> None:
         super().__init__()
+        if products not in PRODUCTS:
+            raise ConfigError(f"products={products!r} unknown; allowed: {PRODUCTS}")
         self.n = len(layers)
+        self.products = products
+        self.dtype = getattr(torch, products)
         for i, (W, b) in enumerate(layers):
-            self.register_buffer(f"w{i}", W.T.contiguous())
+            self.register_buffer(f"w{i}", W.T.contiguous().to(self.dtype))
             self.register_buffer(f"b{i}", b.contiguous())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network output (B, n_out) for inputs x (B, n_in)."""
         fused = x.device.type == "cpu" and torch.compiler.is_compiling()
+        low = self.dtype != torch.float32
         for i in range(self.n):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = torch.addmm(b, x, w)
+            x = torch.mm(x.to(self.dtype), w).float() + b if low else torch.addmm(b, x, w)
             if i < self.n - 1:
                 x = _tanh(x, fused)
         return x
@@ -187,7 +199,7 @@ class FoldedMLP(nn.Module):
         fused = x.device.type == "cpu" and torch.compiler.is_compiling()
         for i in range(self.n):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = torch.mm(w.T, x) - (-b)[:, None]
+            x = torch.mm(w.T, x.to(self.dtype)).float() - (-b)[:, None]
             if i < self.n - 1:
                 x = _tanh(x, fused)
         return x
@@ -202,7 +214,7 @@ def _tanh(x: torch.Tensor, fused: bool) -> torch.Tensor:
 
 
 @torch.no_grad()
-def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine) -> FoldedMLP:
+def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine, products: str = "float32") -> FoldedMLP:
     """The same function as out_norm⁻¹ ∘ net ∘ in_norm (net in eval mode) as Linear → tanh layers only.
 
     Each batch norm's running statistics and affine factors go into the linear layer before it, the
@@ -229,7 +241,7 @@ def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine) -> FoldedMLP
     def clean(t: torch.Tensor) -> torch.Tensor:
         return torch.where(t.abs() < 1e-30, 0.0, t).float().to(net[0].weight.device)
 
-    return FoldedMLP([(clean(W), clean(b)) for W, b in layers]).eval()
+    return FoldedMLP([(clean(W), clean(b)) for W, b in layers], products).eval()
 
 
 class LearnedModel(DynamicsModel):
@@ -308,16 +320,26 @@ class LearnedModel(DynamicsModel):
         """Next state (…, 13): ``integrate`` of the ``predict``-ed output; no input checks."""
         return self.integrate(x, rpm, self.predict(x, rpm))
 
-    def for_inference(self) -> LearnedModel:
+    def for_inference(self, products: str | None = None) -> LearnedModel:
         """A frozen copy for control: batch norm and normalisers folded into the linear layers.
 
         Folded by ``fold_mlp``: the same predictions to float32 rounding, several times faster on CPU.
-        It cannot be trained or saved; train and save the original. A frozen copy returns itself.
+        It cannot be trained or saved; train and save the original. A frozen copy returns itself (MPPI calls
+        this without arguments, so ``quad_mppi(model.for_inference("bfloat16"), …)`` rolls out that copy).
+        ``products``: the network's matrix products in 'float32' (None: the default, or a frozen copy's own) or
+        'bfloat16' (:class:`FoldedMLP`; predictions within ≈ 1 % of the network's output scale, the rest of the
+        step in float32).
         """
         if getattr(self, "frozen", False):
+            if products is not None and products != self.net.products:
+                raise ConfigError(f"this frozen copy computes in {self.net.products}; fold the original model "
+                                  f"with for_inference({products!r})")
             return self
+        products = products or "float32"
+        if products not in PRODUCTS:
+            raise ConfigError(f"products={products!r} unknown; allowed: {PRODUCTS}")
         fast = copy.deepcopy(self).eval()
-        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm)
+        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm, products)
         fast.in_norm, fast.out_norm = IdentityNorm(), IdentityNorm()
         fast.frozen = True
         return fast.requires_grad_(False)

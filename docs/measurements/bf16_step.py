@@ -1,0 +1,122 @@
+"""Issue 16: the MLP MPPI step with the network's matrix products in bfloat16 (session 18).
+
+The CPU of this VM has AVX-512 BF16. ``LearnedModel.for_inference("bfloat16")`` rounds the folded network's weights
+and layer inputs to bfloat16 for its products (results and the rest of the step in float32). Part 1 times, side by
+side in interleaved rounds (median of 60), one compiled MPPI step of the benchmark's MLP (the paper's network,
+untrained, K 1024, T 30, E 1, 10 horizon steps per compiled call) with float32 and with bfloat16 products, beside the
+faster peer (pytorch_mppi 0.9.1 compiled). Part 2 asks whether control suffers: the trained pybullet-aero networks
+of a report build fly the evaluation set (100 episodes, seed 12345, `OURS`) with both formats, paired by episode.
+
+Run, as two processes (part 2 forks workers, which OpenMP threads spun up by part 1 under ACTIVE would starve):
+OMP_WAIT_POLICY=ACTIVE .venv/bin/python docs/measurements/bf16_step.py timing, then
+.venv/bin/python docs/measurements/bf16_step.py control MODELS_DIR DATA_DIR (output in bf16_step.txt).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from pytorch_mppi import MPPI as PeerMPPI
+
+import quadmppi.evaluation.runner as R
+from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops
+from quadmppi.control.cost import Q_PRESETS, crashed, quadratic_cost, state_error
+from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import OURS, quad_mppi
+from quadmppi.core.params import cf2x
+from quadmppi.core.threads import configure_threads
+from quadmppi.data.dataset import load_dataset
+from quadmppi.evaluation.stats import paired_from_episodes
+from quadmppi.learning.checkpoints import load_model
+
+K, T, CHUNK, ROUNDS = 1024, 30, 10, 60
+
+
+def timing() -> None:
+    """Part 1: our step in both formats beside the compiled peer."""
+    configure_threads(reproducible=False)
+    torch.set_flush_denormal(True)
+    p = cf2x()
+    base = make_model("mlp-paper", torch.device("cpu"))
+    cfg = MPPIConfig(K=K, T=T, ess=None, lam=1.0, sigma=0.05)
+    ctrls = {fmt: quad_mppi(base.for_inference(fmt), cfg, q=Q_PRESET, params=p, crash_cost=CRASH_COST,
+                            terminal_weight=TERMINAL_WEIGHT, n_episodes=1, device="cpu", compile=True, chunk=CHUNK)
+             for fmt in ("float32", "bfloat16")}
+    x0 = torch.zeros(1, 13)
+    x0[:, 2], x0[:, 6] = 1.0, 1.0
+    ref = torch.tensor([0, 0, 1.0] + [0.0] * 9).expand(1, T, 12).contiguous()
+    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32)
+    factor = torch.ones(T)
+    factor[-1] += TERMINAL_WEIGHT
+    fast = base.for_inference()
+
+    def peer_cost(x: torch.Tensor, _u: torch.Tensor, t: int) -> torch.Tensor:
+        return (quadratic_cost(state_error(x, ref[0, 0]), q)
+                + CRASH_COST * crashed(x, 0.5 * p.collision_height).float()) * factor[t]
+
+    peer = PeerMPPI(lambda x, uu, t: fast.step(x, uu), peer_cost, 13, torch.eye(4) * (0.05 * p.hover_rpm) ** 2,
+                    num_samples=K, horizon=T, lambda_=1.0, u_min=torch.zeros(4), u_max=torch.full((4,), p.max_rpm),
+                    u_init=torch.full((4,), p.hover_rpm), step_dependent_dynamics=True)
+    peer.compile()
+    with torch.inference_mode():
+        calls = {"pytorch_mppi-compiled command": lambda: peer.command(x0[0]),
+                 "our command, float32 products": lambda: ctrls["float32"].command(x0, ref),
+                 "our command, bfloat16 products": lambda: ctrls["bfloat16"].command(x0, ref)}
+        for fn in calls.values():
+            for _ in range(10):
+                fn()
+        times: dict[str, list[float]] = {k: [] for k in calls}
+        for _ in range(ROUNDS):
+            for k, fn in calls.items():
+                t0 = time.perf_counter()
+                fn()
+                times[k].append(time.perf_counter() - t0)
+    ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
+    for k, v in ms.items():
+        print(f"{k:34s} {v:7.3f} ms")
+    peer_ms = ms["pytorch_mppi-compiled command"]
+    f32, b16 = ms["our command, float32 products"], ms["our command, bfloat16 products"]
+    print(f"peer / ours: float32 {peer_ms / f32:.2f}, bfloat16 {peer_ms / b16:.2f}; float32 / bfloat16 {f32 / b16:.2f} "
+          f"(machine: float32 1024² product {matmul_gflops('cpu'):.0f} GFLOP/s)", flush=True)
+
+
+def control(models_dir: Path, data_dir: Path) -> None:
+    """Part 2: the trained pybullet-aero networks in both formats on the evaluation set, paired."""
+    ph = "pybullet-aero"
+    ds = load_dataset(data_dir / f"{ph}.parquet")
+    nets = {m: load_model(models_dir / f"{ph}-{m}.pt", ds.hash) for m in ("mlp-residual", "mlp-paper")}
+
+    def get(_ph: str, name: str) -> torch.nn.Module:
+        m = name.removesuffix("-bf16")
+        return nets[m].for_inference("bfloat16" if name.endswith("-bf16") else "float32")
+
+    names = [n for m in nets for n in (m, f"{m}-bf16")]
+    eps, _ = R.run_table([R.Setup(ph, n, "mppi", "controlled") for n in names], get, 100, OURS, seed=12345,
+                         compile=True, progress=False, executor="processes")
+    out = Path(__file__).with_name("bf16_step_episodes.csv")
+    eps.to_csv(out, index=False)
+    print(R.summarize(eps)[["model", "pos_err_mean", "pos_err_ci_lo", "pos_err_ci_hi", "rot_err_mean", "crash_rate",
+                            "du_mean"]].round(5).to_string())
+    rows = []
+    for m in nets:
+        for col in ("pos_err", "rot_err"):
+            r = paired_from_episodes(eps, ph, m, f"{m}-bf16", metric=col, n_boot=5000)
+            rows.append(f"{m}: bfloat16 / float32 ({col}) {r.mean_b / r.mean_a:.4f} "
+                        f"[{1 - r.rel_ci[1]:.4f}, {1 - r.rel_ci[0]:.4f}]")
+            print(rows[-1], flush=True)
+
+
+if __name__ == "__main__":
+    t0 = time.perf_counter()
+    if sys.argv[1:2] == ["timing"]:
+        timing()
+    elif sys.argv[1:2] == ["control"] and len(sys.argv) == 4:
+        control(Path(sys.argv[2]), Path(sys.argv[3]))
+    else:
+        sys.exit("usage: bf16_step.py timing | control MODELS_DIR DATA_DIR")
+    print(f"total {time.perf_counter() - t0:.0f} s")
