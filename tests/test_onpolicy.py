@@ -74,6 +74,12 @@ def test_the_evaluation_seed_picks_the_simulated_drones():
     assert not np.allclose(default.pos_err, other.pos_err)
     with pytest.raises(ConfigError, match="seed=-1"):
         evaluate(PH, "pid", trajs, sim_seed=-1, **kw)
+    # a Table 1 run passes it through: its rows are the evaluation's with that seed
+    from quadmppi.evaluation.runner import Setup, run_table
+
+    eps, _ = run_table([Setup(PH, "none", "pid", "none")], lambda *a: None, 2, TINY, max_duration_s=0.5,
+                       progress=False, sim_seed=3)
+    assert eps.pos_err.to_numpy() == pytest.approx(other.pos_err.to_numpy(), rel=1e-12)
 
 
 def test_episode_rows_cut_each_episode_at_its_window_and_before_a_crash():

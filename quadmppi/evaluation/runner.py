@@ -467,6 +467,7 @@ def run_table(
     task_set: str = "eval",
     executor: str | Executor = "serial",
     searched_dir: str | Path | None = None,
+    sim_seed: int = 0,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Evaluate every setup on a seeded task set.
 
@@ -480,14 +481,16 @@ def run_table(
     printed when it is done, the tables are in setup order. A setup that raises: the serial default
     stops there; with 'processes' or 'ray' the others complete and ``TasksFailed`` names the failed
     setups, its ``episodes`` / ``times`` holding the others. A setup whose ``q_preset`` is
-    :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`).
+    :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`). ``sim_seed``: the
+    simulator's seed, which draws the drones of a randomised physics and every world's gusts and estimate noise
+    (:func:`evaluate`; the default 0 shares drones with the dataset's episode 0, docs/DESIGN.md §7.8).
     """
     from quadmppi.core.executor import TasksFailed
 
     try:
         return run_tables([TableRun(setups, n_episodes, mppi_cfg, trace_dir)], load_model, seed=seed, device=device,
                           progress=progress, max_duration_s=max_duration_s, compile=compile, task_set=task_set,
-                          executor=executor, searched_dir=searched_dir)[0]
+                          executor=executor, searched_dir=searched_dir, sim_seed=sim_seed)[0]
     except TasksFailed as e:  # the other setups completed: their rows go with the error
         e.episodes, e.times = e.tables[0]
         raise
@@ -504,6 +507,7 @@ def run_tables(
     task_set: str = "eval",
     executor: str | Executor = "serial",
     searched_dir: str | Path | None = None,
+    sim_seed: int = 0,
 ) -> list[tuple[pd.DataFrame, pd.DataFrame]]:
     """:func:`run_table` for several groups of setups in one map of the executor: (episodes, times) per group.
 
@@ -532,7 +536,7 @@ def run_tables(
             cfg, q = searched_settings(Path(searched_dir) / f"{s.physics}-{s.model}.json", mppi_cfg, s.physics,
                                        s.model)
         res = evaluate(s.physics, s.controller, trajs, model=model, mppi_cfg=cfg, q=q, device=device,
-                       progress=progress, max_duration_s=max_duration_s, compile=compile)
+                       progress=progress, max_duration_s=max_duration_s, compile=compile, sim_seed=sim_seed)
         trace = None
         if trace_dir is not None:
             i = cols["task"].index("figure8") if "figure8" in cols["task"] else 0
