@@ -171,18 +171,17 @@ class FoldedMLP(nn.Module):
             raise ConfigError(f"products={products!r} unknown; allowed: {PRODUCTS}")
         self.n = len(layers)
         self.products = products
-        self.dtype = getattr(torch, products)
         for i, (W, b) in enumerate(layers):
-            self.register_buffer(f"w{i}", W.T.contiguous().to(self.dtype))
+            self.register_buffer(f"w{i}", W.T.contiguous().to(getattr(torch, products)))
             self.register_buffer(f"b{i}", b.contiguous())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network output (B, n_out) for inputs x (B, n_in)."""
         fused = x.device.type == "cpu" and torch.compiler.is_compiling()
-        low = self.dtype != torch.float32
+        low = self.products != "float32"
         for i in range(self.n):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = torch.mm(x.to(self.dtype), w).float() + b if low else torch.addmm(b, x, w)
+            x = torch.mm(x.to(w.dtype), w).float() + b if low else torch.addmm(b, x, w)
             if i < self.n - 1:
                 x = _tanh(x, fused)
         return x
@@ -197,9 +196,10 @@ class FoldedMLP(nn.Module):
         float32 rounding.
         """
         fused = x.device.type == "cpu" and torch.compiler.is_compiling()
+        low = self.products != "float32"
         for i in range(self.n):
             w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = torch.mm(w.T, x.to(self.dtype)).float() - (-b)[:, None]
+            x = (torch.mm(w.T, x.to(w.dtype)).float() if low else torch.mm(w.T, x)) - (-b)[:, None]
             if i < self.n - 1:
                 x = _tanh(x, fused)
         return x
@@ -335,11 +335,8 @@ class LearnedModel(DynamicsModel):
                 raise ConfigError(f"this frozen copy computes in {self.net.products}; fold the original model "
                                   f"with for_inference({products!r})")
             return self
-        products = products or "float32"
-        if products not in PRODUCTS:
-            raise ConfigError(f"products={products!r} unknown; allowed: {PRODUCTS}")
         fast = copy.deepcopy(self).eval()
-        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm, products)
+        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm, products or "float32")  # checks products
         fast.in_norm, fast.out_norm = IdentityNorm(), IdentityNorm()
         fast.frozen = True
         return fast.requires_grad_(False)
