@@ -39,6 +39,24 @@ def test_mppi_benchmark_has_the_compiled_peer_in_every_row_and_the_ratio_against
     assert df[df.impl != "quadmppi"].peer_over_ours.isna().all()
 
 
+def test_the_peer_rolls_out_our_model_for_every_sample_and_step_one_and_several_episodes():
+    """pytorch_mppi as the benchmark builds it: T calls of our model's step on E·K states per command, RPM in range."""
+    model = bench_mppi.make_model("analytical", "cpu")
+    seen = []
+    step = model.step
+    model.step = lambda x, u: seen.append(x.shape) or step(x, u)
+    K, T = 64, 5
+    with torch.inference_mode():
+        for E, shape in ((1, (4,)), (2, (2, 4))):
+            seen.clear()
+            x0 = torch.zeros(E, 13)
+            x0[:, 2], x0[:, 6] = 1.0, 1.0
+            u = bench_mppi.peer_mppi(model, K, T, E, "cpu", compiled=False)(x0)
+            assert tuple(u.shape) == shape
+            assert ((u >= -1.0) & (u <= model.params.max_rpm + 1.0)).all()  # a weighted mean: rounding
+            assert len(seen) == T and all(s.numel() == E * K * 13 for s in seen), seen
+
+
 def test_mppi_benchmark_rejects_an_unknown_peer():
     with pytest.raises(ConfigError, match=r"peers=\('acados',\) must be a non-empty subset"):
         bench_mppi.bench(peers=("acados",))

@@ -19,13 +19,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from pytorch_mppi import MPPI as PeerMPPI
 
 import quadmppi.evaluation.runner as R
-from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops
-from quadmppi.control.cost import Q_PRESETS, crashed, quadratic_cost, state_error
+from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops, peer_mppi
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.quad import OURS, quad_mppi
 from quadmppi.core.params import cf2x
@@ -50,21 +47,10 @@ def timing() -> None:
     x0 = torch.zeros(1, 13)
     x0[:, 2], x0[:, 6] = 1.0, 1.0
     ref = torch.tensor([0, 0, 1.0] + [0.0] * 9).expand(1, T, 12).contiguous()
-    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32)
-    factor = torch.ones(T)
-    factor[-1] += TERMINAL_WEIGHT
     fast = base.for_inference()
-
-    def peer_cost(x: torch.Tensor, _u: torch.Tensor, t: int) -> torch.Tensor:
-        return (quadratic_cost(state_error(x, ref[0, 0]), q)
-                + CRASH_COST * crashed(x, 0.5 * p.collision_height).float()) * factor[t]
-
-    peer = PeerMPPI(lambda x, uu, t: fast.step(x, uu), peer_cost, 13, torch.eye(4) * (0.05 * p.hover_rpm) ** 2,
-                    num_samples=K, horizon=T, lambda_=1.0, u_min=torch.zeros(4), u_max=torch.full((4,), p.max_rpm),
-                    u_init=torch.full((4,), p.hover_rpm), step_dependent_dynamics=True)
-    peer.compile()
+    peer = peer_mppi(fast, K, T, 1, "cpu", compiled=True)
     with torch.inference_mode():
-        calls = {"pytorch_mppi-compiled command": lambda: peer.command(x0[0]),
+        calls = {"pytorch_mppi-compiled command": lambda: peer(x0),
                  "our command, float32 products": lambda: ctrls["float32"].command(x0, ref),
                  "our command, bfloat16 products": lambda: ctrls["bfloat16"].command(x0, ref)}
         for fn in calls.values():

@@ -15,12 +15,9 @@ import statistics
 import sys
 import time
 
-import numpy as np
 import torch
-from pytorch_mppi import MPPI as PeerMPPI
 
-from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops
-from quadmppi.control.cost import Q_PRESETS, crashed, quadratic_cost, state_error
+from quadmppi.bench.mppi import CRASH_COST, Q_PRESET, TERMINAL_WEIGHT, make_model, matmul_gflops, peer_mppi
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.quad import quad_mppi
 from quadmppi.core.params import cf2x
@@ -53,21 +50,10 @@ def main(name: str) -> None:
     u = [torch.full((1, K), p.hover_rpm) for _ in range(4)]
 
     # the faster peer as the benchmark builds it: pytorch_mppi 0.9.1 with its own compile()
-    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32)
-    factor = torch.ones(T)
-    factor[-1] += TERMINAL_WEIGHT
-
-    def peer_cost(x: torch.Tensor, _u: torch.Tensor, t: int) -> torch.Tensor:
-        return (quadratic_cost(state_error(x, ref[0, 0]), q)
-                + CRASH_COST * crashed(x, 0.5 * p.collision_height).float()) * factor[t]
-
-    peer = PeerMPPI(lambda x, uu, t: model.step(x, uu), peer_cost, 13, torch.eye(4) * (0.05 * p.hover_rpm) ** 2,
-                    num_samples=K, horizon=T, lambda_=1.0, u_min=torch.zeros(4), u_max=torch.full((4,), p.max_rpm),
-                    u_init=torch.full((4,), p.hover_rpm), step_dependent_dynamics=True)
-    peer.compile()
+    peer = peer_mppi(model, K, T, 1, "cpu", compiled=True)
     with torch.inference_mode():
         v = torch.clamp(ctrl.U[..., None] + ctrl.sample_noise(), 0.0, p.max_rpm)
-        calls = {"pytorch_mppi-compiled command": lambda: peer.command(x0[0]),
+        calls = {"pytorch_mppi-compiled command": lambda: peer(x0),
                  "our command": lambda: ctrl.command(x0, ref),
                  "  noise": ctrl.sample_noise,
                  "  rollout_costs (3 compiled calls)": lambda: ctrl.rollout_costs(x0, v, ref),

@@ -137,27 +137,15 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
         raise ConfigError(f"peers={peers!r} must be a non-empty subset of {PEERS}")
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ConfigError(f"chunk={chunk!r} must be None or an integer ≥ 1 (horizon steps per compiled call)")
-    from pytorch_mppi import MPPI as PeerMPPI
-    from pytorch_mppi import MPPI_Batched as PeerBatched
-
     threads = configure_threads(reproducible=False)
     torch.set_flush_denormal(True)
     dev = torch.device(device)
     p = cf2x()
-    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32, device=dev)
     ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
-    half_h = 0.5 * p.collision_height
     rows = []
     gpu = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
     for mname in models:
         model = make_model(mname, dev).for_inference()  # the peer rolls out the same folded network
-
-        def dynamics(x: torch.Tensor, u: torch.Tensor, t: int, model: DynamicsModel = model) -> torch.Tensor:
-            return model.step(x, u)
-
-        def running_cost(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-            return quadratic_cost(state_error(x, ref12), q) + CRASH_COST * crashed(x, half_h).float()
-
         for K, T in kt:
             for E in episodes:
                 x0 = torch.zeros(E, 13, device=dev)
@@ -183,37 +171,16 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
                     calls[impl] = lambda c=ctrl, x0=x0, ref=ref: c.command(x0, ref)
                     if comp:
                         chunks[impl] = ctrl.chunk
-                sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
-                u_min = torch.zeros(4, device=dev)
-                u_max = torch.full((4,), p.max_rpm, device=dev)
-                u_init = torch.full((4,), p.hover_rpm, device=dev)
-                # running cost, and at the last step also the terminal cost φ(x_T) = TERMINAL_WEIGHT·q(x_T),
-                # as ours: a per-step factor indexed by t (no Python branch, so torch.compile keeps one graph)
-                step_factor = torch.ones(T, device=dev)
-                step_factor[-1] += TERMINAL_WEIGHT
-
-                def peer_cost(x: torch.Tensor, u: torch.Tensor, t: int, f: torch.Tensor = step_factor) -> torch.Tensor:
-                    return running_cost(x, u) * f[t]
-
-                peer_kw = {"horizon": T, "device": dev, "lambda_": 1.0, "u_min": u_min, "u_max": u_max,
-                           "u_init": u_init, "step_dependent_dynamics": True}
                 for impl in peers:
                     if big:
                         rows.append(_row(impl, mname, K, T, E, gpu, float("nan"), 0, 0.0, "skipped: too slow"))
                         continue
                     with torch.inference_mode():
-                        if E == 1:
-                            peer = PeerMPPI(dynamics, peer_cost, 13, sigma, num_samples=K, **peer_kw)
-                            fn = lambda peer=peer, x0=x0: peer.command(x0[0])  # noqa: E731
-                        else:
-                            peer = PeerBatched(dynamics, peer_cost, 13, sigma, num_envs=E, num_samples=K, **peer_kw)
-                            fn = lambda peer=peer, x0=x0: peer.command(x0)  # noqa: E731
-                        if impl == "pytorch_mppi-compiled":
-                            peer.compile()  # pytorch_mppi's own: torch.compile of its dynamics and cost calls
+                        peer = peer_mppi(model, K, T, E, dev, compiled=impl == "pytorch_mppi-compiled")
                         t0 = time.perf_counter()
-                        fn()
+                        peer(x0)
                         firsts[impl] = time.perf_counter() - t0
-                    calls[impl] = lambda fn=fn: _inference(fn)
+                    calls[impl] = lambda peer=peer, x0=x0: _inference(lambda: peer(x0))
                 # every implementation of this row is timed in the same rounds, so that a change of the
                 # machine's speed during the row (a shared VM's) reaches all of them alike
                 timed = _time_side_by_side(calls, repeats, device=dev)
@@ -235,6 +202,44 @@ def bench(models: tuple[str, ...] = ("analytical", "mlp-paper"),
     if out is not None:
         atomic_write(Path(out), lambda t: df.to_csv(t, index=False))
     return df
+
+
+def peer_mppi(model: DynamicsModel, K: int, T: int, E: int, device: str | torch.device, compiled: bool
+              ) -> Callable[[torch.Tensor], torch.Tensor]:
+    """pytorch_mppi 0.9.1 as the benchmark times it: its command for start states x0 (E, 13), hovering at 1 m.
+
+    ``MPPI`` for E = 1, ``MPPI_Batched`` for E > 1; our model's ``step`` as its dynamics, our eq. (3) cost with
+    the crash term as its running cost and φ = TERMINAL_WEIGHT·q(x_T) through its step-dependent cost (a per-step
+    factor indexed by t: no Python branch, so its compiled form keeps one graph); ``compiled``: with its own
+    ``MPPI.compile()``. Build and call it under ``torch.inference_mode()``.
+    """
+    from pytorch_mppi import MPPI as PeerMPPI
+    from pytorch_mppi import MPPI_Batched as PeerBatched
+
+    dev, p = torch.device(device), cf2x()
+    q = torch.as_tensor(np.diag(Q_PRESETS[Q_PRESET]), dtype=torch.float32, device=dev)
+    ref12 = torch.tensor([0, 0, 1.0] + [0.0] * 9, device=dev)
+    half_h = 0.5 * p.collision_height
+    factor = torch.ones(T, device=dev)
+    factor[-1] += TERMINAL_WEIGHT
+
+    def dynamics(x: torch.Tensor, u: torch.Tensor, t: int) -> torch.Tensor:
+        return model.step(x, u)
+
+    def cost(x: torch.Tensor, u: torch.Tensor, t: int) -> torch.Tensor:
+        return (quadratic_cost(state_error(x, ref12), q) + CRASH_COST * crashed(x, half_h).float()) * factor[t]
+
+    sigma = torch.eye(4, device=dev) * (0.05 * p.hover_rpm) ** 2
+    kw = {"horizon": T, "device": dev, "lambda_": 1.0, "u_min": torch.zeros(4, device=dev),
+          "u_max": torch.full((4,), p.max_rpm, device=dev), "u_init": torch.full((4,), p.hover_rpm, device=dev),
+          "step_dependent_dynamics": True}
+    if E == 1:
+        peer = PeerMPPI(dynamics, cost, 13, sigma, num_samples=K, **kw)
+    else:
+        peer = PeerBatched(dynamics, cost, 13, sigma, num_envs=E, num_samples=K, **kw)
+    if compiled:
+        peer.compile()  # pytorch_mppi's own: torch.compile of its dynamics and cost calls
+    return (lambda x0: peer.command(x0[0])) if E == 1 else peer.command
 
 
 def faster_peer(df: pd.DataFrame) -> dict[tuple[str, int, int, int], tuple[str, float]]:
