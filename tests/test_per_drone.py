@@ -78,3 +78,25 @@ def test_each_drone_flies_with_its_own_oracle(batch):
     pd.testing.assert_frame_equal(forked[cols], df[cols])  # the same numbers in forked workers
     with pytest.raises(ConfigError, match="trajectories is empty"):
         evaluate_each_drone(PH, [], OURS)
+
+
+def test_the_oracle_of_another_simulator_seed_is_that_seeds_drone(batch):
+    """``sim_seed``: drone i of an evaluation flown with that seed; ``episodes``: a subset flown, in that order."""
+    effects = make_sim(PH, 1, drone_ids=[1], seed=1)
+    try:
+        e = effects.drone_effects[0]
+    finally:
+        effects.close()
+    m = drone_oracle(PH, 1, sim_seed=1)
+    assert m.tau_s == e.motor.tau_s and m.latency == e.latency.substeps and m.wind == e.wind.steady
+    assert m.tau_s != drone_oracle(PH, 1).tau_s  # another seed, another drone
+    trajs = batch[3]
+    df, _ = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.25, sim_seed=1, episodes=[2, 1])
+    assert list(df.episode) == [2, 1]
+    one = evaluate(PH, "mppi", [trajs[1]], model=m, mppi_cfg=OURS, progress=False, max_duration_s=0.25,
+                   drone_ids=[1], sim_seed=1).episodes
+    cols = ["pos_err", "rot_err", "du_mean", "crashed"]
+    pd.testing.assert_frame_equal(df[cols].iloc[1:].reset_index(drop=True), one[cols])
+    for bad in ([], [3], [1, 1], [True], [-1]):
+        with pytest.raises(ConfigError, match=r"episodes=.* must be distinct indices in \[0, 3\)"):
+            evaluate_each_drone(PH, trajs, OURS, episodes=bad)

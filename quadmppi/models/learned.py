@@ -474,12 +474,13 @@ class MLPResidual(LearnedModel):
             cur = prev
         return out
 
-    def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor]
-                    ) -> list[torch.Tensor]:
+    def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor],
+                    feats: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
         """The extra state after a step.
 
         u and the commands shifted, today's v, ω (6) and the motions shifted, each motor estimate
-        m ← u + (m − u)·e^(−Δt/τ).
+        m ← u + (m − u)·e^(−Δt/τ). ``feats``: the step's network inputs (``step_soa``'s components; None from
+        ``integrate``), for a subclass whose extra state is updated from them (unused here).
         """
         k, c, n = self.cfg.history, self.n_cmd, self.n_motion
         cmds = (list(u) + list(extra[:c - 4])) if k else []
@@ -552,7 +553,7 @@ class MLPResidual(LearnedModel):
         ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
-        return self.base.step_soa(s[:13], u, extra) + self._next_extra(s[7:13], s[13:], u)
+        return self.base.step_soa(s[:13], u, extra) + self._next_extra(s[7:13], s[13:], u, feats)
 
 
 def build_learned(kind: str, cfg: MLPConfig | None = None, params: QuadParams | None = None) -> LearnedModel:
