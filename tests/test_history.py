@@ -402,3 +402,30 @@ def test_the_motions_mppi_carries_are_the_ones_built_from_the_log():
     carried, built = _carried_and_built(model, make_sim("explicit", 1), 10)
     np.testing.assert_allclose(carried, built, rtol=1e-5, atol=1e-5)
     assert np.abs(carried[3:, 8:]).max() > 0  # the drone moved: the motions are not all zero
+
+
+def test_the_residual_networks_soa_step_hands_its_inputs_to_the_extra_states_update():
+    """``MLPResidual.step_soa`` passes the step's network inputs (the components ``features`` gives) to
+    ``_next_extra``, so a subclass can update its carried state from them; ``integrate`` passes None."""
+    from quadmppi.models.learned import MLPConfig, MLPResidual
+
+    seen = []
+
+    class Recording(MLPResidual):
+        def _next_extra(self, now, extra, u, feats=None):
+            seen.append(feats)
+            return super()._next_extra(now, extra, u, feats)
+
+    m = Recording(MLPConfig(kind="mlp-residual", batch_norm=False, history=2, state_history=3)).eval()
+    torch.manual_seed(0)
+    x0 = torch.zeros(4, 13)
+    x0[:, 2], x0[:, 6] = 1.0, 1.0
+    x = torch.cat([x0, m.initial_extra(x0)], -1)
+    x[:, 7:13] += 0.2 * torch.randn(4, 6)
+    u = m.params.hover_rpm + 500 * torch.randn(4, 4)
+    with torch.no_grad():
+        m.step_soa(list(x.unbind(-1)), list(u.unbind(-1)))
+        m.step(x, u)
+    assert len(seen) == 2 and seen[1] is None
+    assert len(seen[0]) == m.n_in
+    torch.testing.assert_close(torch.stack(seen[0], -1), m.features(x, u), rtol=1e-5, atol=1e-6)
