@@ -83,6 +83,27 @@ def test_same_seed_gives_bit_identical_weights_under_a_jumping_clock(kind, ds, m
         assert list(ref_hist[ref_hist.phase == "rollout"].epoch) == [0, 50, 60]
 
 
+def test_a_given_model_is_trained_in_place_as_a_fresh_one_would_be(ds):
+    """``train_model(model=...)``: the same weights as the model train_model builds itself; mismatches named."""
+    from quadmppi.models.learned import MLPConfig, build_learned
+
+    cfg = _small("mlp-residual", epochs=2, rollout_iters=10)
+    ref, _ = train_model("mlp-residual", ds, cfg, progress=False)
+    torch.manual_seed(cfg.seed)  # what train_model does before it builds one
+    mine = build_learned("mlp-residual")
+    out, _ = train_model("mlp-residual", ds, cfg, progress=False, model=mine)
+    assert out is mine
+    for (k, a), b in zip(ref.state_dict().items(), out.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
+    with pytest.raises(ConfigError, match="does not match kind='mlp-paper'"):
+        train_model("mlp-paper", ds, cfg, progress=False, model=build_learned("mlp-residual"))
+    with pytest.raises(ConfigError, match="and model_cfg="):
+        train_model("mlp-residual", ds, cfg, MLPConfig(kind="mlp-residual", history=2), progress=False,
+                    model=build_learned("mlp-residual"))
+    with pytest.raises(ConfigError, match="must be a trainable LearnedModel"):
+        train_model("mlp-residual", ds, cfg, progress=False, model=ref.for_inference())
+
+
 def test_safety_cap_raises_naming_the_limit(ds, monkeypatch):
     _fast_clock(monkeypatch, 1e6)  # every second counts as ~12 days
     with pytest.raises(TrainingTimeout, match=r"max_seconds=7\b.*raise max_seconds or lower epochs"):

@@ -9,8 +9,8 @@ drone's own draws. If this "told" network stays far from the oracle, estimating 
 gap either; if it comes close, an estimator is the next step. No setting is chosen: it flies `OURS` on the
 evaluation set (seed 12345, 100 episodes) on the default drones (sim seed 0: paired with the per-drone oracle and
 the twelve-motion network of sessions 16–17) and on drones no dataset drew (sim seed 1: paired with session 18's
-rows). The model class lives here (a subclass of `MLPResidual`; the library's training functions are given its
-per-row context by wrapping `learning.training._states`), and its weights are kept in the work folder only.
+rows). The model class lives here (a subclass of `MLPResidual`, trained by `train_model(model=...)`; the training
+rows get their drone's context by wrapping `learning.training._states`), its weights in the work folder only.
 Run: `.venv/bin/python docs/measurements/realistic_told_drone.py [work_dir]` (output in realistic_told_drone.txt).
 """
 import copy
@@ -125,13 +125,13 @@ def give_contexts(table: dict[tuple[int, int], np.ndarray]) -> None:
 
 
 def train_with(make: object, ds: object, cfg: MLPConfig) -> torch.nn.Module:
-    """``learning.training.train_model`` of mlp-residual's recipe (noise-trained) on the model ``make(cfg, params)``."""
-    build, training.build_learned = training.build_learned, lambda kind, c=None, params=None: make(c, params)
-    try:
-        tcfg = dataclasses.replace(training.TrainConfig.default("mlp-residual"), input_noise=True)
-        net, hist = training.train_model("mlp-residual", ds, tcfg, cfg, progress=False)
-    finally:
-        training.build_learned = build
+    """``learning.training.train_model`` of mlp-residual's recipe (noise-trained) on the model ``make(cfg, None)``.
+
+    Built after ``torch.manual_seed(seed)``, as ``train_model`` builds its own.
+    """
+    tcfg = dataclasses.replace(training.TrainConfig.default("mlp-residual"), input_noise=True)
+    torch.manual_seed(tcfg.seed)
+    net, hist = training.train_model("mlp-residual", ds, tcfg, cfg, progress=False, model=make(cfg, None))
     log(f"trained ({len(hist)} epochs/blocks; {tcfg})")
     return net
 

@@ -196,8 +196,14 @@ def train_model(
     cfg: TrainConfig | None = None,
     model_cfg: MLPConfig | None = None,
     progress: bool = True,
+    model: LearnedModel | None = None,
 ) -> tuple[LearnedModel, pd.DataFrame]:
     """Train a learned model on the dataset's train split.
+
+    ``model``: an untrained model to train instead of a fresh ``build_learned(kind, model_cfg)`` — e.g. a subclass
+    of :class:`~quadmppi.models.learned.MLPResidual` with more in its state; its ``cfg.kind`` must be ``kind``
+    (and its ``cfg`` ``model_cfg`` when that is given). It is trained in place and returned; its initial weights are
+    the caller's (built after ``torch.manual_seed(cfg.seed)`` they are a fresh one's, and so are the trained ones).
 
     Returns the model (eval mode, the weights of the best validation epoch / fine-tuning block) and
     the history (one row per epoch / block).
@@ -212,7 +218,14 @@ def train_model(
     cfg = cfg or TrainConfig.default(kind)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
-    model = build_learned(kind, model_cfg)
+    if model is None:
+        model = build_learned(kind, model_cfg)
+    elif not isinstance(model, LearnedModel) or getattr(model, "frozen", False):
+        raise ConfigError(f"model={type(model).__name__} must be a trainable LearnedModel (not a frozen "
+                          "for_inference() copy), or None (a fresh one of kind and model_cfg)")
+    elif model.cfg.kind != kind or (model_cfg is not None and model_cfg != model.cfg):
+        raise ConfigError(f"model has config {model.cfg}; it does not match kind={kind!r}"
+                          + (f" and model_cfg={model_cfg}" if model_cfg is not None else ""))
     tr_df, va_df = dataset.split("train"), dataset.split("val")
     if cfg.noise_free_only:
         tr_df, va_df = tr_df[~tr_df["noisy"]], va_df[~va_df["noisy"]]
