@@ -86,10 +86,10 @@ class ToldResidual(MLPResidual):
         """MLPResidual's, the context kept."""
         return super().held_extra(extra, u) + list(extra[-self.C:])
 
-    def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor]
-                    ) -> list[torch.Tensor]:
+    def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor],
+                    feats: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
         """MLPResidual's, the context kept."""
-        return super()._next_extra(now, extra, u) + list(extra[-self.C:])
+        return super()._next_extra(now, extra, u, feats) + list(extra[-self.C:])
 
 
 def context_table(ds: object) -> dict[tuple[int, int], np.ndarray]:
