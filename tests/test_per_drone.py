@@ -82,11 +82,11 @@ def test_each_drone_flies_with_its_own_oracle(batch):
 
 def test_the_oracle_of_another_simulator_seed_is_that_seeds_drone(batch):
     """``sim_seed``: drone i of an evaluation flown with that seed; ``episodes``: a subset flown, in that order."""
-    effects = make_sim(PH, 1, drone_ids=[1], seed=1)
+    sim = make_sim(PH, 1, drone_ids=[1], seed=1)
     try:
-        e = effects.drone_effects[0]
+        e = sim.drone_effects[0]
     finally:
-        effects.close()
+        sim.close()
     m = drone_oracle(PH, 1, sim_seed=1)
     assert m.tau_s == e.motor.tau_s and m.latency == e.latency.substeps and m.wind == e.wind.steady
     assert m.tau_s != drone_oracle(PH, 1).tau_s  # another seed, another drone

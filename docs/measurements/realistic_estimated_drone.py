@@ -213,7 +213,7 @@ def main() -> None:
     s = sel.groupby("model")[["pos_err", "rot_err", "crashed"]].mean()
     log(f"selection ({SELECT_N} tasks of seed {SELECT_SEED}, drones of sim seed {SELECT_SIM_SEED}):\n"
         + s.round(4).to_string())
-    sel.to_csv(HERE / "realistic_estimated_drone_select.csv", index=False)
+    atomic_write(HERE / "realistic_estimated_drone_select.csv", lambda tmp: sel.to_csv(tmp, index=False))
     wins = (s.crashed[NAME], s.pos_err[NAME]) < (s.crashed["motions12"], s.pos_err["motions12"])
     if not wins:
         log(f"{NAME} does not win the selection: the evaluation set is not flown")
@@ -224,7 +224,7 @@ def main() -> None:
         told_rows = pd.read_parquet(work / f"realistic_told_drone_seed{seed}.parquet")
         told.report(NAME, pd.concat([new, told_rows], ignore_index=True), seed, work)
     out = [new.assign(sim_seed=seed) for seed, new in zip((0, 1), out, strict=True)]
-    pd.concat(out).to_csv(HERE / "realistic_estimated_drone_episodes.csv", index=False)
+    atomic_write(HERE / "realistic_estimated_drone_episodes.csv", lambda tmp: pd.concat(out).to_csv(tmp, index=False))
     log("done")
 
 

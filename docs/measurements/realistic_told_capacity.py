@@ -55,7 +55,7 @@ def main() -> None:
         told_rows = pd.read_parquet(work / f"realistic_told_drone_seed{seed}.parquet")
         told.report(NAME, pd.concat([new, told_rows], ignore_index=True), seed, work)
         out.append(new.assign(sim_seed=seed))
-    pd.concat(out).to_csv(HERE / "realistic_told_capacity_episodes.csv", index=False)
+    atomic_write(HERE / "realistic_told_capacity_episodes.csv", lambda tmp: pd.concat(out).to_csv(tmp, index=False))
     told.log("done")
 
 

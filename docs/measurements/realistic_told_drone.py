@@ -216,7 +216,9 @@ def main() -> None:
                      for seed in (0, 1)])
     for seed, told in zip((0, 1), runs, strict=True):
         report(NAME, told, seed, work)
-        told.assign(sim_seed=seed).to_csv(HERE / f"realistic_told_drone_seed{seed}_episodes.csv", index=False)
+        rows = told.assign(sim_seed=seed)
+        atomic_write(HERE / f"realistic_told_drone_seed{seed}_episodes.csv",
+                     lambda tmp, rows=rows: rows.to_csv(tmp, index=False))
     log("done")
 
 

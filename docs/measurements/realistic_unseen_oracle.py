@@ -17,6 +17,7 @@ import torch
 
 import quadmppi.evaluation.runner as R
 from quadmppi.control.quad import OURS
+from quadmppi.core.io import atomic_write
 from quadmppi.core.threads import configure_threads
 from quadmppi.evaluation.per_drone import evaluate_each_drone
 
@@ -37,6 +38,6 @@ for df in (peers, told, est):
     rows.append(df[df.episode.isin(EPISODES)][["episode", "model", "task", "speed", "pos_err", "rot_err", "crashed",
                                                "tilt_max"]])
 out = pd.concat(rows, ignore_index=True).sort_values(["episode", "model"])
-out.to_csv(HERE / "realistic_unseen_oracle_episodes.csv", index=False)
+atomic_write(HERE / "realistic_unseen_oracle_episodes.csv", lambda tmp: out.to_csv(tmp, index=False))
 print(out.round(4).to_string(index=False))
 print(f"{wall:.0f} s of flights, total {time.perf_counter() - t0:.0f} s")
