@@ -83,9 +83,21 @@ def test_random_drones_follow_the_episode_not_the_worker(tmp_path):
     pd.testing.assert_frame_equal(alone, ep2, check_dtype=False)
     with pytest.raises(ConfigError, match="seed 1 is not the dataset's seed 0"):
         fly_episode(cfg, tasks[0], 0, make_sim("realistic-random", 2, seed=1))
+    drawn = load_dataset(one).drone_draws()  # what each episode's drones flew with: the simulator's own draws
+    sim = make_sim("realistic-random", 2, seed=0)
+    for e in range(3):
+        sim.reset(DroneState.hover(np.zeros((2, 3)) + [0.0, 0.0, 1.0]), episode=e)
+    pd.testing.assert_frame_equal(drawn, sim.draws, check_dtype=False)
+    sim.close()
+    assert drawn.tau_m_s.nunique() == 6  # six drones, six motor lags
     a = fly_episode(cfg, tasks[0], 0)
     b = fly_episode(dataclasses.replace(cfg, seed=1), tasks[0], 0)  # same task and no exploration noise
     assert not np.allclose(a[RPM_COLS].to_numpy(), b[RPM_COLS].to_numpy())
+
+
+def test_a_dataset_without_effects_has_no_drone_draws(ds):
+    with pytest.raises(ConfigError, match="physics 'explicit' has no effects: every drone is the nominal CF2X"):
+        ds.drone_draws()
 
 
 # -- schema and labels ---------------------------------------------------------------------------

@@ -728,5 +728,8 @@ class MPPI:
             if self.slope is not None:
                 self.slope.update(self._x_prev[:, self.observe].T, err, ok)
         if self.extra_dim:
-            x = torch.cat([x, torch.stack(pred[x.shape[1]:], -1)], -1)
+            extra = torch.stack(pred[x.shape[1]:], -1)
+            if getattr(self.model, "observes", False):  # the model's estimate, updated at measured steps only
+                extra = self.model.observe(self._x_prev, self._u_prev, extra)
+            x = torch.cat([x, extra], -1)
         return x

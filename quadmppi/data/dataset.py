@@ -227,6 +227,25 @@ class Dataset:
             raise ConfigError(f"split={name!r} unknown; allowed: {SPLITS}")
         return self.df[self.df["episode"].isin(self.meta["split"][name])]
 
+    def drone_draws(self) -> pd.DataFrame:
+        """The effects every (episode, drone) of the dataset flew with (``Simulator.draws``' columns).
+
+        ``episode``, ``drone`` and the ``sim.effects.describe`` values, recomputed from its physics and seed.
+        ConfigError for a physics without effects (its drones are the nominal CF2X).
+        """
+        from quadmppi.sim.effects import describe, episode_drones
+
+        cfg = self.meta["config"]
+        spec = get_physics(cfg["physics"]).effects
+        ids = list(range(cfg["n_drones"]))
+        rows = [{"episode": e, "drone": i, **describe(fx)}
+                for e in range(cfg["n_episodes"])
+                for i, fx in enumerate(episode_drones(spec, cfg["seed"], e, ids) or [])]
+        if not rows:
+            raise ConfigError(f"the dataset's physics {cfg['physics']!r} has no effects: every drone is the nominal "
+                              "CF2X (a randomised family such as 'realistic-random' draws one per drone)")
+        return pd.DataFrame(rows)
+
 
 _SIMS: dict = {}
 """Simulators of this process by (pid, physics, n_drones, seed): a forked worker never reuses its parent's

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +79,9 @@ class TrainConfig:
     """Cap on training transitions (0: all), drawn with the seed."""
     noise_free_only: bool = False
     """Train on the drones flown without exploration noise only (the paper's data)."""
+    estimator_epochs: int = 40
+    """Epochs of the drone estimator φ (a model with ``MLPConfig.estimate_drone``; Adam, cosine learning rate from
+    1e-3, batches of 4096, the best validation epoch kept), trained before the network."""
     input_noise: bool = False
     """The network's inputs carry the estimate noise of the dataset's physics (what the controller sees,
     ``sim.effects.EstimateNoise``, drawn once per sample with the seed); the targets stay the true motion.
@@ -90,7 +93,7 @@ class TrainConfig:
         check_fields(self, allow_inf=("max_seconds",))  # max_seconds=inf: no safety cap
         if self.optimizer not in ("rmsprop", "adam"):
             raise ConfigError(f"optimizer={self.optimizer!r} unknown; allowed: ('rmsprop', 'adam')")
-        for name in ("batch_size", "epochs", "patience", "rollout_batch"):
+        for name in ("batch_size", "epochs", "patience", "rollout_batch", "estimator_epochs"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}={getattr(self, name)} must be ≥ 1")
         for name in ("rollout_steps", "rollout_iters", "max_samples"):
@@ -128,27 +131,42 @@ def _tensor(df: pd.DataFrame, cols: list[str]) -> torch.Tensor:
     return torch.from_numpy(df[cols].to_numpy(np.float32, copy=True))
 
 
-def _states(df: pd.DataFrame, model: DynamicsModel | None) -> torch.Tensor:
+Measured = Callable[[torch.Tensor], torch.Tensor]
+"""States as the controller measured them, from the true ones (``models.history.augmented_states``)."""
+
+
+def _states(df: pd.DataFrame, model: DynamicsModel | None, measured: Measured | None = None) -> torch.Tensor:
     """The model's states of the rows of ``df`` (sorted by episode, drone, t).
 
     The 13 columns, or with the history a model carries (``models.history.augmented_rows``, the one place
-    that builds it from a log).
+    that builds it from a log; ``measured``: what a model that ``observes`` updates its estimate from).
     """
     if model is None or not model.extra_dim:
         return _tensor(df, STATE_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     return torch.from_numpy(augmented_rows(model, df[STATE_COLS].to_numpy(np.float32),
-                                           df[RPM_COLS].to_numpy(np.float32), key))
+                                           df[RPM_COLS].to_numpy(np.float32), key, measured))
 
 
-def transitions(df: pd.DataFrame, model: DynamicsModel | None = None
+def noisy_measurement(model: LearnedModel, noise: EstimateNoise | None, seed: int) -> Measured | None:
+    """For a model that ``observes``: its states with this estimate noise (drawn from ``seed``), as MPPI measures.
+
+    So the estimate built along a log is the one flights get. None where no noise or no estimate.
+    """
+    if noise is None or not model.observes:
+        return None
+    gen = torch.Generator().manual_seed(seed)
+    return lambda x: model.observed(x, noise, gen)
+
+
+def transitions(df: pd.DataFrame, model: DynamicsModel | None = None, measured: Measured | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(x_t (M, n), rpm_t (M, 4), x_{t+1} (M, n)) for consecutive samples of the same drone.
 
-    n = 13, or ``model.state_dim`` for a model with a history in its state.
+    n = 13, or ``model.state_dim`` for a model with a history in its state (``measured``: see :func:`_states`).
     """
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _states(df, model), _tensor(df, RPM_COLS)
+    x, u = _states(df, model, measured), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     ok = (key[1:] == key[:-1]) & (np.abs(np.diff(t) - DT_CTRL) < 1e-6)
@@ -156,11 +174,11 @@ def transitions(df: pd.DataFrame, model: DynamicsModel | None = None
     return x[idx], u[idx], x[idx + 1]
 
 
-def windows(df: pd.DataFrame, horizon: int, stride: int = 1, model: DynamicsModel | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+def windows(df: pd.DataFrame, horizon: int, stride: int = 1, model: DynamicsModel | None = None,
+            measured: Measured | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Contiguous windows: states (W, H+1, n) and RPM (W, H, 4) of one drone each (n as :func:`transitions`)."""
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _states(df, model), _tensor(df, RPM_COLS)
+    x, u = _states(df, model, measured), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     n = len(df)
@@ -241,11 +259,13 @@ def train_model(
             "(each split gets at least one episode)"
             + ("; or train with noise_free_only=False" if cfg.noise_free_only else ""))
     noise = estimate_noise(dataset) if cfg.input_noise else None
-    x, u, nx = transitions(tr_df, model)
+    history = _fit_estimator(model, dataset, tr_df, va_df, cfg, noise) if model.cfg.estimate_drone else []
+    # a model's estimate along the logs, from the states as measured (its own draws: the training's stay as they were)
+    x, u, nx = transitions(tr_df, model, noisy_measurement(model, noise, cfg.seed + 2))
     if cfg.max_samples and len(x) > cfg.max_samples:
         keep = torch.randperm(len(x), generator=gen)[: cfg.max_samples]
         x, u, nx = x[keep], u[keep], nx[keep]
-    vx, vu, vnx = transitions(va_df, model)
+    vx, vu, vnx = transitions(va_df, model, noisy_measurement(model, noise, cfg.seed + 3))
     val_gen = torch.Generator().manual_seed(cfg.seed + 1)  # the validation's own draw, apart from training's
     xin, vxin = (x, vx) if noise is None else (model.observed(x, noise, gen), model.observed(vx, noise, val_gen))
     model.fit_normalisers(x, u, nx, x_in=xin)
@@ -254,7 +274,6 @@ def train_model(
         vfeats, vtarg = model.in_norm(model.features(vxin, vu)), model.out_norm(model.targets(vx, vu, vnx))
     opt = _optimizer(cfg, model.net.parameters(), cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=1)
-    history = []
     best, best_state, stale = math.inf, None, 0
     deadline = _Deadline(cfg.max_seconds)
     n = len(feats)
@@ -298,6 +317,70 @@ def train_model(
         history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline, noise, val_gen)
     model.eval()
     return model, pd.DataFrame(history)
+
+
+ESTIMATOR_BATCH, ESTIMATOR_LR = 4096, 1e-3
+"""Batch size and initial learning rate of the drone estimator φ."""
+
+
+def _fit_estimator(model: LearnedModel, dataset: Dataset, tr_df: pd.DataFrame, va_df: pd.DataFrame,
+                   cfg: TrainConfig, noise: EstimateNoise | None) -> list[dict]:
+    """Train ``model.phi`` (``models.estimate``) on the rows' network inputs against their drones' true draws.
+
+    The inputs as the controller sees them (with ``noise``, drawn from the seed); Gaussian negative
+    log-likelihood, ``cfg.estimator_epochs`` epochs, the best validation epoch kept; the prior from the training
+    drones. Returns the history rows (phase 'estimator').
+    """
+    from quadmppi.models.estimate import DRAWS
+
+    draws = dataset.drone_draws().set_index(["episode", "drone"])[list(DRAWS)].astype(np.float32)
+    phi = model.phi
+    n_z = model.n_in - model.n_est
+
+    def rows(df: pd.DataFrame, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+        df = df.sort_values(["episode", "drone", "t"], kind="stable")
+        x = _states(df, model)  # φ sees the other inputs, which its own (untrained) estimate does not change
+        if noise is not None:
+            x = model.observed(x, noise, torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            z = model.features(x, _tensor(df, RPM_COLS))[:, :n_z]
+        keys = pd.MultiIndex.from_arrays([df["episode"].to_numpy(), df["drone"].to_numpy()])
+        return z, torch.from_numpy(draws.loc[keys].to_numpy(copy=True))
+
+    (z, y), (vz, vy) = rows(tr_df, cfg.seed + 4), rows(va_df, cfg.seed + 5)
+    trained = tr_df[["episode", "drone"]].drop_duplicates()
+    phi.fit_prior(torch.from_numpy(draws.loc[pd.MultiIndex.from_frame(trained)].to_numpy(copy=True)))
+    phi.in_norm.fit(z, "standard")
+    phi.out_norm.fit(y, "standard")
+    gen = torch.Generator().manual_seed(cfg.seed + 6)
+    opt = torch.optim.Adam(phi.net.parameters(), lr=ESTIMATOR_LR)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.estimator_epochs)
+    deadline = _Deadline(cfg.max_seconds)
+    best, best_state, hist = math.inf, None, []
+    bs = min(ESTIMATOR_BATCH, len(z))
+    for epoch in range(cfg.estimator_epochs):
+        perm = torch.randperm(len(z), generator=gen)
+        total, seen = 0.0, 0
+        for i in range(0, len(z) - bs + 1, bs):
+            b = perm[i:i + bs]
+            loss = phi.nll(z[b], y[b])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total, seen = total + loss.item() * len(b), seen + len(b)
+            deadline.check(f"estimator epoch {epoch}")
+        sched.step()
+        with torch.no_grad():
+            val = phi.nll(vz, vy).item()
+        hist.append({"phase": "estimator", "epoch": epoch, "train_loss": total / max(seen, 1), "val_loss": val,
+                     "lr": opt.param_groups[0]["lr"], "wall_s": deadline.elapsed()})
+        if val < best:
+            best, best_state = val, {k: v.clone() for k, v in phi.state_dict().items()}
+    if best_state is None:
+        raise ConfigError(f"the drone estimator's validation loss was never finite in {len(hist)} epoch(s)")
+    phi.load_state_dict(best_state)
+    phi.requires_grad_(False)
+    return hist
 
 
 def estimate_noise(dataset: Dataset) -> EstimateNoise:
@@ -345,8 +428,10 @@ def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFr
 
     deadline = deadline or _Deadline(cfg.max_seconds)
 
-    xs, us = windows(tr_df, cfg.rollout_steps, stride=3, model=model)
-    vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps, model=model)
+    xs, us = windows(tr_df, cfg.rollout_steps, stride=3, model=model,
+                     measured=noisy_measurement(model, noise, cfg.seed + 2))
+    vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps, model=model,
+                       measured=noisy_measurement(model, noise, cfg.seed + 3))
     vsel = torch.randperm(len(vxs), generator=gen)[:2048]
     vxs, vus = vxs[vsel], vus[vsel]
     if noise is not None and model.measured_history():

@@ -34,6 +34,9 @@ class DynamicsModel(nn.Module):
     0: a Markov model. ``step`` / ``step_soa`` then take and return (…, 13 + extra_dim) states, and the
     extra part is carried by the model itself (``models.history``: from a log, and inside MPPI)."""
 
+    observes: bool = False
+    """Whether :meth:`observe` changes the carried state (an online estimate, ``models.estimate``)."""
+
     @property
     def state_dim(self) -> int:
         """Width of the state the model steps: 13 + ``extra_dim``."""
@@ -50,6 +53,15 @@ class DynamicsModel(nn.Module):
         ``control.mppi.HeldTransient``); a component that does not depend on the commands keeps its value.
         """
         return list(extra)
+
+    def observe(self, x: torch.Tensor, rpm: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        """The carried extra state (…, extra_dim) after a *measured* step from x (…, state_dim) under rpm (…, 4).
+
+        ``extra`` is the extra part of ``step(x, rpm)``; a model that estimates something from what it measures
+        (``observes``) updates it here, once per real step, while its rollouts hold the estimate. The default:
+        ``extra`` unchanged. Called by ``models.history.augmented_states`` (a log) and by MPPI (online) alike.
+        """
+        return extra
 
     def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """Next state (…, 13); no input checks (the MPPI hot path)."""

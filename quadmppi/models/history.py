@@ -6,6 +6,8 @@ is not, so it is *carried*: from a hover start ``initial_extra``, then at every 
 the model's own one-step prediction from the last state and the command applied. :func:`augmented_states`
 runs that recursion over a logged flight (the one place a state with history is built from data) and
 :class:`~quadmppi.control.mppi.MPPI` runs the same recursion online, so both give the same states (tested).
+A model that estimates something from its measurements (``DynamicsModel.observe``, e.g. the drone estimate of
+``models.estimate``) updates it in that recursion, at measured steps only; its rollouts hold it.
 
 :class:`MotorLagModel` is such a model: the analytical model with first-order motors and a command
 latency of whole 240 Hz substeps, exactly as ``sim.effects`` simulates them; with the simulated drone's
@@ -15,6 +17,7 @@ latency of whole 240 Hz substeps, exactly as ``sim.effects`` simulates them; wit
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -26,11 +29,14 @@ from quadmppi.models.base import Components, DynamicsModel
 from quadmppi.sim.effects import Battery, Effects
 
 
-def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tensor,
+                     measured: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
     """The model's states (S+1, …, state_dim) along a logged flight: states (S+1, …, 13), commands (S, …, 4).
 
-    x̃_0 = [x_0, initial_extra(x_0)], x̃_{k+1} = [x_{k+1}, extra part of model.step(x̃_k, u_k)]: the
-    measured kinematics, the carried history. A Markov model gets its states back unchanged.
+    x̃_0 = [x_0, initial_extra(x_0)], x̃_{k+1} = [x_{k+1}, model.observe(x̃_k, u_k, extra part of
+    model.step(x̃_k, u_k))]: the measured kinematics, the carried history. A Markov model gets its states back
+    unchanged. ``measured`` (for a model that ``observes``): x̃_k as the controller would have measured it (e.g.
+    ``LearnedModel.observed`` with the physics' estimate noise), which ``observe`` is given instead of x̃_k.
     """
     if states.shape[-1] != 13 or rpm.shape[-1] != 4 or states.shape[0] != rpm.shape[0] + 1 \
             or states.shape[1:-1] != rpm.shape[1:-1]:
@@ -42,16 +48,21 @@ def augmented_states(model: DynamicsModel, states: torch.Tensor, rpm: torch.Tens
         xs = [torch.cat([states[0], model.initial_extra(states[0])], -1)]
         for k in range(rpm.shape[0]):
             nxt = model.step(xs[-1], rpm[k])
-            xs.append(torch.cat([states[k + 1], nxt[..., 13:]], -1))
+            extra = nxt[..., 13:]
+            if model.observes:
+                extra = model.observe(xs[-1] if measured is None else measured(xs[-1]), rpm[k], extra)
+            xs.append(torch.cat([states[k + 1], extra], -1))
     return torch.stack(xs, 0)
 
 
-def augmented_rows(model: DynamicsModel, states: np.ndarray, rpm: np.ndarray, key: np.ndarray) -> np.ndarray:
+def augmented_rows(model: DynamicsModel, states: np.ndarray, rpm: np.ndarray, key: np.ndarray,
+                   measured: Callable[[torch.Tensor], torch.Tensor] | None = None) -> np.ndarray:
     """:func:`augmented_states` over the rows of a table: (M, state_dim) for states (M, 13), rpm (M, 4).
 
     The rows are grouped by ``key`` (M,) (one drone of one episode), each group contiguous and in time
     order; row i's commands are the ones applied from it to the next row of its group. The groups are
-    padded to one length, stepped together and cut back. A Markov model gets ``states`` back.
+    padded to one length, stepped together and cut back. A Markov model gets ``states`` back. ``measured``:
+    as :func:`augmented_states`, given (G, state_dim) states of one step of every group.
     """
     if not model.extra_dim:
         return states
@@ -64,7 +75,7 @@ def augmented_rows(model: DynamicsModel, states: np.ndarray, rpm: np.ndarray, ke
     was_training = model.training
     model.eval()  # no batch-norm statistics are updated by building the states
     try:
-        aug = augmented_states(model, x, u)
+        aug = augmented_states(model, x, u, measured)
     finally:
         model.train(was_training)
     out = np.empty((len(key), model.state_dim), dtype=np.float32)

@@ -15,6 +15,8 @@ from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
+from quadmppi.models.estimate import DRAWS, DroneEstimator
+from quadmppi.models.norm import Affine
 from quadmppi.sim.effects import EstimateNoise, add_estimate_noise
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
@@ -47,6 +49,10 @@ class MLPConfig:
     only; (): none): per τ the commands filtered as first-order motors would follow them, m ← u + (m − u)·e^(−Δt/τ)
     over each control step (4 RPM per τ, hover at a start); the network sees m/MAX_RPM. A bank of τ spanning a
     family's motor lags summarises every past command, where k past commands reach back only k steps."""
+    estimate_drone: bool = False
+    """An online estimate of the flying drone's draws (``models.estimate``: τ_m, latency, mass, inertia, kf,
+    steady wind) carried last in the state, ĉ (8, the draws' units) and log P (8, its precision), and seen by the
+    network (mlp-residual only; train on a randomised family's dataset, e.g. 'realistic-random')."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -68,7 +74,9 @@ class MLPConfig:
         if not isinstance(taus, tuple) or len(taus) > 8 or any(
                 isinstance(t, bool) or not isinstance(t, int | float) or not 0 < t < 10 for t in taus):
             raise ConfigError(f"motor_taus={taus!r} must be a tuple of at most 8 time constants in (0, 10) s")
-        for name in ("history", "state_history", "motor_taus"):
+        if not isinstance(self.estimate_drone, bool):
+            raise ConfigError(f"estimate_drone={self.estimate_drone!r} must be True or False")
+        for name in ("history", "state_history", "motor_taus", "estimate_drone"):
             if getattr(self, name) and self.kind != "mlp-residual":
                 raise ConfigError(f"{name}={getattr(self, name)} is for 'mlp-residual' only; {self.kind!r} is the "
                                   "paper's Markov network")
@@ -92,37 +100,6 @@ class MLPConfig:
         if unknown:
             raise ConfigError(f"model config key(s) {unknown} unknown; allowed: {allowed}")
         return cls(**d)
-
-
-class Affine(nn.Module):
-    """y = (x − shift) / scale per channel; fitted on the training split, stored with the weights."""
-
-    def __init__(self, dim: int) -> None:
-        super().__init__()
-        self.register_buffer("shift", torch.zeros(dim))
-        self.register_buffer("scale", torch.ones(dim))
-
-    def fit(self, x: torch.Tensor, mode: str) -> Affine:
-        """'minmax' maps the data range to [−1, 1]; 'standard' to zero mean, unit variance."""
-        x = x.reshape(-1, x.shape[-1]).double()
-        if mode == "minmax":
-            lo, hi = x.min(0).values, x.max(0).values
-            shift, scale = (hi + lo) / 2, (hi - lo) / 2
-        elif mode == "standard":
-            shift, scale = x.mean(0), x.std(0)
-        else:
-            raise ConfigError(f"normalisation mode={mode!r} unknown; allowed: ('minmax', 'standard')")
-        self.shift.copy_(shift.float())
-        self.scale.copy_(torch.clamp(scale, min=1e-6).float())
-        return self
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised x: (x − shift) / scale."""
-        return (x - self.shift) / self.scale
-
-    def inverse(self, y: torch.Tensor) -> torch.Tensor:
-        """De-normalised y: y · scale + shift."""
-        return y * self.scale + self.shift
 
 
 def make_mlp(n_in: int, n_out: int, cfg: MLPConfig) -> nn.Sequential:
@@ -422,7 +399,8 @@ class MLPResidual(LearnedModel):
     /MAX_RPM carried in its state (the motors' lag and latency live there), with ``cfg.state_history`` = j
     the j last changes of velocity (rotated into today's body frame) and body rates, with ``cfg.motor_taus``
     (F time constants) F motor-speed estimates /MAX_RPM, the commands filtered by first-order motors
-    (14 + 4k + 6j + 4F inputs).
+    (14 + 4k + 6j + 4F inputs), with ``cfg.estimate_drone`` the drone estimate ĉ and log P (16 more, updated by
+    :meth:`observe`, held in rollouts; ``models.estimate``).
     Outputs: a residual linear acceleration in the body frame at t and a residual body angular
     acceleration, held over the step and integrated inside the analytical model's substeps (quaternion
     exponential map).
@@ -434,13 +412,18 @@ class MLPResidual(LearnedModel):
         super().__init__(cfg, params)
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
         self.n_cmd, self.n_motion, self.n_filter = 4 * cfg.history, 6 * cfg.state_history, 4 * len(cfg.motor_taus)
-        self.extra_dim = self.n_cmd + self.n_motion + self.n_filter
+        self.n_est = 2 * len(DRAWS) if cfg.estimate_drone else 0
+        self.extra_dim = self.n_cmd + self.n_motion + self.n_filter + self.n_est
         self.decays = tuple(math.exp(-self.dt / tau) for tau in cfg.motor_taus)
+        self.observes = cfg.estimate_drone
+        # φ sees the network's other inputs (its own estimate's excluded)
+        self.phi = DroneEstimator(self.n_in - self.n_est) if cfg.estimate_drone else None
 
     @property
     def n_in(self) -> int:
-        """Network inputs: 14, plus 4 per past command, 6 per past motion and 4 per motor-speed estimate."""
-        return 14 + 4 * self.cfg.history + 6 * self.cfg.state_history + 4 * len(self.cfg.motor_taus)
+        """Network inputs: 14, 4 per past command, 6 per past motion, 4 per motor estimate, 16 (drone estimate)."""
+        return (14 + 4 * self.cfg.history + 6 * self.cfg.state_history + 4 * len(self.cfg.motor_taus)
+                + (2 * len(DRAWS) if self.cfg.estimate_drone else 0))
 
     def measured_history(self) -> list[tuple[int, str]]:
         """The past motions: v_{t−i} at 13 + 4k + 6(i − 1), ω_{t−i} three columns after."""
@@ -448,17 +431,34 @@ class MLPResidual(LearnedModel):
         return [(first + 6 * i + 3 * j, ("vel", "ang_vel")[j]) for i in range(self.cfg.state_history) for j in (0, 1)]
 
     def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Every past command u, the motions kept, the motor estimates settled at u (``DynamicsModel.held_extra``)."""
+        """Past commands u, motions kept, motor estimates settled at u, drone estimate kept (``held_extra``)."""
         c, n = self.n_cmd, self.n_motion
-        return list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * len(self.decays)
+        est = list(extra[len(extra) - self.n_est:]) if self.n_est else []
+        return list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * len(self.decays) + est
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
-        """A hover start: every past command and motor estimate the hover speed, every past motion today's."""
+        """A hover start: past commands and motor estimates at hover, past motions today's, the estimate the prior."""
         out = x.new_full((*x.shape[:-1], self.extra_dim), self.params.hover_rpm)
         if self.n_motion:
             out[..., self.n_cmd:self.n_cmd + self.n_motion] = x[..., 7:13].repeat(*([1] * (x.dim() - 1)),
                                                                                   self.cfg.state_history)
+        if self.n_est:
+            c = len(DRAWS)
+            out[..., -2 * c:-c] = self.phi.prior_mean.to(out)
+            out[..., -c:] = self.phi.prior_logp.to(out)
         return out
+
+    def observe(self, x: torch.Tensor, rpm: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        """``extra`` with the drone estimate updated by φ of this measured step's inputs (``models.estimate``).
+
+        Without ``cfg.estimate_drone``: ``extra`` unchanged.
+        """
+        if not self.n_est:
+            return extra
+        c = len(DRAWS)
+        z = self.features(x, rpm)[..., :self.n_in - self.n_est]
+        c_hat, logp = self.phi.update(x[..., -2 * c:-c], x[..., -c:], z)
+        return torch.cat([extra[..., :-2 * c], c_hat, logp], -1)
 
     def _motion_changes(self, now: list[torch.Tensor], past: list[torch.Tensor],
                         rot_t: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -479,20 +479,22 @@ class MLPResidual(LearnedModel):
         """The extra state after a step.
 
         u and the commands shifted, today's v, ω (6) and the motions shifted, each motor estimate
-        m ← u + (m − u)·e^(−Δt/τ). ``feats``: the step's network inputs (``step_soa``'s components; None from
-        ``integrate``), for a subclass whose extra state is updated from them (unused here).
+        m ← u + (m − u)·e^(−Δt/τ), the drone estimate held (:meth:`observe` updates it at measured steps).
+        ``feats``: the step's network inputs (``step_soa``'s components; None from ``integrate``), for a subclass
+        whose extra state is updated from them (unused here).
         """
         k, c, n = self.cfg.history, self.n_cmd, self.n_motion
         cmds = (list(u) + list(extra[:c - 4])) if k else []
         motion = (list(now) + list(extra[c:c + n - 6])) if n else []
         filt = [u[j] + (extra[c + n + 4 * i + j] - u[j]) * a for i, a in enumerate(self.decays) for j in range(4)]
-        return cmds + motion + filt
+        est = list(extra[c + n + self.n_filter:]) if self.n_est else []
+        return cmds + motion + filt + est
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """The network inputs before normalisation (…, n_in).
 
         [Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM, motion changes, motor
-        estimates/MAX_RPM].
+        estimates/MAX_RPM, drone estimate ĉ and log P].
         """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
@@ -506,8 +508,11 @@ class MLPResidual(LearnedModel):
             ch = self._motion_changes(list(x[..., 7:13].unbind(-1)), list(x[..., 13 + c:13 + c + n].unbind(-1)),
                                       rot_t)
             parts.append(torch.stack(ch, -1))
+        f = 13 + c + n + self.n_filter
         if self.n_filter:
-            parts.append(x[..., 13 + c + n:] / m)
+            parts.append(x[..., 13 + c + n:f] / m)
+        if self.n_est:
+            parts.append(x[..., f:f + self.n_est])
         return torch.cat(parts, -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
@@ -549,7 +554,8 @@ class MLPResidual(LearnedModel):
                  *[v * inv for v in s[13:13 + c]]]
         if n:
             feats += self._motion_changes(s[7:13], s[13 + c:13 + c + n], [r00, r10, r20, r01, r11, r21, r02, r12, r22])
-        feats += [v * inv for v in s[13 + c + n:]]
+        f = 13 + c + n + self.n_filter
+        feats += [v * inv for v in s[13 + c + n:f]] + list(s[f:f + self.n_est])
         ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]

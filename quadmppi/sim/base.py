@@ -12,7 +12,7 @@ import numpy.typing as npt
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.state import DroneState, crash_flags
-from quadmppi.sim.effects import DroneStreams, Effects, EffectsSpec, EffectState, describe, resolve
+from quadmppi.sim.effects import DroneStreams, Effects, EffectsSpec, EffectState, describe, episode_drones
 
 InnerLoop = Callable[[DroneState], np.ndarray]
 """inner(state) -> RPM (N, 4) for the next physics substep, from the (observed) state between substeps."""
@@ -120,9 +120,9 @@ class Simulator(ABC):
         """Resolve the effects of ``episode`` (a random family draws its drones) into :attr:`_fx`."""
         if self.effects is None:
             return
-        rngs = [DroneStreams((self.seed, episode, k), self.drone_ids) for k in range(3)]
-        drones = resolve(self.effects, self.n_drones, rngs[0], self.params)
-        self._fx = None if drones is None else EffectState(drones, self.params, rngs[1], rngs[2], self.dt)
+        drones = episode_drones(self.effects, self.seed, episode, self.drone_ids, self.params)
+        rngs = [DroneStreams((self.seed, episode, k), self.drone_ids) for k in (1, 2)]
+        self._fx = None if drones is None else EffectState(drones, self.params, rngs[0], rngs[1], self.dt)
 
     @property
     def hover_rpm(self) -> np.ndarray:

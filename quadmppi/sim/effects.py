@@ -479,6 +479,15 @@ def describe(effects: Effects) -> dict[str, float]:
             "battery_initial_drawn_c": b.initial_drawn if b else nan}
 
 
+def episode_drones(spec: EffectsSpec, seed: int, episode: int, ids: Sequence[int],
+                   params: QuadParams | None = None) -> list[Effects] | None:
+    """The effects of drones ``ids`` in ``episode`` of a simulator seeded ``seed`` (``Simulator``'s draws).
+
+    A random family draws drone i from ``DroneStreams((seed, episode, 0), ids)``; None when all effects are off.
+    """
+    return resolve(spec, len(ids), DroneStreams((seed, episode, 0), ids), params)
+
+
 def resolve(spec: EffectsSpec, n: int, rng: np.random.Generator | DroneStreams, params: QuadParams | None = None
             ) -> list[Effects] | None:
     """Per-drone effects of one episode (``rng`` draws a random family around ``params``); None when all are off."""
