@@ -429,3 +429,42 @@ def test_the_residual_networks_soa_step_hands_its_inputs_to_the_extra_states_upd
     assert len(seen) == 2 and seen[1] is None
     assert len(seen[0]) == m.n_in
     torch.testing.assert_close(torch.stack(seen[0], -1), m.features(x, u), rtol=1e-5, atol=1e-6)
+
+
+def test_a_subclass_state_after_the_motor_estimates_is_seen_alike_by_both_steps():
+    """A subclass that carries more after the motor estimates (e.g. a drone's constants) is seen /MAX_RPM by
+    ``features`` and ``step_soa`` alike, before the drone estimate of ``estimate_drone``."""
+    from quadmppi.models.learned import MLPConfig, MLPResidual
+
+    class Carrying(MLPResidual):
+        def __init__(self, cfg):
+            super().__init__(cfg)
+            self.extra_dim += 2
+
+        @property
+        def n_in(self):
+            return super().n_in + 2
+
+        def held_extra(self, extra, u):
+            return super().held_extra(extra, u)[:-16] + list(extra[-18:-16]) + super().held_extra(extra, u)[-16:]
+
+        def _next_extra(self, now, extra, u, feats=None):
+            base = super()._next_extra(now, extra, u, feats)
+            return base[:-16] + list(extra[-18:-16]) + base[-16:]
+
+    torch.manual_seed(0)
+    m = Carrying(MLPConfig(kind="mlp-residual", batch_norm=False, history=1, motor_taus=(0.05,),
+                           estimate_drone=True)).eval()
+    x0 = torch.zeros(3, 13)
+    x0[:, 2], x0[:, 6] = 1.0, 1.0
+    x = torch.cat([x0, m.initial_extra(x0)], -1)
+    x[:, -18:-16] = torch.tensor([500.0, -800.0])
+    u = P.hover_rpm + 300 * torch.randn(3, 4)
+    f = m.features(x, u)
+    assert f.shape[-1] == m.n_in
+    torch.testing.assert_close(f[:, -18:-16], x[:, -18:-16] / P.max_rpm)
+    torch.testing.assert_close(f[:, -16:], x[:, -16:])
+    with torch.no_grad():
+        soa = torch.stack(m.for_inference().step_soa(list(x.unbind(-1)), list(u.unbind(-1))), -1)
+        torch.testing.assert_close(soa, m.step(x, u), rtol=1e-5, atol=1e-3)
+    torch.testing.assert_close(soa[:, -18:-16], x[:, -18:-16])

@@ -1,6 +1,7 @@
-"""Issue 13: one table of the told and estimated networks beside the rows flown on the same drones (session 19).
+"""Issue 13: one table of the told and estimated networks beside the rows flown on the same drones (sessions 19–20).
 
 No flights: reads the episode files of `realistic_told_drone.py`, `realistic_estimated_drone.py`,
+`realistic_estimate_library.py` and `realistic_estimate_clean_logs.py` (session 20: the library's estimate),
 `realistic_random_oracle.py` (sim seed 0: the per-drone oracle, the twelve-motion network, analytical, PID) and
 `realistic_unseen_drones.py` (sim seed 1), and writes `realistic_identify_{table1,paired}.csv` (what notebook 04
 shows). Run after those: `.venv/bin/python docs/measurements/realistic_identify_tables.py`.
@@ -15,10 +16,11 @@ from quadmppi.evaluation.stats import paired_from_episodes
 
 PH = "realistic-random"
 HERE = Path(__file__).parent
-NEW = ("told", "estimated")
+NEW = ("told", "estimated", "estimate", "estimate-clean")
 PEERS = ("motions12", "oracle", "analytical", "none")
 
-est = pd.read_csv(HERE / "realistic_estimated_drone_episodes.csv")
+est = pd.concat([pd.read_csv(HERE / f"realistic_{f}_episodes.csv")
+                 for f in ("estimated_drone", "estimate_library", "estimate_clean")], ignore_index=True)
 seeds = {0: [pd.read_csv(HERE / "realistic_random_oracle_episodes.csv")],
          1: [pd.read_csv(HERE / "realistic_unseen_drones_episodes.csv")]}
 tables, paired = [], []
@@ -32,8 +34,8 @@ for seed, frames in seeds.items():
                      "rot_err_mean", "crash_rate", "tilt_max"]])
     have = set(eps.model)
     for b in NEW:
-        for a in (*PEERS, "told"):
-            if a == b or a not in have or b not in have:
+        for a in (*PEERS, *NEW[:NEW.index(b)]):  # the peers, and each earlier network of NEW
+            if a not in have or b not in have:
                 continue
             for metric in ("pos_err", "rot_err"):
                 r = paired_from_episodes(eps, PH, a, b, metric=metric, n_boot=5000)

@@ -56,7 +56,8 @@ def drone_context(seed: int, episode: int, ids: list[int]) -> np.ndarray:
 class ToldResidual(MLPResidual):
     """mlp-residual whose state ends with the drone's CONTEXT values (constant; the network sees them /MAX_RPM).
 
-    ``start_context`` (E, 8): the values a flight's drones start with (``initial_extra``); the training rows get
+    ``MLPResidual.features`` and ``step_soa`` scale the state's tail after the motions so. ``start_context`` (E, 8):
+    the values a flight's drones start with (``initial_extra``); the training rows get
     theirs from the dataset's drones (``told_states``).
     """
 
@@ -71,10 +72,6 @@ class ToldResidual(MLPResidual):
     def n_in(self) -> int:
         """The twelve-motion network's inputs and the eight context values."""
         return super().n_in + self.C
-
-    def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
-        """MLPResidual's features and the context /MAX_RPM (as ``step_soa`` scales the state's tail)."""
-        return torch.cat([super().features(x, rpm), x[..., -self.C:] / self.params.max_rpm], -1)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
         """A hover start, the context the flight's drones were given (zeros when none: the training's rows)."""

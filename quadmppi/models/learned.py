@@ -494,7 +494,8 @@ class MLPResidual(LearnedModel):
         """The network inputs before normalisation (…, n_in).
 
         [Rᵀe_z, v_body, ω_body, rpm/MAX_RPM, 0.1/(max(z, 0)+0.1), past commands/MAX_RPM, motion changes, motor
-        estimates/MAX_RPM, drone estimate ĉ and log P].
+        estimates/MAX_RPM, drone estimate ĉ and log P]. A subclass's further state between the motor estimates and
+        the drone estimate is seen /MAX_RPM too.
         """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         g_body = rot[..., 2, :]
@@ -508,11 +509,11 @@ class MLPResidual(LearnedModel):
             ch = self._motion_changes(list(x[..., 7:13].unbind(-1)), list(x[..., 13 + c:13 + c + n].unbind(-1)),
                                       rot_t)
             parts.append(torch.stack(ch, -1))
-        f = 13 + c + n + self.n_filter
-        if self.n_filter:
-            parts.append(x[..., 13 + c + n:f] / m)
+        e = x.shape[-1] - self.n_est  # the motor estimates (and a subclass's further state) /MAX_RPM, then ĉ, log P
+        if e > 13 + c + n:
+            parts.append(x[..., 13 + c + n:e] / m)
         if self.n_est:
-            parts.append(x[..., f:f + self.n_est])
+            parts.append(x[..., e:])
         return torch.cat(parts, -1)
 
     def targets(self, x: torch.Tensor, rpm: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
@@ -554,8 +555,8 @@ class MLPResidual(LearnedModel):
                  *[v * inv for v in s[13:13 + c]]]
         if n:
             feats += self._motion_changes(s[7:13], s[13 + c:13 + c + n], [r00, r10, r20, r01, r11, r21, r02, r12, r22])
-        f = 13 + c + n + self.n_filter
-        feats += [v * inv for v in s[13 + c + n:f]] + list(s[f:f + self.n_est])
+        e = len(s) - self.n_est
+        feats += [v * inv for v in s[13 + c + n:e]] + list(s[e:])
         ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
