@@ -159,14 +159,25 @@ def noisy_measurement(model: LearnedModel, noise: EstimateNoise | None, seed: in
     return lambda x: model.observed(x, noise, gen)
 
 
-def transitions(df: pd.DataFrame, model: DynamicsModel | None = None, measured: Measured | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _given_states(df: pd.DataFrame, model: DynamicsModel | None, measured: Measured | None,
+                  states: torch.Tensor | None) -> torch.Tensor:
+    """``states`` (the :func:`_states` of the sorted ``df``, built once by the caller) or :func:`_states` now."""
+    if states is None:
+        return _states(df, model, measured)
+    if len(states) != len(df):
+        raise ConfigError(f"states has {len(states)} rows for {len(df)} rows of the table; give _states of it")
+    return states
+
+
+def transitions(df: pd.DataFrame, model: DynamicsModel | None = None, measured: Measured | None = None,
+                states: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(x_t (M, n), rpm_t (M, 4), x_{t+1} (M, n)) for consecutive samples of the same drone.
 
-    n = 13, or ``model.state_dim`` for a model with a history in its state (``measured``: see :func:`_states`).
+    n = 13, or ``model.state_dim`` for a model with a history in its state (``measured``: see :func:`_states`;
+    ``states``: those states already built, for the rows sorted by episode, drone, t).
     """
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _states(df, model, measured), _tensor(df, RPM_COLS)
+    x, u = _given_states(df, model, measured, states), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     ok = (key[1:] == key[:-1]) & (np.abs(np.diff(t) - DT_CTRL) < 1e-6)
@@ -175,10 +186,11 @@ def transitions(df: pd.DataFrame, model: DynamicsModel | None = None, measured: 
 
 
 def windows(df: pd.DataFrame, horizon: int, stride: int = 1, model: DynamicsModel | None = None,
-            measured: Measured | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Contiguous windows: states (W, H+1, n) and RPM (W, H, 4) of one drone each (n as :func:`transitions`)."""
+            measured: Measured | None = None, states: torch.Tensor | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Contiguous windows: states (W, H+1, n) and RPM (W, H, 4) of one drone each (n, ``states``: see transitions)."""
     df = df.sort_values(["episode", "drone", "t"], kind="stable")
-    x, u = _states(df, model, measured), _tensor(df, RPM_COLS)
+    x, u = _given_states(df, model, measured, states), _tensor(df, RPM_COLS)
     key = df["episode"].to_numpy() * 1000 + df["drone"].to_numpy()
     t = df["t"].to_numpy()
     n = len(df)
@@ -260,12 +272,16 @@ def train_model(
             + ("; or train with noise_free_only=False" if cfg.noise_free_only else ""))
     noise = estimate_noise(dataset) if cfg.input_noise else None
     history = _fit_estimator(model, dataset, tr_df, va_df, cfg, noise) if model.cfg.estimate_drone else []
-    # a model's estimate along the logs, from the states as measured (its own draws: the training's stay as they were)
-    x, u, nx = transitions(tr_df, model, noisy_measurement(model, noise, cfg.seed + 2))
+    # the model's states of each split, built once for both phases (a model's estimate along the logs from the
+    # states as measured, with its own draws: the training's stay as they were)
+    tr_df, va_df = (d.sort_values(["episode", "drone", "t"], kind="stable") for d in (tr_df, va_df))
+    states = tuple(_states(d, model, noisy_measurement(model, noise, cfg.seed + k))
+                   for d, k in ((tr_df, 2), (va_df, 3)))
+    x, u, nx = transitions(tr_df, model, states=states[0])
     if cfg.max_samples and len(x) > cfg.max_samples:
         keep = torch.randperm(len(x), generator=gen)[: cfg.max_samples]
         x, u, nx = x[keep], u[keep], nx[keep]
-    vx, vu, vnx = transitions(va_df, model, noisy_measurement(model, noise, cfg.seed + 3))
+    vx, vu, vnx = transitions(va_df, model, states=states[1])
     val_gen = torch.Generator().manual_seed(cfg.seed + 1)  # the validation's own draw, apart from training's
     xin, vxin = (x, vx) if noise is None else (model.observed(x, noise, gen), model.observed(vx, noise, val_gen))
     model.fit_normalisers(x, u, nx, x_in=xin)
@@ -314,7 +330,7 @@ def train_model(
             "NaN/inf states or RPM, or lower lr")
     model.load_state_dict(best_state)
     if cfg.rollout_steps and cfg.rollout_iters:
-        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline, noise, val_gen)
+        history += _finetune_rollout(model, tr_df, va_df, cfg, gen, progress, deadline, noise, val_gen, states)
     model.eval()
     return model, pd.DataFrame(history)
 
@@ -418,20 +434,22 @@ def rollout_loss(model: DynamicsModel, xs: torch.Tensor, us: torch.Tensor) -> to
 
 def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFrame, cfg: TrainConfig,
                       gen: torch.Generator, progress: bool = False, deadline: _Deadline | None = None,
-                      noise: EstimateNoise | None = None, val_gen: torch.Generator | None = None) -> list[dict]:
+                      noise: EstimateNoise | None = None, val_gen: torch.Generator | None = None,
+                      states: tuple[torch.Tensor, torch.Tensor] | None = None) -> list[dict]:
     """``cfg.rollout_iters`` Adam steps on the rollout loss.
 
     Keeps the weights of the best validation block (validated every 50 iterations and after the last).
     With ``noise`` each window starts from a history measured with it (``LearnedModel.observed``).
+    ``states``: the model's states of the two splits' sorted rows, when the caller built them (else built here).
     """
     from tqdm.auto import tqdm
 
     deadline = deadline or _Deadline(cfg.max_seconds)
-
+    tr_x, va_x = states or (None, None)
     xs, us = windows(tr_df, cfg.rollout_steps, stride=3, model=model,
-                     measured=noisy_measurement(model, noise, cfg.seed + 2))
+                     measured=noisy_measurement(model, noise, cfg.seed + 2), states=tr_x)
     vxs, vus = windows(va_df, cfg.rollout_steps, stride=cfg.rollout_steps, model=model,
-                       measured=noisy_measurement(model, noise, cfg.seed + 3))
+                       measured=noisy_measurement(model, noise, cfg.seed + 3), states=va_x)
     vsel = torch.randperm(len(vxs), generator=gen)[:2048]
     vxs, vus = vxs[vsel], vus[vsel]
     if noise is not None and model.measured_history():
