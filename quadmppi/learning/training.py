@@ -351,7 +351,7 @@ def _fit_estimator(model: LearnedModel, dataset: Dataset, tr_df: pd.DataFrame, v
 
     draws = dataset.drone_draws().set_index(["episode", "drone"])[list(DRAWS)].astype(np.float32)
     phi = model.phi
-    n_z = model.n_in - model.n_est
+    n_z = model.n_phi_in
 
     def rows(df: pd.DataFrame, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
         df = df.sort_values(["episode", "drone", "t"], kind="stable")

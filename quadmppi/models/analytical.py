@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from typing import NamedTuple
 
 import torch
 
@@ -20,6 +21,27 @@ from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
 from quadmppi.models.base import Components, DynamicsModel
 
 ORACLE_EFFECTS = ("ground_effect", "drag", "damping")
+
+
+class DroneFactors(NamedTuple):
+    """One drone per sample: its parameters as factors on the model's own, each a tensor (N,) (or a float).
+
+    What an identified model (``models.learned``, ``MLPConfig.identified``) estimates of a randomised family's
+    drone and passes to :meth:`AnalyticalModel.motor_accelerations` / :meth:`AnalyticalModel.substep_soa`.
+    """
+
+    mass: torch.Tensor
+    """Mass factor (1 = the model's mass)."""
+    ixx: torch.Tensor
+    """Roll and pitch inertia factor (Ixx = Iyy scale alike)."""
+    izz: torch.Tensor
+    """Yaw inertia factor."""
+    kf: torch.Tensor
+    """Thrust coefficient factor (the motors' torque coefficient km is kept)."""
+    wind_x: torch.Tensor
+    """Steady wind, world x (m/s)."""
+    wind_y: torch.Tensor
+    """Steady wind, world y (m/s)."""
 
 
 class AnalyticalModel(DynamicsModel):
@@ -87,21 +109,33 @@ class AnalyticalModel(DynamicsModel):
         self.to(resolve_device(device))
 
     # -- per control step: the motor wrench is constant over the substeps ----------------------
+    def _drone(self, drone: DroneFactors | None) -> tuple:
+        """(kf, mass, (Ixx, Iyy, Izz), gyro factors, wind or None): the model's own, or ``drone``'s per sample."""
+        p = self.params
+        if drone is None:
+            return p.kf, p.mass, self.inertia, self.gyro, self.wind
+        ix, iy, iz = self.inertia
+        ix, iy, iz = ix * drone.ixx, iy * drone.ixx, iz * drone.izz
+        return (p.kf * drone.kf, p.mass * drone.mass, (ix, iy, iz), ((iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz),
+                (drone.wind_x, drone.wind_y, 0.0))
+
     def motor_accelerations(
-        self, u: list[torch.Tensor]
+        self, u: list[torch.Tensor], drone: DroneFactors | None = None
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor], list[torch.Tensor]]:
         """Thrust and body angular accelerations from the four motor speeds (RPM), each (N,).
+
+        ``drone``: each sample's own parameters (None: the model's).
 
         Returns:
             The thrust acceleration along body z (N,) (m/s²), the body angular accelerations 3×(N,)
             (rad/s²) and the squared motor speeds 4×(N,) (RPM²).
         """
         p = self.params
+        kf, mass, (ix, iy, iz), _, _ = self._drone(drone)
         w2 = [ui * ui for ui in u]
-        f = [p.kf * w for w in w2]
-        thrust = (f[0] + f[1] + f[2] + f[3]) / p.mass
+        f = [kf * w for w in w2]
+        thrust = (f[0] + f[1] + f[2] + f[3]) / mass
         m = self.motors
-        ix, iy, iz = self.inertia
         tx = (m[0][1] * f[0] + m[1][1] * f[1] + m[2][1] * f[2] + m[3][1] * f[3]) / ix
         ty = -(m[0][0] * f[0] + m[1][0] * f[1] + m[2][0] * f[2] + m[3][0] * f[3]) / iy
         s = self.yaw_signs
@@ -116,13 +150,15 @@ class AnalyticalModel(DynamicsModel):
         w2: list[torch.Tensor],
         dt: float,
         extra: list[torch.Tensor] | None = None,
+        drone: DroneFactors | None = None,
     ) -> Components:
         """One substep of length dt (s).
 
         ``extra`` = 6 tensors: added world linear and body angular accelerations (the learned
-        residual enters here).
+        residual enters here). ``drone``: each sample's own parameters (None: the model's).
         """
         p = self.params
+        kf, mass, inertia, gyro, wind = self._drone(drone)
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
         # third column of R (body z in world)
         bx = 2 * (qx * qz + qw * qy)
@@ -133,29 +169,29 @@ class AnalyticalModel(DynamicsModel):
             # prop heights: pz + R[2, :]·r_i with R[2, :] = (2(xz − wy), 2(yz + wx), bz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
             up = rotations.upright_parts(qx, qy).to(bz.dtype)
-            df = [p.kf * w2[i] * aero.ground_effect_gain(p, pz + r20 * mx + r21 * my) * up
+            df = [kf * w2[i] * aero.ground_effect_gain(p, pz + r20 * mx + r21 * my) * up
                   for i, (mx, my) in enumerate(self.motors)]
-            thrust = thrust + (df[0] + df[1] + df[2] + df[3]) / p.mass
-            ix, iy, _ = self.inertia
+            thrust = thrust + (df[0] + df[1] + df[2] + df[3]) / mass
+            ix, iy, _ = inertia
             tx = tx + sum(my * d for (mx, my), d in zip(self.motors, df, strict=True)) / ix
             ty = ty - sum(mx * d for (mx, my), d in zip(self.motors, df, strict=True)) / iy
         ax, ay, az = bx * thrust, by * thrust, bz * thrust - p.gravity
         drag = "drag" in self.effects
-        if drag or self.wind is not None:
+        if drag or wind is not None:
             # the drag of the airspeed v − w (with the drag effect), or only the wind's part −w (without it)
-            w0, w1, w2_ = self.wind or (0.0, 0.0, 0.0)
+            w0, w1, w2_ = wind or (0.0, 0.0, 0.0)
             sx, sy, sz = (vx - w0, vy - w1, vz - w2_) if drag else (-w0, -w1, -w2_)  # the airspeed dragged
             r00, r01 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz)
             r10, r11 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz)
             r20, r21 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx)
             ubx, uby, ubz = (r00 * sx + r10 * sy + r20 * sz, r01 * sx + r11 * sy + r21 * sz,
                              bx * sx + by * sy + bz * sz)
-            om = RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / p.mass
+            om = RPM_TO_RAD_S * (w2[0].sqrt() + w2[1].sqrt() + w2[2].sqrt() + w2[3].sqrt()) / mass
             fx, fy, fz = -p.drag_xy * om * ubx, -p.drag_xy * om * uby, -p.drag_z * om * ubz
             ax = ax + r00 * fx + r01 * fy + bx * fz
             ay = ay + r10 * fx + r11 * fy + by * fz
             az = az + r20 * fx + r21 * fy + bz * fz
-        gx, gy, gz = self.gyro
+        gx, gy, gz = gyro
         dwx, dwy, dwz = tx - gx * wy * wz, ty - gy * wz * wx, tz - gz * wx * wy
         if "damping" in self.effects:
             d = self.damping

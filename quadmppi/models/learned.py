@@ -11,15 +11,19 @@ from torch import nn
 
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.params import QuadParams, cf2x
+from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.validation import check_fields
-from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.analytical import AnalyticalModel, DroneFactors
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.estimate import DRAWS, DroneEstimator
 from quadmppi.models.norm import Affine
 from quadmppi.sim.effects import EstimateNoise, add_estimate_noise
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
+IDENTIFIED_EFFECTS = ("ground_effect", "drag")
+"""The aerodynamic formulas of an identified base (``MLPConfig.identified``; PyBullet's damping is left to the net)."""
+IDENTIFIED_BOUNDS = {"tau_m_s": (0.01, 0.3), "latency_substeps": (0.0, 9.0), "factor": (0.5, 2.0)}
+"""The range an identified base clamps ĉ's draws to: τ_m (s), latency (substeps: two past commands), the factors."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,12 @@ class MLPConfig:
     """An online estimate of the flying drone's draws (``models.estimate``: τ_m, latency, mass, inertia, kf,
     steady wind) carried last in the state, ĉ (8, the draws' units) and log P (8, its precision), and seen by the
     network (mlp-residual only; train on a randomised family's dataset, e.g. 'realistic-random')."""
+    identified: bool = False
+    """The residual's base is the analytical model of the *estimated* drone (needs ``estimate_drone``, ``history`` ≥ 2
+    and ``substeps`` = 5): first-order motors with τ̂_m, the latency d̂ over the carried commands (whole 240 Hz
+    substeps, interpolated between them for a fractional d̂), mass, inertia, kf and steady wind from ĉ, with the
+    drag and ground-effect formulas. The state carries the motor speeds ω̂ (4, RPM) it integrates, after the motor
+    estimates; the network sees them /MAX_RPM, φ does not."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -76,10 +86,16 @@ class MLPConfig:
             raise ConfigError(f"motor_taus={taus!r} must be a tuple of at most 8 time constants in (0, 10) s")
         if not isinstance(self.estimate_drone, bool):
             raise ConfigError(f"estimate_drone={self.estimate_drone!r} must be True or False")
-        for name in ("history", "state_history", "motor_taus", "estimate_drone"):
+        if not isinstance(self.identified, bool):
+            raise ConfigError(f"identified={self.identified!r} must be True or False")
+        for name in ("history", "state_history", "motor_taus", "estimate_drone", "identified"):
             if getattr(self, name) and self.kind != "mlp-residual":
                 raise ConfigError(f"{name}={getattr(self, name)} is for 'mlp-residual' only; {self.kind!r} is the "
                                   "paper's Markov network")
+        if self.identified and not (self.estimate_drone and self.history >= 2 and self.substeps == SUBSTEPS):
+            raise ConfigError(f"identified=True needs estimate_drone=True, history ≥ 2 and substeps={SUBSTEPS} (its "
+                              f"base steps the estimated drone's motors and latency at 240 Hz); got estimate_drone="
+                              f"{self.estimate_drone}, history={self.history}, substeps={self.substeps}")
 
     @classmethod
     def default(cls, kind: str) -> MLPConfig:
@@ -413,17 +429,28 @@ class MLPResidual(LearnedModel):
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
         self.n_cmd, self.n_motion, self.n_filter = 4 * cfg.history, 6 * cfg.state_history, 4 * len(cfg.motor_taus)
         self.n_est = 2 * len(DRAWS) if cfg.estimate_drone else 0
-        self.extra_dim = self.n_cmd + self.n_motion + self.n_filter + self.n_est
+        self.n_motor = 4 if cfg.identified else 0
+        self.extra_dim = self.n_cmd + self.n_motion + self.n_filter + self.n_motor + self.n_est
         self.decays = tuple(math.exp(-self.dt / tau) for tau in cfg.motor_taus)
         self.observes = cfg.estimate_drone
-        # φ sees the network's other inputs (its own estimate's excluded)
-        self.phi = DroneEstimator(self.n_in - self.n_est) if cfg.estimate_drone else None
+        if cfg.identified:
+            self.base = AnalyticalModel(self.params, substeps=SUBSTEPS, effects=IDENTIFIED_EFFECTS)
+        # φ sees the network's other inputs (its own estimate and the motor speeds integrated with it excluded)
+        self.phi = DroneEstimator(self.n_phi_in) if cfg.estimate_drone else None
 
     @property
     def n_in(self) -> int:
-        """Network inputs: 14, 4 per past command, 6 per past motion, 4 per motor estimate, 16 (drone estimate)."""
+        """Network inputs: 14, 4 per past command, 6 per past motion, 4 per motor estimate, 4 + 16 (see below).
+
+        The last: an identified base's motor speeds, the drone estimate.
+        """
         return (14 + 4 * self.cfg.history + 6 * self.cfg.state_history + 4 * len(self.cfg.motor_taus)
-                + (2 * len(DRAWS) if self.cfg.estimate_drone else 0))
+                + 4 * self.cfg.identified + (2 * len(DRAWS) if self.cfg.estimate_drone else 0))
+
+    @property
+    def n_phi_in(self) -> int:
+        """φ's inputs: the first ``n_phi_in`` network inputs (all but the identified motor speeds and ĉ, log P)."""
+        return self.n_in - self.n_est - 4 * self.cfg.identified
 
     def measured_history(self) -> list[tuple[int, str]]:
         """The past motions: v_{t−i} at 13 + 4k + 6(i − 1), ω_{t−i} three columns after."""
@@ -431,10 +458,14 @@ class MLPResidual(LearnedModel):
         return [(first + 6 * i + 3 * j, ("vel", "ang_vel")[j]) for i in range(self.cfg.state_history) for j in (0, 1)]
 
     def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Past commands u, motions kept, motor estimates settled at u, drone estimate kept (``held_extra``)."""
+        """Past commands u, motions kept, motor estimates and motor speeds settled at u, estimate kept (``held_extra``).
+
+        The motor speeds: an identified base's (``cfg.identified``).
+        """
         c, n = self.n_cmd, self.n_motion
         est = list(extra[len(extra) - self.n_est:]) if self.n_est else []
-        return list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * len(self.decays) + est
+        return (list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * (len(self.decays) + self.cfg.identified)
+                + est)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
         """A hover start: past commands and motor estimates at hover, past motions today's, the estimate the prior."""
@@ -456,7 +487,7 @@ class MLPResidual(LearnedModel):
         if not self.n_est:
             return extra
         c = len(DRAWS)
-        z = self.features(x, rpm)[..., :self.n_in - self.n_est]
+        z = self.features(x, rpm)[..., :self.n_phi_in]
         c_hat, logp = self.phi.update(x[..., -2 * c:-c], x[..., -c:], z)
         return torch.cat([extra[..., :-2 * c], c_hat, logp], -1)
 
@@ -475,11 +506,13 @@ class MLPResidual(LearnedModel):
         return out
 
     def _next_extra(self, now: list[torch.Tensor], extra: list[torch.Tensor], u: list[torch.Tensor],
-                    feats: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+                    feats: list[torch.Tensor] | None = None, motor: list[torch.Tensor] | None = None
+                    ) -> list[torch.Tensor]:
         """The extra state after a step.
 
         u and the commands shifted, today's v, ω (6) and the motions shifted, each motor estimate
-        m ← u + (m − u)·e^(−Δt/τ), the drone estimate held (:meth:`observe` updates it at measured steps).
+        m ← u + (m − u)·e^(−Δt/τ), an identified base's motor speeds ``motor`` (4, from :meth:`_identified_step`),
+        the drone estimate held (:meth:`observe` updates it at measured steps).
         ``feats``: the step's network inputs (``step_soa``'s components; None from ``integrate``), for a subclass
         whose extra state is updated from them (unused here).
         """
@@ -487,8 +520,39 @@ class MLPResidual(LearnedModel):
         cmds = (list(u) + list(extra[:c - 4])) if k else []
         motion = (list(now) + list(extra[c:c + n - 6])) if n else []
         filt = [u[j] + (extra[c + n + 4 * i + j] - u[j]) * a for i, a in enumerate(self.decays) for j in range(4)]
-        est = list(extra[c + n + self.n_filter:]) if self.n_est else []
-        return cmds + motion + filt + est
+        if self.n_motor and motor is None:
+            raise ConfigError("an identified base's motor speeds are stepped by _identified_step; pass them as motor")
+        est = list(extra[c + n + self.n_filter + self.n_motor:]) if self.n_est else []
+        return cmds + motion + filt + (list(motor) if self.n_motor else []) + est
+
+    def _identified_step(self, s: list[torch.Tensor], u: list[torch.Tensor], extra: list[torch.Tensor] | None
+                         ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The identified base's control step (``cfg.identified``): next 13 kinematic values and motor speeds ω̂ (4).
+
+        From the full state ``s`` (state_dim components): ĉ's drone (clamped to ``IDENTIFIED_BOUNDS``), ω̂ and the
+        last two commands. In substep j the motors get u_{t−L}, L = 0 for d ≤ j, 1 for j < d ≤ j + 5, else 2,
+        linearly between the two whole latencies around a fractional d̂; ω̂ ← cmd + (ω̂ − cmd)·e^(−Δt/τ̂); the
+        wrench from ω̂ (the order of ``models.history.MotorLagModel``); ``extra`` (6) are added accelerations.
+        """
+        c, n = self.n_cmd, self.n_motion
+        i = 13 + c + n + self.n_filter
+        motor, est = s[i:i + 4], s[len(s) - self.n_est:]
+        lo, hi = IDENTIFIED_BOUNDS["factor"]
+        tau = torch.clamp(est[0], *IDENTIFIED_BOUNDS["tau_m_s"])
+        d = torch.clamp(est[1], *IDENTIFIED_BOUNDS["latency_substeps"])
+        drone = DroneFactors(*[torch.clamp(v, lo, hi) for v in est[2:6]], est[6], est[7])
+        dt = DT_CTRL / SUBSTEPS
+        decay = torch.exp(-dt / tau)
+        u1, u2 = s[13:17], s[17:21]
+        kin = s[:13]
+        for j in range(SUBSTEPS):
+            w0, w1 = torch.clamp(j + 1 - d, 0.0, 1.0), torch.clamp(j + 6 - d, 0.0, 1.0)
+            cmd = [w0 * a + (w1 - w0) * b + (1 - w1) * e for a, b, e in zip(u, u1, u2, strict=True)]
+            motor = [m_c + (m - m_c) * decay for m_c, m in zip(cmd, motor, strict=True)]
+            thrust, torque, w2 = self.base.motor_accelerations(motor, drone)
+            kin = self.base.substep_soa(kin, thrust, torque, w2, dt, extra, drone)
+        return kin, motor
+
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """The network inputs before normalisation (…, n_in).
@@ -521,8 +585,11 @@ class MLPResidual(LearnedModel):
 
         The angular residual is in the body frame.
         """
+        if self.n_motor:
+            base_next = torch.stack(self._identified_step(list(x.unbind(-1)), list(rpm.unbind(-1)), None)[0], -1)
         x, x_next = x[..., :13], x_next[..., :13]
-        base_next = self.base.step(x, rpm)
+        if not self.n_motor:
+            base_next = self.base.step(x, rpm)
         rot = rotations.quat_to_matrix(x[..., 3:7])
         dv_world = (x_next[..., 7:10] - base_next[..., 7:10]) / self.dt
         dv_body = (dv_world.unsqueeze(-2) @ rot).squeeze(-2)
@@ -536,11 +603,17 @@ class MLPResidual(LearnedModel):
         """
         rot = rotations.quat_to_matrix(x[..., 3:7])
         extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
-        nxt = self.base.step(x[..., :13], rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
+        motor = None
+        if self.n_motor:
+            kin, motor = self._identified_step(list(x.unbind(-1)), list(rpm.to(x.dtype).unbind(-1)),
+                                               list(torch.cat([extra_acc, out[..., 3:6]], -1).unbind(-1)))
+            nxt = torch.stack(kin, -1)
+        else:
+            nxt = self.base.step(x[..., :13], rpm, extra_acc=extra_acc, extra_ang_acc=out[..., 3:6])
         if not self.extra_dim:
             return nxt
         ex = self._next_extra(list(x[..., 7:13].unbind(-1)), list(x[..., 13:].unbind(-1)),
-                              list(rpm.to(nxt.dtype).unbind(-1)))
+                              list(rpm.to(nxt.dtype).unbind(-1)), **({"motor": motor} if self.n_motor else {}))
         return torch.cat([nxt, torch.stack(ex, -1)], -1)
 
     def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -560,6 +633,9 @@ class MLPResidual(LearnedModel):
         ox, oy, oz, dx, dy, dz = self.predict_soa(feats)
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
+        if self.n_motor:
+            kin, motor = self._identified_step(s, u, extra)
+            return kin + self._next_extra(s[7:13], s[13:], u, feats, motor)
         return self.base.step_soa(s[:13], u, extra) + self._next_extra(s[7:13], s[13:], u, feats)
 
 
