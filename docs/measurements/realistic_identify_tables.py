@@ -2,6 +2,7 @@
 
 No flights: reads the episode files of `realistic_told_drone.py`, `realistic_estimated_drone.py`,
 `realistic_estimate_library.py` and `realistic_estimate_clean_logs.py` (session 20: the library's estimate),
+`realistic_identified.py` (session 21: the estimate driving an identified physics base),
 `realistic_random_oracle.py` (sim seed 0: the per-drone oracle, the twelve-motion network, analytical, PID) and
 `realistic_unseen_drones.py` (sim seed 1), and writes `realistic_identify_{table1,paired}.csv` (what notebook 04
 shows). Run after those: `.venv/bin/python docs/measurements/realistic_identify_tables.py`.
@@ -16,11 +17,11 @@ from quadmppi.evaluation.stats import paired_from_episodes
 
 PH = "realistic-random"
 HERE = Path(__file__).parent
-NEW = ("told", "estimated", "estimate", "estimate-clean")
+NEW = ("told", "estimated", "estimate", "estimate-clean", "identified")
 PEERS = ("motions12", "oracle", "analytical", "none")
 
 est = pd.concat([pd.read_csv(HERE / f"realistic_{f}_episodes.csv")
-                 for f in ("estimated_drone", "estimate_library", "estimate_clean")], ignore_index=True)
+                 for f in ("estimated_drone", "estimate_library", "estimate_clean", "identified")], ignore_index=True)
 seeds = {0: [pd.read_csv(HERE / "realistic_random_oracle_episodes.csv")],
          1: [pd.read_csv(HERE / "realistic_unseen_drones_episodes.csv")]}
 tables, paired = [], []
