@@ -17,7 +17,6 @@ from quadmppi.learning.training import TrainConfig, train_model, transitions
 from quadmppi.models.estimate import DRAWS, FORGET_S, DroneEstimator
 from quadmppi.models.history import augmented_states
 from quadmppi.models.learned import MLPConfig, build_learned
-from quadmppi.sim import make_sim
 
 P = cf2x()
 CFG = MLPConfig(kind="mlp-residual", batch_norm=False, history=2, state_history=2, estimate_drone=True)
@@ -93,35 +92,13 @@ def test_the_estimate_lives_last_in_the_state_is_held_in_rollouts_and_seen_by_th
     torch.testing.assert_close(m.features(y, u)[:, :m.n_in - 2 * C], m.features(x, u)[:, :m.n_in - 2 * C])
 
 
-def test_the_estimate_mppi_carries_is_the_one_built_from_the_log():
+def test_the_estimate_mppi_carries_is_the_one_built_from_the_log(carried_and_built):
     """MPPI flies a realistic-random drone with an estimating network: the estimate it carries at each step (updated
     by ``observe`` from the measured states) equals augmented_states over the log of what it measured."""
-    from quadmppi.control import quad_mppi
-    from quadmppi.control.mppi import MPPIConfig
-    from quadmppi.core.state import DroneState
-    from quadmppi.sim.rollout import fly
-
     m = _model()
-    mppi = quad_mppi(m, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
-    ref = torch.zeros(1, 6, 12)
-    ref[..., 2] = 1.0
-    carried, seen = [], []
-
-    def policy(k, state):
-        seen.append(state.as_array().copy())
-        u = mppi.command(state.as_array(), ref)
-        carried.append(mppi.last_state[0, 13:].clone())
-        return u
-
-    sim = make_sim("realistic-random", 1, seed=3)
-    try:
-        f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 10)
-    finally:
-        sim.close()
-    built = augmented_states(m, torch.as_tensor(np.array(seen), dtype=torch.float32),
-                             torch.as_tensor(f.rpm[:-1], dtype=torch.float32))
-    np.testing.assert_allclose(torch.stack(carried).numpy(), built[:, 0, 13:].numpy(), rtol=1e-4, atol=1e-4)
-    assert np.abs(built[-1, 0, -2 * C:-C].numpy() - m.phi.prior_mean.numpy()).max() > 1e-3  # it moved
+    carried, built = carried_and_built(m)
+    np.testing.assert_allclose(carried, built, rtol=1e-4, atol=1e-4)
+    assert np.abs(built[-1, -2 * C:-C] - m.phi.prior_mean.numpy()).max() > 1e-3  # it moved
 
 
 def test_estimate_drone_is_for_the_residual_network_only():

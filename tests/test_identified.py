@@ -11,9 +11,8 @@ import torch
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import cf2x
 from quadmppi.models.estimate import DRAWS
-from quadmppi.models.history import MotorLagModel, augmented_states
+from quadmppi.models.history import MotorLagModel
 from quadmppi.models.learned import IDENTIFIED_EFFECTS, MLPConfig, build_learned
-from quadmppi.sim import make_sim
 from quadmppi.sim.effects import ParamSpread
 
 P = cf2x()
@@ -105,33 +104,11 @@ def test_the_residual_targets_are_what_the_identified_base_misses():
         assert m.targets(x, u, nxt)[:, 0].abs().min() > 0.4
 
 
-def test_the_identified_state_mppi_carries_is_the_one_built_from_the_log():
-    from quadmppi.control import quad_mppi
-    from quadmppi.control.mppi import MPPIConfig
-    from quadmppi.core.state import DroneState
-    from quadmppi.sim.rollout import fly
-
+def test_the_identified_state_mppi_carries_is_the_one_built_from_the_log(carried_and_built):
     m = _model(zero_net=False)
-    mppi = quad_mppi(m, MPPIConfig(K=32, T=6, ess=None, sigma=0.02))
-    ref = torch.zeros(1, 6, 12)
-    ref[..., 2] = 1.0
-    carried, seen = [], []
-
-    def policy(k, state):
-        seen.append(state.as_array().copy())
-        u = mppi.command(state.as_array(), ref)
-        carried.append(mppi.last_state[0, 13:].clone())
-        return u
-
-    sim = make_sim("realistic-random", 1, seed=3)
-    try:
-        f = fly(sim, DroneState.hover(np.array([[0.0, 0.0, 1.0]])), policy, 10)
-    finally:
-        sim.close()
-    built = augmented_states(m, torch.as_tensor(np.array(seen), dtype=torch.float32),
-                             torch.as_tensor(f.rpm[:-1], dtype=torch.float32))
-    np.testing.assert_allclose(torch.stack(carried).numpy(), built[:, 0, 13:].numpy(), rtol=1e-4, atol=1e-2)
-    assert np.abs(built[-1, 0, 8:12].numpy() - P.hover_rpm).max() > 1.0  # the motor speeds moved
+    carried, built = carried_and_built(m)
+    np.testing.assert_allclose(carried, built, rtol=1e-4, atol=1e-2)
+    assert np.abs(built[-1, 8:12] - P.hover_rpm).max() > 1.0  # the motor speeds moved
 
 
 def test_identified_needs_the_estimate_two_past_commands_and_240_hz_substeps():

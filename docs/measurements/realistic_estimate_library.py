@@ -64,23 +64,27 @@ def estimate_quality(net: torch.nn.Module, ds: object) -> None:
             f"{d} {a:.3g} ({b:.3g})" for d, a, b in zip(DRAWS, rmse, prior, strict=True)))
 
 
+def train_or_load(ck: Path, ds: object, cfg: MLPConfig) -> tuple[torch.nn.Module, pd.DataFrame | None]:
+    """The network of checkpoint ``ck`` (history None), or trained by ``TCFG`` with ``cfg`` and saved there."""
+    if ck.exists():
+        return load_model(ck, ds.hash).eval(), None
+    torch.manual_seed(TCFG.seed)
+    net, hist = training.train_model("mlp-residual", ds, TCFG, cfg, progress=False)
+    save_model(ck, net, ds, TCFG, hist)
+    return net.eval(), hist
+
+
 def main() -> None:
     """Train (or load) the library's estimating network, the selection and (if it wins) the evaluation."""
     work = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/realistic16")
     configure_threads()
     torch.set_flush_denormal(True)
     ds = load_dataset(work / "data" / f"{PH}.parquet")
-    ck = work / "models" / f"{PH}-{NAME}.pt"
-    if ck.exists():
-        net = load_model(ck, ds.hash)
-    else:
-        torch.manual_seed(TCFG.seed)
-        net, hist = training.train_model("mlp-residual", ds, TCFG, CFG, progress=False)
+    net, hist = train_or_load(work / "models" / f"{PH}-{NAME}.pt", ds, CFG)
+    if hist is not None:
         est = hist[hist.phase == "estimator"]
         log(f"trained ({len(hist)} rows; phi best validation NLL {est.val_loss.min():.4f} at epoch "
             f"{int(est.val_loss.idxmin() - est.index[0])}; network {len(hist) - len(est)} epochs/blocks)")
-        save_model(ck, net, ds, TCFG, hist)
-    net.eval()
     estimate_quality(net, ds)
     pe = prediction_error(net, ds.split("test"))
     log(f"{NAME}: prediction pos err (m) {pe.set_index('horizon_s').pos_err_m.round(4).to_dict()} (motions12: "

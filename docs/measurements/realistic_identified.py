@@ -32,8 +32,6 @@ import quadmppi.evaluation.runner as R  # noqa: E402
 from quadmppi.core.io import atomic_write  # noqa: E402
 from quadmppi.core.threads import configure_threads  # noqa: E402
 from quadmppi.data.dataset import load_dataset  # noqa: E402
-from quadmppi.learning import training  # noqa: E402
-from quadmppi.learning.checkpoints import load_model, save_model  # noqa: E402
 from quadmppi.learning.prediction import prediction_error  # noqa: E402
 
 PH, NAME, PEER = told.PH, "identified", "estimate"
@@ -61,17 +59,11 @@ def main() -> None:
     torch.set_flush_denormal(True)
     ds = load_dataset(work / "data" / f"{PH}.parquet")
     log(f"dataset {len(ds.df)} rows, {ds.hash[:12]} (session 16: 867869 rows, 1a40808808a3)")
-    ck = work / "models" / f"{PH}-{NAME}.pt"
-    if ck.exists():
-        net = load_model(ck, ds.hash)
-    else:
-        torch.manual_seed(TCFG.seed)
-        net, hist = training.train_model("mlp-residual", ds, TCFG, CFG, progress=False)
+    net, hist = lib.train_or_load(work / "models" / f"{PH}-{NAME}.pt", ds, CFG)
+    if hist is not None:
         est = hist[hist.phase == "estimator"]
         log(f"trained ({len(hist)} rows; phi best validation NLL {est.val_loss.min():.4f}; network "
             f"{len(hist) - len(est)} epochs/blocks; {hist.wall_s.max():.0f} s in its last phase)")
-        save_model(ck, net, ds, TCFG, hist)
-    net.eval()
     lib.estimate_quality(net, ds)
     pe = prediction_error(net, ds.split("test"))
     log(f"{NAME}: prediction pos err (m) {pe.set_index('horizon_s').pos_err_m.round(4).to_dict()} (estimate: 0.5 s "
