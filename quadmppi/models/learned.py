@@ -585,11 +585,11 @@ class MLPResidual(LearnedModel):
 
         The angular residual is in the body frame.
         """
-        if self.n_motor:
+        if self.n_motor:  # the identified base steps from the whole state (its motor speeds, commands and ĉ)
             base_next = torch.stack(self._identified_step(list(x.unbind(-1)), list(rpm.unbind(-1)), None)[0], -1)
+        else:
+            base_next = self.base.step(x[..., :13], rpm)
         x, x_next = x[..., :13], x_next[..., :13]
-        if not self.n_motor:
-            base_next = self.base.step(x, rpm)
         rot = rotations.quat_to_matrix(x[..., 3:7])
         dv_world = (x_next[..., 7:10] - base_next[..., 7:10]) / self.dt
         dv_body = (dv_world.unsqueeze(-2) @ rot).squeeze(-2)
