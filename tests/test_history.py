@@ -153,9 +153,9 @@ def test_realistic_has_an_oracle_with_its_true_effects():
     assert isinstance(m, MotorLagModel) and m.name == "oracle"
     assert m.tau_s == pytest.approx(0.072) and m.latency == 4 and m.battery is not None and m.wind == (1.0, 0.0, 0.0)
     assert set(m.effects) == {"ground_effect", "drag", "damping"}
-    assert "oracle" in models_for("realistic") and "oracle" not in models_for("realistic-random")
-    with pytest.raises(ConfigError, match=r"physics='realistic-random' \(its drones differ: .*drone_oracle"):
-        physical_model("oracle", "realistic-random")  # the error points to the oracle per drone
+    assert "oracle" in models_for("realistic") and "oracle" in models_for("realistic-random")
+    with pytest.raises(ConfigError, match="unbound DroneBatchOracle has no drones"):
+        physical_model("oracle", "realistic-random").initial_extra(torch.zeros(2, 13))  # bound by evaluate
 
 
 def test_residual_with_history_carries_and_shifts_its_commands():

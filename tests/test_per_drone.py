@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from quadmppi.control.quad import OURS
 from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
@@ -100,3 +101,102 @@ def test_the_oracle_of_another_simulator_seed_is_that_seeds_drone(batch):
     for bad in ([], [3], [1, 1], [True], [-1]):
         with pytest.raises(ConfigError, match=r"episodes=.* must be distinct indices in \[0, 3\)"):
             evaluate_each_drone(PH, trajs, OURS, episodes=bad)
+
+
+# -- the batched oracle: every drone's exact model in one (models.history.DroneBatchOracle) -------------------
+
+def _edge_drones():
+    """Drones at the edges a batch must cover: no lag, latency 0, 6 and 10 substeps, spread, wind, no battery."""
+    from quadmppi.sim.effects import Effects, Latency, MotorLag, ParamSpread, Wind
+
+    return [Effects(MotorLag(0.03), Latency(0), None, ParamSpread(0.85, (1.2, 1.2, 0.8), 1.1, 0.9),
+                    Wind((1.5, -0.5, 0))),
+            Effects(None, Latency(10), None, ParamSpread(1.15, (0.8, 0.8, 1.0), 0.9, 1.0), None),
+            Effects(MotorLag(0.12), Latency(6), None, None, Wind((0.0, 2.0, 0.0), None))]
+
+
+@pytest.mark.parametrize("which", ["family", "edges"])
+def test_the_batched_oracle_steps_each_row_as_that_drones_exact_model(batch, which):
+    """Row e of a DroneBatchOracle is drone e's MotorLagModel (exact_model): its start, every step and its held state,
+    to float32 rounding; the drone's constants ride unchanged in the state."""
+    from quadmppi.models.history import DRONE_FIELDS, DroneBatchOracle, exact_model
+
+    effects = list(batch[0]) if which == "family" else _edge_drones()
+    sim_kw = {"aero": ("ground_effect", "drag"), "damping": PYBULLET_DEFAULT_DAMPING}
+    m = DroneBatchOracle(effects, **sim_kw)
+    each = [exact_model(e, **sim_kw) for e in effects]
+    E = len(effects)
+    x = torch.zeros(E, 13)
+    x[:, 2], x[:, 6] = 1.0, 1.0
+    xb = torch.cat([x, m.initial_extra(x)], -1)
+    assert m.state_dim == xb.shape[1] == 13 + 12 + (effects[0].battery is not None) + len(DRONE_FIELDS)
+    xs = [torch.cat([x[i:i + 1], e.initial_extra(x[i:i + 1])], -1) for i, e in enumerate(each)]
+    for i in range(E):
+        assert torch.allclose(xb[i, 13:17], xs[i][0, 13:17], rtol=1e-6)  # its own hover speed
+    g = torch.Generator().manual_seed(0)
+    consts = xb[:, -len(DRONE_FIELDS):].clone()
+    for _ in range(12):
+        u = 14000 + 4000 * torch.rand(E, 4, generator=g)
+        xb = m.step(xb, u)
+        xs = [e.step(xi, u[i:i + 1]) for i, (e, xi) in enumerate(zip(each, xs, strict=True))]
+        for i in range(E):
+            torch.testing.assert_close(xb[i, :17], xs[i][0, :17], rtol=1e-5, atol=1e-5)  # kinematics and motors
+    assert torch.equal(xb[:, -len(DRONE_FIELDS):], consts)
+    if effects[0].battery is not None:  # the charge drawn, as each drone's
+        torch.testing.assert_close(xb[:, 25], torch.cat([xi[:, -1] for xi in xs]), rtol=1e-6, atol=0.0)
+    held = m.held_extra(list(xb[:, 13:].unbind(-1)), list(u.unbind(-1)))
+    for i, e in enumerate(each):
+        want = e.held_extra(list(xs[i][0, 13:].unbind(-1)), list(u[i].unbind(-1)))
+        torch.testing.assert_close(torch.stack(held[:4], -1)[i], torch.stack(want[:4]), rtol=1e-6, atol=1e-3)
+
+
+def test_a_batched_oracle_flies_each_episode_as_its_drones_own_oracle(batch):
+    """The registry's oracle of the family, bound by ``evaluate`` to the drones it flies: each episode's metrics are
+    those of that drone flown alone with its own exact model (``evaluate_each_drone``), to rounding."""
+    from quadmppi.models.registry import physical_model
+
+    trajs = batch[3]
+    alone, _ = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.5)
+    together = evaluate(PH, "mppi", trajs, model=physical_model("oracle", PH), mppi_cfg=OURS, progress=False,
+                        max_duration_s=0.5).episodes
+    for c in ("pos_err", "rot_err", "du_mean"):
+        np.testing.assert_allclose(together[c], alone[c], rtol=1e-3)
+    assert not together.crashed.any()
+
+
+def test_an_mppi_episode_flown_alone_draws_its_batch_episodes_noise(batch):
+    """MPPI's sampling noise follows the drone id, so episode i alone (``drone_ids=[i]``) is episode i of the batch."""
+    from quadmppi.models.analytical import AnalyticalModel
+
+    trajs = batch[3]
+    together = evaluate("explicit", "mppi", trajs, model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+                        max_duration_s=0.5).episodes
+    alone = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+                     max_duration_s=0.5, drone_ids=[2]).episodes
+    assert alone.pos_err.iloc[0] == pytest.approx(together.pos_err.iloc[2], rel=1e-4)
+    other = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+                     max_duration_s=0.5).episodes  # drone id 0: another noise draw
+    assert abs(other.pos_err.iloc[0] - together.pos_err.iloc[2]) > 1e-3 * together.pos_err.iloc[2]
+
+
+def test_a_batched_oracle_names_what_it_cannot_hold(batch):
+    from dataclasses import replace
+
+    from quadmppi.models.history import DroneBatchOracle
+    from quadmppi.sim.effects import Battery, Latency, ParamSpread, Wind
+
+    e = batch[0][0]
+    cases = [([], "non-empty sequence"), ([e, "drone"], "non-empty sequence"),
+             ([replace(e, latency=Latency(11))], r"drone 0: latency 11 substeps; .* 0–10"),
+             ([replace(e, spread=ParamSpread(inertia=(1.0, 1.1, 1.0)))], r"drone 0: inertia factors .* Ixx = Iyy"),
+             ([e, replace(e, wind=Wind((1.0, 0.0, 0.5)))], r"drone 1: steady wind \(1.0, 0.0, 0.5\) m/s"),
+             ([e, replace(e, battery=Battery(v_full=4.1))], "share one battery")]
+    for drones, match in cases:
+        with pytest.raises(ConfigError, match=match):
+            DroneBatchOracle(drones)
+    m = DroneBatchOracle(batch[0][:2])
+    assert m.for_drones(batch[0][:2]) is m
+    with pytest.raises(ConfigError, match="bound to 2 other drones than the 3 flown"):
+        m.for_drones(batch[0][:3])
+    with pytest.raises(ConfigError, match=r"states \(3, 13\) must be \(…, 2, 13\)"):
+        m.initial_extra(torch.zeros(3, 13))

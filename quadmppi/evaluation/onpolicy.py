@@ -91,11 +91,9 @@ def fly_onpolicy(physics: str, model: DynamicsModel, cfg: OnPolicyConfig, mppi_c
     """Fly MPPI with ``model`` on ``cfg.n_episodes`` tasks of ``cfg.seed``; returns (rows, per-episode metrics).
 
     Episode i flies drone i of seed ``cfg.seed`` (``Simulator.drone_ids``) with MPPI noise seed
-    ``mppi_cfg.seed + i``, so the rows are the same (to rounding: a batch's sums group by its size) however the
-    episodes are chunked, and on any executor. The rows' episodes are numbered from ``first_episode``.
+    ``mppi_cfg.seed + i`` (``runner.evaluate``), so the rows are the same (to rounding: a batch's sums group by its
+    size) however the episodes are chunked, and on any executor. The rows' episodes are numbered from ``first_episode``.
     """
-    import dataclasses
-
     from tqdm.auto import tqdm
 
     from quadmppi.control.mppi import MPPIConfig
@@ -110,7 +108,7 @@ def fly_onpolicy(physics: str, model: DynamicsModel, cfg: OnPolicyConfig, mppi_c
 
     def one(ids: list[int]) -> tuple[pd.DataFrame, pd.DataFrame]:
         res = evaluate(physics, "mppi", [tasks[i].trajectory() for i in ids], model=model,
-                       mppi_cfg=dataclasses.replace(base, seed=base.seed + ids[0]), q=cfg.q, progress=False,
+                       mppi_cfg=base, q=cfg.q, progress=False,
                        max_duration_s=cfg.max_duration_s, compile=compile, drone_ids=ids, sim_seed=cfg.seed)
         rows = episode_rows(res.flight, res.ref, res.episodes["duration_s"].to_numpy(), [tasks[i] for i in ids],
                             first_episode + ids[0])

@@ -136,9 +136,9 @@ def evaluate(
     The PID flies with ``pid_gains`` (default: ``default_gains(Physics.pid_inner_hz)``) and,
     where the physics asks for it (``Physics.pid_inner_hz``), its attitude loop at the physics rate.
     ``drone_ids`` are the simulated drones' indices (``Simulator``; default 0 … E − 1): ``[i]`` flies episode i
-    of a larger batch alone, on the same drone with the same gusts and estimate noise. ``sim_seed`` seeds the
-    simulator's draws (``Simulator``: drone i of episode 0 draws from ``[sim_seed, 0, ·, i]``); the default 0 is
-    the evaluation's own.
+    of a larger batch alone, on the same drone with the same gusts, estimate noise and MPPI sampling noise.
+    ``sim_seed`` seeds the simulator's draws (``Simulator``: drone i of episode 0 draws from ``[sim_seed, 0, ·, i]``);
+    the default 0 is the evaluation's own.
     """
     if controller not in ("pid", "mppi"):
         raise ConfigError(f"controller={controller!r} unknown; allowed: ('pid', 'mppi')")
@@ -170,7 +170,11 @@ def evaluate(
         def policy(k: int, state: DroneState) -> np.ndarray:
             return pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
     else:
-        mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile)
+        model = model.for_drones(sim.drone_effects)  # a model of each drone (the oracle of a random family) binds
+        # episode e of the batch draws MPPI's noise from cfg.seed + its drone id: a drone flown alone (drone_ids=[i])
+        # gets the noise of episode i of the batch, as it gets its draws, gusts and estimate noise
+        mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile,
+                         seeds=[cfg.seed + i for i in sim.drone_ids])
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
         ff_t = None  # feed-forward RPM of every control step (E, S+T, 4), for cfg.nominal='feedforward'
         plan = None  # with the model-error estimate on: reference attitude and feed-forward re-solved per step

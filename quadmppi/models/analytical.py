@@ -37,11 +37,13 @@ class DroneFactors(NamedTuple):
     izz: torch.Tensor
     """Yaw inertia factor."""
     kf: torch.Tensor
-    """Thrust coefficient factor (the motors' torque coefficient km is kept)."""
+    """Thrust coefficient factor."""
     wind_x: torch.Tensor
     """Steady wind, world x (m/s)."""
     wind_y: torch.Tensor
     """Steady wind, world y (m/s)."""
+    km: torch.Tensor | float = 1.0
+    """Reaction-torque coefficient factor (1: the model's km, what an identified model keeps)."""
 
 
 class AnalyticalModel(DynamicsModel):
@@ -110,14 +112,14 @@ class AnalyticalModel(DynamicsModel):
 
     # -- per control step: the motor wrench is constant over the substeps ----------------------
     def _drone(self, drone: DroneFactors | None) -> tuple:
-        """(kf, mass, (Ixx, Iyy, Izz), gyro factors, wind or None): the model's own, or ``drone``'s per sample."""
+        """(kf, km, mass, (Ixx, Iyy, Izz), gyro factors, wind or None): the model's own, or ``drone``'s per sample."""
         p = self.params
         if drone is None:
-            return p.kf, p.mass, self.inertia, self.gyro, self.wind
+            return p.kf, p.km, p.mass, self.inertia, self.gyro, self.wind
         ix, iy, iz = self.inertia
         ix, iy, iz = ix * drone.ixx, iy * drone.ixx, iz * drone.izz
-        return (p.kf * drone.kf, p.mass * drone.mass, (ix, iy, iz), ((iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz),
-                (drone.wind_x, drone.wind_y, 0.0))
+        return (p.kf * drone.kf, p.km * drone.km, p.mass * drone.mass, (ix, iy, iz),
+                ((iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz), (drone.wind_x, drone.wind_y, 0.0))
 
     def motor_accelerations(
         self, u: list[torch.Tensor], drone: DroneFactors | None = None
@@ -130,8 +132,7 @@ class AnalyticalModel(DynamicsModel):
             The thrust acceleration along body z (N,) (m/s²), the body angular accelerations 3×(N,)
             (rad/s²) and the squared motor speeds 4×(N,) (RPM²).
         """
-        p = self.params
-        kf, mass, (ix, iy, iz), _, _ = self._drone(drone)
+        kf, km, mass, (ix, iy, iz), _, _ = self._drone(drone)
         w2 = [ui * ui for ui in u]
         f = [kf * w for w in w2]
         thrust = (f[0] + f[1] + f[2] + f[3]) / mass
@@ -139,7 +140,7 @@ class AnalyticalModel(DynamicsModel):
         tx = (m[0][1] * f[0] + m[1][1] * f[1] + m[2][1] * f[2] + m[3][1] * f[3]) / ix
         ty = -(m[0][0] * f[0] + m[1][0] * f[1] + m[2][0] * f[2] + m[3][0] * f[3]) / iy
         s = self.yaw_signs
-        tz = (p.km / iz) * (s[0] * w2[0] + s[1] * w2[1] + s[2] * w2[2] + s[3] * w2[3])
+        tz = (km / iz) * (s[0] * w2[0] + s[1] * w2[1] + s[2] * w2[2] + s[3] * w2[3])
         return thrust, (tx, ty, tz), w2
 
     def substep_soa(
@@ -158,7 +159,7 @@ class AnalyticalModel(DynamicsModel):
         residual enters here). ``drone``: each sample's own parameters (None: the model's).
         """
         p = self.params
-        kf, mass, inertia, gyro, wind = self._drone(drone)
+        kf, _, mass, inertia, gyro, wind = self._drone(drone)
         px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = s
         # third column of R (body z in world)
         bx = 2 * (qx * qz + qw * qy)

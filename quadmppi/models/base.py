@@ -71,6 +71,13 @@ class DynamicsModel(nn.Module):
         """Next state as 13 tensors (N,) from 13 state and 4 RPM tensors (N,) (MPPI's layout)."""
         return list(self.step(torch.stack(s, -1), torch.stack(u, -1)).unbind(-1))
 
+    def for_drones(self, drones: list) -> DynamicsModel:
+        """The model to fly the simulated drones ``drones`` with (``Simulator.drone_effects``, in batch order).
+
+        Itself; a model of each drone (``models.history.DroneBatchOracle``) binds to them.
+        """
+        return self
+
     def for_inference(self) -> DynamicsModel:
         """The model MPPI rolls out: itself, or a faster frozen equivalent (learned models)."""
         return self

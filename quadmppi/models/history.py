@@ -12,19 +12,21 @@ A model that estimates something from its measurements (``DynamicsModel.observe`
 :class:`MotorLagModel` is such a model: the analytical model with first-order motors and a command
 latency of whole 240 Hz substeps, exactly as ``sim.effects`` simulates them; with the simulated drone's
 τ_m, latency and parameters it is the exact model of that drone (the core of the realistic oracle).
+:class:`DroneBatchOracle` is the exact model of a batch of drones that differ (a randomised family): each row
+carries its own drone in its state, stepped by :func:`lagged_step`, the loop an identified network's base runs too.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, SUBSTEPS, QuadParams
-from quadmppi.models.analytical import AnalyticalModel
+from quadmppi.models.analytical import AnalyticalModel, DroneFactors
 from quadmppi.models.base import Components, DynamicsModel
 from quadmppi.sim.effects import Battery, Effects
 
@@ -191,3 +193,159 @@ def exact_model(effects: Effects, params: QuadParams | None = None, aero: tuple[
                          battery=effects.battery, effects=extra,
                          wind=effects.wind.steady if effects.wind is not None else None,
                          name=name, **({"damping": damping} if damping is not None else {}), **kw)
+
+
+def lagged_step(base: AnalyticalModel, kin: Components, motor: Components, u: Components, u1: Components,
+                u2: Components, decay: torch.Tensor, d: torch.Tensor, drone: DroneFactors,
+                battery: Battery | None = None, drawn: torch.Tensor | None = None,
+                extra: list[torch.Tensor] | None = None) -> tuple[Components, Components, torch.Tensor | None]:
+    """One control step of drones with their own motor lag, latency and parameters, each a tensor (N,).
+
+    ``kin`` 13 and ``motor`` 4 components (RPM), the commands u, u_{t−1}, u_{t−2} (4 each); ``decay``
+    e^(−Δt/τ_m) per 240 Hz substep, ``d`` the latency (substeps, 0–10, fractional allowed), ``drone`` the
+    parameters ``base`` scales. In substep j the motors get u_{t−L}, L = 0 for d ≤ j, 1 for j < d ≤ j + 5, else
+    2, linearly between the two whole latencies around a fractional d; with a ``battery`` scaled by V/V_ref at
+    the voltage of the previous substep's current and the charge ``drawn`` (C); ω ← cmd + (ω − cmd)·decay; the
+    wrench from ω (the order of :class:`MotorLagModel`); ``extra`` (6) are added accelerations. Returns the
+    next kinematics, motor speeds and charge drawn (None without a battery).
+    """
+    dt = DT_CTRL / SUBSTEPS
+    for j in range(SUBSTEPS):
+        w0, w1 = torch.clamp(j + 1 - d, 0.0, 1.0), torch.clamp(j + 6 - d, 0.0, 1.0)
+        cmd = [w0 * a + (w1 - w0) * b + (1 - w1) * e for a, b, e in zip(u, u1, u2, strict=True)]
+        if battery is not None:
+            current = battery.current_coeff * (motor[0] ** 2 + motor[1] ** 2 + motor[2] ** 2 + motor[3] ** 2)
+            volt = torch.clamp(battery.v_full - battery.dvoc_dq * drawn - battery.r_internal * current, min=0.0)
+            drawn = drawn + current * dt
+            cmd = [c * (volt / battery.v_ref) for c in cmd]
+        motor = [m_c + (m - m_c) * decay for m_c, m in zip(cmd, motor, strict=True)]
+        thrust, torque, w2 = base.motor_accelerations(motor, drone)
+        kin = base.substep_soa(kin, thrust, torque, w2, dt, extra, drone)
+    return kin, motor, drawn
+
+
+DRONE_FIELDS = ("decay", "latency", "mass", "ixx", "izz", "kf", "km", "wind_x", "wind_y")
+"""The per-drone constants a :class:`DroneBatchOracle` state carries, last, in this order: e^(−Δt/τ_m) per
+substep, latency (substeps), the factors of mass, Ixx = Iyy, Izz, kf and km, and the steady wind (world x, y, m/s)."""
+MAX_BATCH_LATENCY = 2 * SUBSTEPS
+"""The longest latency (substeps) two buffered commands cover."""
+
+
+class DroneBatchOracle(AnalyticalModel):
+    """The exact models of a batch of drones that differ, in one model: row e of a batch is drone e.
+
+    Each drone's motor lag, latency, mass, inertia, kf, km and steady wind (``Effects`` as a randomised
+    family draws them) ride in its state as constants (:data:`DRONE_FIELDS`), so MPPI rolls out, keeps and
+    drops episodes as for any model with a history; step by step it equals :class:`MotorLagModel` of each
+    drone (``exact_model``; tested). State: 13 kinematic values, the motor speeds (4, RPM), u_{t−1} and
+    u_{t−2} (4 each, RPM), the charge drawn (C, with a battery), then the drone's constants.
+
+    Args:
+        drones: one ``sim.effects.Effects`` per row, in batch order (``Simulator.drone_effects``), or None:
+            unbound, for a physics whose drones are drawn per evaluation; :meth:`for_drones` binds it.
+            The drones share one battery (or none); Ixx = Iyy; the steady wind is horizontal; latency ≤ 10.
+        params: the nominal parameters the drones' spread scales (default CF2X).
+        aero: the backend's extras the drones fly with ('drag', 'ground_effect').
+        damping: PyBullet's damping (None: the explicit backend, none).
+        battery: the pack of an unbound model's drones (a bound model takes its drones').
+    """
+
+    def __init__(self, drones: Sequence[Effects] | None = None, params: QuadParams | None = None,
+                 aero: tuple[str, ...] = (), damping: float | None = None, battery: Battery | None = None,
+                 name: str = "oracle", device: str | torch.device = "cpu") -> None:
+        extra = tuple(aero) + (("damping",) if damping is not None else ())
+        super().__init__(params, substeps=SUBSTEPS, effects=extra, name=name, device=device,
+                         **({"damping": damping} if damping is not None else {}))
+        self.aero, self._damping_arg, self._device_arg = tuple(aero), damping, device
+        self.drones: tuple[Effects, ...] | None = None
+        if drones is not None:
+            drones = tuple(drones)
+            if not drones or not all(isinstance(e, Effects) for e in drones):
+                raise ConfigError("drones must be a non-empty sequence of sim.effects.Effects (one per row)")
+            batteries = {e.battery for e in drones}
+            if len(batteries) != 1:
+                raise ConfigError(f"the drones must share one battery (or none); got {len(batteries)} different")
+            battery = batteries.pop()
+            self.drones = drones
+            self._constants = torch.tensor([self._drone_row(i, e) for i, e in enumerate(drones)],
+                                           dtype=torch.float32)  # (E, len(DRONE_FIELDS))
+            self._hover = [e.spread.apply(self.params).hover_rpm if e.spread else self.params.hover_rpm
+                           for e in drones]
+        if battery is not None and not isinstance(battery, Battery):
+            raise ConfigError(f"battery={battery!r} must be a sim.effects.Battery or None")
+        self.battery = battery
+        self.extra_dim = 12 + (battery is not None) + len(DRONE_FIELDS)
+
+    def _drone_row(self, i: int, e: Effects) -> list[float]:
+        """The constants of drone ``i`` (:data:`DRONE_FIELDS`), refused with its values where it cannot be one row."""
+        tau = e.motor.tau_s if e.motor else 0.0
+        lat = e.latency.substeps if e.latency else 0
+        if lat > MAX_BATCH_LATENCY:
+            raise ConfigError(f"drone {i}: latency {lat} substeps; a DroneBatchOracle covers 0–{MAX_BATCH_LATENCY}")
+        sp = e.spread
+        mass, (ix, iy, iz), kf, km = (sp.mass, sp.inertia, sp.kf, sp.km) if sp else (1.0, (1.0, 1.0, 1.0), 1.0, 1.0)
+        if ix != iy:
+            raise ConfigError(f"drone {i}: inertia factors {sp.inertia} need Ixx = Iyy (one factor for both)")
+        wind = e.wind.steady if e.wind is not None else (0.0, 0.0, 0.0)
+        if wind[2] != 0.0:
+            raise ConfigError(f"drone {i}: steady wind {wind} m/s must be horizontal (z = 0)")
+        decay = math.exp(-DT_CTRL / SUBSTEPS / tau) if tau > 0 else 0.0
+        return [decay, float(lat), mass, ix, iz, kf, km, wind[0], wind[1]]
+
+    def for_drones(self, drones: Sequence[Effects]) -> DroneBatchOracle:
+        """This model bound to ``drones`` (an unbound one), or itself if already bound to exactly these.
+
+        A model bound to other drones is refused: its rows would fly the wrong drones.
+        """
+        drones = tuple(drones)
+        if self.drones is not None:
+            if self.drones != drones:
+                raise ConfigError(f"this DroneBatchOracle is bound to {len(self.drones)} other drones than the "
+                                  f"{len(drones)} flown; build it unbound (drones=None) to fly any batch")
+            return self
+        return DroneBatchOracle(drones, self.params, self.aero, self._damping_arg, name=self.name,
+                                device=self._device_arg)
+
+    def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
+        """The extra state of hover starts x (…, E, 13), row e drone e's.
+
+        Motors at its hover speed, the buffer holding its hover command, the battery's initial charge drawn, its
+        constants.
+        """
+        if self.drones is None:
+            raise ConfigError("an unbound DroneBatchOracle has no drones: bind it with for_drones(sim.drone_effects)")
+        E = len(self.drones)
+        if x.ndim < 2 or x.shape[-2] != E:
+            raise ConfigError(f"states {tuple(x.shape)} must be (…, {E}, 13): one row per bound drone")
+        b = self.battery
+        hover = torch.tensor(self._hover, dtype=x.dtype, device=x.device)
+        cmd = hover if b is None else torch.tensor([b.hover_command(h, b.initial_drawn) for h in self._hover],
+                                                   dtype=x.dtype, device=x.device)
+        parts = [hover[:, None].expand(E, 4), cmd[:, None].expand(E, 8)]
+        if b is not None:
+            parts.append(x.new_full((E, 1), b.initial_drawn))
+        parts.append(self._constants.to(x))
+        return torch.cat(parts, -1).expand(*x.shape[:-1], self.extra_dim).clone()
+
+    def held_extra(self, extra: Components, u: list[torch.Tensor]) -> Components:
+        """Motors settled at u (·V/V_ref with a battery), both buffered commands u, charge and constants kept."""
+        b, motor = self.battery, list(u)
+        if b is not None:
+            current = b.current_coeff * (u[0] ** 2 + u[1] ** 2 + u[2] ** 2 + u[3] ** 2)
+            volt = torch.clamp(b.v_full - b.dvoc_dq * extra[12] - b.r_internal * current, min=0.0)
+            motor = [c * (volt / b.v_ref) for c in u]
+        return motor + list(u) + list(u) + list(extra[12:])
+
+    def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
+        """One control step on 13 + extra_dim state and 4 RPM tensors (N,)."""
+        b = self.battery
+        i = 25 + (b is not None)
+        c = s[i:]
+        drone = DroneFactors(c[2], c[3], c[4], c[5], c[7], c[8], c[6])
+        kin, motor, drawn = lagged_step(self, s[:13], s[13:17], u, s[17:21], s[21:25], c[0], c[1], drone, b,
+                                        s[25] if b is not None else None, extra)
+        return kin + motor + list(u) + list(s[17:21]) + ([drawn] if b is not None else []) + list(c)
+
+    def step(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
+        """Next state (…, 13 + extra_dim); no input checks."""
+        return torch.stack(self.step_soa(list(x.unbind(-1)), list(rpm.unbind(-1))), -1)

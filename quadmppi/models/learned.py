@@ -16,6 +16,7 @@ from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel, DroneFactors
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.estimate import DRAWS, DroneEstimator
+from quadmppi.models.history import lagged_step
 from quadmppi.models.norm import Affine
 from quadmppi.sim.effects import EstimateNoise, add_estimate_noise
 
@@ -530,9 +531,8 @@ class MLPResidual(LearnedModel):
         """The identified base's control step (``cfg.identified``): next 13 kinematic values and motor speeds ω̂ (4).
 
         From the full state ``s`` (state_dim components): ĉ's drone (clamped to ``IDENTIFIED_BOUNDS``), ω̂ and the
-        last two commands. In substep j the motors get u_{t−L}, L = 0 for d ≤ j, 1 for j < d ≤ j + 5, else 2,
-        linearly between the two whole latencies around a fractional d̂; ω̂ ← cmd + (ω̂ − cmd)·e^(−Δt/τ̂); the
-        wrench from ω̂ (the order of ``models.history.MotorLagModel``); ``extra`` (6) are added accelerations.
+        last two commands, stepped by ``models.history.lagged_step`` (τ̂, a fractional latency d̂, no battery);
+        ``extra`` (6) are added accelerations.
         """
         c, n = self.n_cmd, self.n_motion
         i = 13 + c + n + self.n_filter
@@ -541,18 +541,9 @@ class MLPResidual(LearnedModel):
         tau = torch.clamp(est[0], *IDENTIFIED_BOUNDS["tau_m_s"])
         d = torch.clamp(est[1], *IDENTIFIED_BOUNDS["latency_substeps"])
         drone = DroneFactors(*[torch.clamp(v, lo, hi) for v in est[2:6]], est[6], est[7])
-        dt = DT_CTRL / SUBSTEPS
-        decay = torch.exp(-dt / tau)
-        u1, u2 = s[13:17], s[17:21]
-        kin = s[:13]
-        for j in range(SUBSTEPS):
-            w0, w1 = torch.clamp(j + 1 - d, 0.0, 1.0), torch.clamp(j + 6 - d, 0.0, 1.0)
-            cmd = [w0 * a + (w1 - w0) * b + (1 - w1) * e for a, b, e in zip(u, u1, u2, strict=True)]
-            motor = [m_c + (m - m_c) * decay for m_c, m in zip(cmd, motor, strict=True)]
-            thrust, torque, w2 = self.base.motor_accelerations(motor, drone)
-            kin = self.base.substep_soa(kin, thrust, torque, w2, dt, extra, drone)
+        decay = torch.exp(-DT_CTRL / SUBSTEPS / tau)
+        kin, motor, _ = lagged_step(self.base, s[:13], motor, u, s[13:17], s[17:21], decay, d, drone, extra=extra)
         return kin, motor
-
 
     def features(self, x: torch.Tensor, rpm: torch.Tensor) -> torch.Tensor:
         """The network inputs before normalisation (…, n_in).

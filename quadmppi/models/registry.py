@@ -70,22 +70,26 @@ def models_for(physics: str | Physics, learned: tuple[str, ...] = LEARNED_NAMES)
 
 
 def physical_model(name: str, physics: str | Physics, device: str | torch.device = "cpu") -> AnalyticalModel:
-    """A model that needs no training: 'analytical', or the 'oracle' of ``physics``."""
+    """A model that needs no training: 'analytical', or the 'oracle' of ``physics``.
+
+    The oracle of a randomised family (``RandomEffects``) is an unbound ``models.history.DroneBatchOracle``:
+    ``runner.evaluate`` binds it to the drones it flies (``DynamicsModel.for_drones``).
+    """
     spec, ph = get_model_spec(name), get_physics(physics)
     if spec.learned:
         raise ConfigError(f"model={name!r} is learned; load it from its checkpoint")
     if not spec.available_for(ph):
-        each = ""
-        if isinstance(ph.effects, RandomEffects):
-            each = (" (its drones differ: quadmppi.evaluation.per_drone.drone_oracle(physics, i) is drone i's exact "
-                    "model, evaluate_each_drone flies each episode with its own)")
-        raise ConfigError(f"model={name!r} has no definition for physics={ph.name!r}{each}; "
+        raise ConfigError(f"model={name!r} has no definition for physics={ph.name!r}; "
                           f"physics with an oracle: {_oracle_physics()}")
+    aero = tuple(e for e in ph.oracle_effects or () if e != "damping")
+    damping = PYBULLET_DEFAULT_DAMPING if "damping" in (ph.oracle_effects or ()) else None
+    if spec.oracle and isinstance(ph.effects, RandomEffects):  # drones that differ: each row carries its own
+        from quadmppi.models.history import DroneBatchOracle
+
+        return DroneBatchOracle(None, aero=aero, damping=damping, battery=ph.effects.battery, device=device)
     if spec.oracle and isinstance(ph.effects, Effects):  # a realistic drone: motors, latency, battery, wind
         from quadmppi.models.history import exact_model
 
-        aero = tuple(e for e in ph.oracle_effects if e != "damping")
-        damping = PYBULLET_DEFAULT_DAMPING if "damping" in ph.oracle_effects else None
         return exact_model(ph.effects, aero=aero, damping=damping, device=device)
     if spec.oracle:
         return AnalyticalModel(effects=ph.oracle_effects, device=device, name="oracle")

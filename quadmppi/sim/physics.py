@@ -99,7 +99,7 @@ STAGED_PHYSICS: dict[str, Physics] = {
                 description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
                             "estimate noise (../shared/DESIGN.md §8)"),
         Physics(name="realistic-random", backend="pybullet", aero=("ground_effect", "drag"),
-                effects=RandomEffects(), pid_inner_hz=240.0,
+                effects=RandomEffects(), pid_inner_hz=240.0, oracle_effects=("ground_effect", "drag", "damping"),
                 description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
     )
 }
