@@ -10,7 +10,7 @@ from quadmppi.data.dataset import DatasetConfig
 from quadmppi.evaluation.runner import table_setups
 from quadmppi.models import LEARNED_NAMES, MODEL_NAMES, models_for
 from quadmppi.models.registry import physical_model
-from quadmppi.sim import PHYSICS, PHYSICS_NAMES, ExplicitSim, Physics, get_physics, make_sim
+from quadmppi.sim import PHYSICS, PHYSICS_NAMES, STAGED_PHYSICS_NAMES, ExplicitSim, Physics, get_physics, make_sim
 from quadmppi.sim import physics as physics_mod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,6 +21,30 @@ def test_makefile_reads_the_same_names_as_the_registries():
                          check=True).stdout.splitlines()
     assert out[0].split(":")[1].split() == list(PHYSICS_NAMES)
     assert out[1].split(":")[1].split() == list(LEARNED_NAMES)
+    staged = subprocess.run(["make", "--no-print-directory", "names", "REALISTIC=1"], cwd=ROOT, capture_output=True,
+                            text=True, check=True).stdout.splitlines()  # the staged worlds join every stage
+    assert staged[0].split(":")[1].split() == list(PHYSICS_NAMES + STAGED_PHYSICS_NAMES)
+
+
+def test_each_world_trains_its_recipe():
+    """mlp-paper is the paper's everywhere; the residual gets a history where the drone has realistic effects."""
+    from dataclasses import replace
+
+    from quadmppi.learning.training import FAMILY_RESIDUAL, REALISTIC_RESIDUAL, TrainConfig, recipe
+
+    for ph in PHYSICS_NAMES + STAGED_PHYSICS_NAMES:
+        assert recipe("mlp-paper", ph) == (TrainConfig.default("mlp-paper"), None)
+    for ph in PHYSICS_NAMES:
+        assert recipe("mlp-residual", ph) == (TrainConfig.default("mlp-residual"), None)
+    noisy = replace(TrainConfig.default("mlp-residual"), input_noise=True)
+    assert recipe("mlp-residual", "realistic") == (noisy, REALISTIC_RESIDUAL)
+    assert recipe("mlp-residual", "realistic-random") == (noisy, FAMILY_RESIDUAL)
+    assert REALISTIC_RESIDUAL.motor_taus and not REALISTIC_RESIDUAL.identified
+    assert FAMILY_RESIDUAL.identified and FAMILY_RESIDUAL.estimate_drone and FAMILY_RESIDUAL.history == 4
+    with pytest.raises(ConfigError, match="physics='nope' is unknown"):
+        recipe("mlp-residual", "nope")
+    with pytest.raises(ConfigError, match="model='oracle' is not learned"):
+        recipe("oracle", "explicit")
 
 
 def test_unknown_names_list_the_allowed_ones():

@@ -124,6 +124,34 @@ class TrainConfig:
         raise ConfigError(f"model={kind!r} is not learned; allowed: {LEARNED_MODELS}")
 
 
+REALISTIC_RESIDUAL = MLPConfig(kind="mlp-residual", batch_norm=False, history=4, state_history=8,
+                               motor_taus=(0.03, 0.06, 0.12))
+"""The residual network of a realistic drone (one set of effects): the last 4 commands, 8 motions and a bank of
+motor-speed estimates (``docs/measurements/realistic_motors16.py``: 1.11× the oracle on ``realistic``)."""
+FAMILY_RESIDUAL = MLPConfig(kind="mlp-residual", batch_norm=False, history=4, state_history=12, estimate_drone=True,
+                            identified=True)
+"""The residual network of a randomised family: the identified base under an online estimate of each drone
+(``docs/measurements/realistic_identified.py``: 1.12× the per-drone oracle on ``realistic-random``)."""
+
+
+def recipe(kind: str, physics: str) -> tuple[TrainConfig, MLPConfig | None]:
+    """The training recipe and network config (None: the kind's default) of a learned model on a physics.
+
+    What notebook 02 trains. 'mlp-paper' is the paper's everywhere (no history: that is the point); 'mlp-residual'
+    the Markov residual on the ideal worlds, :data:`REALISTIC_RESIDUAL` where the drone has realistic effects and
+    :data:`FAMILY_RESIDUAL` where they are drawn per drone, both trained on the noisy view MPPI gives them
+    (``input_noise``).
+    """
+    from dataclasses import replace
+
+    from quadmppi.sim import RandomEffects, get_physics
+
+    cfg, effects = TrainConfig.default(kind), get_physics(physics).effects
+    if kind != "mlp-residual" or effects is None:
+        return cfg, None
+    return replace(cfg, input_noise=True), FAMILY_RESIDUAL if isinstance(effects, RandomEffects) else REALISTIC_RESIDUAL
+
+
 # -- transitions from the dataset ---------------------------------------------------------------
 
 

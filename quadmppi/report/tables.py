@@ -275,16 +275,16 @@ def paired_statements(episodes: pd.DataFrame, metric: str = "pos_err", q_preset:
 
 
 def load_prediction_errors(results_dir: str | Path) -> pd.DataFrame:
-    """Every ``results/prediction/<physics>-<learned model>.csv`` of the registered physics and learned models.
+    """Every ``results/prediction/<physics>-<learned model>.csv`` of the registered (and staged) physics and models.
 
     In one frame with :data:`PREDICTION_COLUMNS` (the analytical/oracle rows, repeated in each file
     of a physics, once). Reads only; an empty frame where notebook 02 has written nothing.
     """
     from quadmppi.models.registry import LEARNED_NAMES
-    from quadmppi.sim.physics import PHYSICS_NAMES
+    from quadmppi.sim.physics import PHYSICS_NAMES, STAGED_PHYSICS_NAMES
 
     d = Path(results_dir) / "prediction"
-    files = [d / f"{ph}-{m}.csv" for ph in PHYSICS_NAMES for m in LEARNED_NAMES]
+    files = [d / f"{ph}-{m}.csv" for ph in PHYSICS_NAMES + STAGED_PHYSICS_NAMES for m in LEARNED_NAMES]
     frames = [pd.read_csv(f) for f in files if f.exists()]
     if not frames:
         return pd.DataFrame(columns=PREDICTION_COLUMNS)
