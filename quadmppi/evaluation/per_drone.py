@@ -3,8 +3,10 @@
 On a randomised family (``realistic-random``) every drone draws its motor lag, latency, parameters and wind, so
 no single model is exact for the batch. :func:`drone_oracle` is the exact model of drone i (``models.history.
 exact_model`` of its draws) and :func:`evaluate_each_drone` flies episode i alone on that drone
-(``Simulator.drone_ids``: the same draws, gusts and estimate noise as drone i of a batched evaluation), so its
-rows pair episode by episode with any other model's: the ceiling of a model that knows each drone.
+(``Simulator.drone_ids``: the same draws, gusts, estimate noise and MPPI noise as drone i of a batched evaluation),
+so its rows pair episode by episode with any other model's: the ceiling of a model that knows each drone. It is the
+eager reference; the registry's oracle of such a family (``models.history.DroneBatchOracle``) flies the whole batch
+at once with the same numbers to rounding.
 """
 
 from __future__ import annotations
