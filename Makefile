@@ -95,13 +95,12 @@ TIMINGS := --timings $(RESULTS)/timings.csv
 # checks them against the Python registries).
 PHYSICS := $(shell grep -oE '^ +Physics."[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
 LEARNED := $(shell grep -oE '^LEARNED_MODELS = .*' quadmppi/models/learned.py | grep -oE '"[a-z0-9-]+"' | tr -d '"')
-# `make report REALISTIC=1` adds the staged worlds (STAGED_PHYSICS: `realistic`, `realistic-random`) to every
-# stage: their datasets, trainings (learning.training.recipe) and Table 1 rows. Not the default yet: they add
-# ≈ 45 min on two cores (README 'A realistic Crazyflie').
-STAGED := $(shell grep -oE '^ +Physics.name="[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
-REALISTIC ?= 0
-ifeq ($(REALISTIC),1)
-PHYSICS += $(STAGED)
+# `make report STAGED=1` adds the staged worlds (quadmppi/sim/physics.py STAGED_PHYSICS, written `Physics(name=`;
+# none since session 22) to every stage: their datasets, trainings (learning.training.recipe) and Table 1 rows.
+STAGED_NAMES := $(shell grep -oE '^ +Physics.name="[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
+STAGED ?= 0
+ifeq ($(STAGED),1)
+PHYSICS += $(STAGED_NAMES)
 endif
 # What each stage's artifacts depend on (the runner quadmppi/pipeline.py and the benchmarks are not inputs).
 Q := quadmppi
@@ -218,8 +217,8 @@ P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) -p plain_episodes $(PLAIN_EPISODES) \
 	-p gen_episodes $(GEN_EPISODES) -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
 # `make PHYSICS="explicit"` restricts every stage to those physics (make verify does); the evaluation
-# is then told the list (by default it evaluates every registered physics), as with REALISTIC=1.
-ifneq ($(filter command line,$(origin PHYSICS))$(filter 1,$(REALISTIC)),)
+# is then told the list (by default it evaluates every registered physics), as with STAGED=1.
+ifneq ($(filter command line,$(origin PHYSICS))$(filter 1,$(STAGED)),)
 P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
 endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \

@@ -410,17 +410,16 @@ def test_closed_loop_metrics_use_the_true_state(params):
 # -- realistic and realistic-random -----------------------------------------------------------------
 
 
-def test_staged_physics_are_simulated_but_kept_out_of_the_pipeline():
-    assert set(STAGED_PHYSICS) == {"realistic", "realistic-random"}
+def test_the_realistic_worlds_are_pipeline_physics():
     assert not set(STAGED_PHYSICS) & set(PHYSICS_NAMES)
     out = subprocess.run(["make", "--no-print-directory", "names"], cwd=ROOT, capture_output=True, text=True,
-                         check=True).stdout.splitlines()
-    assert out[0].split(":")[1].split() == ["explicit", "pybullet", "pybullet-aero"]
+                         check=True).stdout.splitlines()  # in every stage since session 22
+    assert out[0].split(":")[1].split() == ["explicit", "pybullet", "pybullet-aero", "realistic", "realistic-random"]
     r = get_physics("realistic")
     assert r.backend == "pybullet" and set(r.aero) == {"drag", "ground_effect"}
     assert r.effects == Effects.realistic() and set(r.effects.on) == set(fx._EFFECT_TYPES)
     assert isinstance(get_physics("realistic-random").effects, RandomEffects)
-    with pytest.raises(ConfigError, match=r"physics='nope' is unknown; allowed: .*pybullet-aero.*staged.*realistic"):
+    with pytest.raises(ConfigError, match=r"physics='nope' is unknown; allowed: .*pybullet-aero.*realistic-random"):
         get_physics("nope")
 
 

@@ -21,7 +21,7 @@ def test_makefile_reads_the_same_names_as_the_registries():
                          check=True).stdout.splitlines()
     assert out[0].split(":")[1].split() == list(PHYSICS_NAMES)
     assert out[1].split(":")[1].split() == list(LEARNED_NAMES)
-    staged = subprocess.run(["make", "--no-print-directory", "names", "REALISTIC=1"], cwd=ROOT, capture_output=True,
+    staged = subprocess.run(["make", "--no-print-directory", "names", "STAGED=1"], cwd=ROOT, capture_output=True,
                             text=True, check=True).stdout.splitlines()  # the staged worlds join every stage
     assert staged[0].split(":")[1].split() == list(PHYSICS_NAMES + STAGED_PHYSICS_NAMES)
 
@@ -34,7 +34,7 @@ def test_each_world_trains_its_recipe():
 
     for ph in PHYSICS_NAMES + STAGED_PHYSICS_NAMES:
         assert recipe("mlp-paper", ph) == (TrainConfig.default("mlp-paper"), None)
-    for ph in PHYSICS_NAMES:
+    for ph in ("explicit", "pybullet", "pybullet-aero"):
         assert recipe("mlp-residual", ph) == (TrainConfig.default("mlp-residual"), None)
     noisy = replace(TrainConfig.default("mlp-residual"), input_noise=True)
     assert recipe("mlp-residual", "realistic") == (noisy, REALISTIC_RESIDUAL)

@@ -1,6 +1,7 @@
 """Issue 13: the realistic worlds through the pipeline's own notebooks 01–03 at full parameters (session 22).
 
-`make report REALISTIC=1` adds `realistic` and `realistic-random` to every stage; their stages alone are
+`make report REALISTIC=1` added `realistic` and `realistic-random` to every stage (the default since, later in session
+22); their stages alone are
 `make build/03_evaluate.done PHYSICS="realistic realistic-random"` from an empty tree (datasets 100 × 27 drones,
 each world's `learning.training.recipe`, the evaluation set of 100 episodes with `OURS`, the presets, plain and
 generalisation rows as for every world). This script reads that run's results folder and writes what the report

@@ -82,28 +82,25 @@ PHYSICS: dict[str, Physics] = {
         Physics("pybullet-aero", "pybullet", aero=("ground_effect", "drag"), low_altitude=True,
                 oracle_effects=("ground_effect", "drag", "damping"),
                 description="PyBullet with drag and ground effect, flown at 5–30 cm"),
+        Physics("realistic", "pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
+                oracle_effects=("ground_effect", "drag", "damping"), pid_inner_hz=240.0,
+                description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
+                            "estimate noise (../shared/DESIGN.md §8)"),
+        Physics("realistic-random", "pybullet", aero=("ground_effect", "drag"),
+                effects=RandomEffects(), pid_inner_hz=240.0, oracle_effects=("ground_effect", "drag", "damping"),
+                description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
     )
 }
 """Every physics of the pipeline by name (the Makefile greps these entries' ``Physics("name"`` lines)."""
 PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
 """The pipeline's physics names, in table order (datasets, trainings and Table 1 rows for each)."""
 
-# Staged worlds: simulated, not yet in the pipeline. Written ``Physics(name=...)`` so that the Makefile's
-# grep (`^ +Physics."name"`) skips them; tests/test_registry.py checks that `make names` = PHYSICS_NAMES.
-# Move an entry up into PHYSICS (as ``Physics("name", ...)``) when its datasets and models exist.
-STAGED_PHYSICS: dict[str, Physics] = {
-    p.name: p
-    for p in (
-        Physics(name="realistic", backend="pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
-                oracle_effects=("ground_effect", "drag", "damping"), pid_inner_hz=240.0,
-                description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
-                            "estimate noise (../shared/DESIGN.md §8)"),
-        Physics(name="realistic-random", backend="pybullet", aero=("ground_effect", "drag"),
-                effects=RandomEffects(), pid_inner_hz=240.0, oracle_effects=("ground_effect", "drag", "damping"),
-                description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
-    )
-}
-"""Physics simulated but not yet in the pipeline (no datasets, models or Table 1 rows), by name."""
+# Staged worlds: simulated, not yet in the default pipeline. Written ``Physics(name=...)`` so that the Makefile's
+# grep (`^ +Physics."name"`) skips them (`make report STAGED=1` adds them to every stage); tests/test_registry.py
+# checks that `make names` = PHYSICS_NAMES. Move an entry up into PHYSICS (as ``Physics("name", ...)``) when its
+# stages fit the build. Empty since session 22, when `realistic` and `realistic-random` moved up.
+STAGED_PHYSICS: dict[str, Physics] = {}
+"""Physics simulated but not yet in the default pipeline, by name."""
 STAGED_PHYSICS_NAMES: tuple[str, ...] = tuple(STAGED_PHYSICS)
 """The staged physics names."""
 
