@@ -164,6 +164,34 @@ def test_crash_in_mid_flight_keeps_counting_error():
     assert df.pos_err[1] > 0.5  # the frozen drone stays far from the reference at −2 m
 
 
+def test_mppi_drops_a_crashed_episode_without_changing_the_others():
+    """A drone diving into the ground leaves MPPI's batch at the step after its crash: it is sent HOVER_RPM from
+    then on, its post-crash commands leave the control-quality metrics, and the healthy drone flies exactly as
+    beside a drone that never crashes (keep() is exact)."""
+    from quadmppi.core.params import cf2x
+    from quadmppi.evaluation.runner import control_quality
+
+    kw = {"model": AnalyticalModel(), "mppi_cfg": TINY_MPPI, "progress": False, "tail_s": 0.0}
+    b = Line((0.0, 0.0, 1.0), (0.5, 0.0, 1.0), 1.5)
+    dive = Line((0.5, 0.5, 0.3), (0.5, 0.5, -2.0), 0.6, hold=0.9)
+    crash = evaluate("explicit", "mppi", [dive, b], **kw)
+    calm = evaluate("explicit", "mppi", [Hover((0.5, 0.5, 0.3), dive.duration), b], **kw)
+    assert list(crash.episodes.crashed) == [True, False] and not calm.episodes.crashed.any()
+    np.testing.assert_array_equal(crash.flight.states[:, 1], calm.flight.states[:, 1])
+    np.testing.assert_array_equal(crash.flight.rpm[:, 1], calm.flight.rpm[:, 1])
+    k = int(np.argmax(crash.flight.crashed[:, 0]))  # the first sample at which drone 0 has crashed
+    assert 0 < k < len(crash.flight.t) - 10
+    np.testing.assert_array_equal(crash.flight.rpm[k:, 0], cf2x().hover_rpm)  # the wreck: no MPPI any more
+    assert not np.all(crash.flight.rpm[:k, 0] == cf2x().hover_rpm)
+    # its control quality counts commands 0 … k−1 only (command k − 1 led into the crash)
+    f = crash.flight
+    rot = rotations.quat_to_matrix(f.states[..., 3:7])
+    mask = np.ones(f.crashed.shape, bool)
+    mine = control_quality(f.rpm[:k, :1], rot[:k + 1, :1], mask[:k + 1, :1], cf2x().max_rpm)
+    np.testing.assert_allclose(crash.episodes.du_mean[0], mine["du_mean"][0], rtol=1e-12)
+    np.testing.assert_allclose(crash.episodes.motor_limit_frac[0], mine["motor_limit_frac"][0], rtol=1e-12)
+
+
 def test_mppi_retires_finished_episodes_without_changing_the_others():
     """Episode 0 ends after 0.5 s and leaves MPPI's batch: episode 1 flies exactly as when episode 0
     lasts the whole time, and episode 0's window is unchanged up to its end."""
@@ -300,3 +328,10 @@ def test_control_quality_against_hand_values():
     assert q["du_mean"][0] == pytest.approx(5.0)
     assert q["motor_limit_frac"][0] == pytest.approx(0.5)  # command 1 has motor 0 at MAX_RPM; command 2 is outside
     assert q["tilt_max"][0] == pytest.approx(0.3)
+    # crashed at sample 2: command 1 (which led into the crash) still counts, command 2 would not
+    crashed = np.array([[False], [False], [True], [True]])
+    q = control_quality(rpm, rot, np.ones((4, 1), bool), 110.0, crashed)
+    assert q["du_mean"][0] == pytest.approx(5.0) and q["motor_limit_frac"][0] == pytest.approx(0.5)
+    assert q["tilt_max"][0] == pytest.approx(np.pi / 2)  # the wreck's attitude is still the flight's
+    q = control_quality(rpm, rot, np.ones((4, 1), bool), 110.0)  # without crash flags command 2 counts
+    assert q["du_mean"][0] == pytest.approx((5.0 + 25.0) / 2) and q["motor_limit_frac"][0] == pytest.approx(2 / 3)

@@ -216,6 +216,31 @@ def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
             batched.keep(bad)
 
 
+@pytest.mark.slow
+def test_compiled_keep_reuses_one_graph_for_every_batch_size(model):
+    """Compiled, the batch size is symbolic from the first call: keep() from 3 episodes to 2 compiles nothing new,
+    and the commands are those of the episodes flown eagerly batch by batch (rtol 1e-5, the fused tanh's rounding)."""
+    from torch._dynamo.utils import counters
+
+    T, seeds = 4, [3, 4, 5]
+    cfg = MPPIConfig(K=32, T=T)
+    x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
+    ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8)), _ref(T, pos=(-0.2, 0.4, 1.0))])
+    fast = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds, compile=True)
+    eager = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
+    graphs = []
+    for step in range(4):
+        if step == 2:
+            fast.keep([0, 2])
+            eager.keep([0, 2])
+            x, ref = x[[0, 2]], ref[[0, 2]]
+        uf = fast.command(x, ref)
+        graphs.append(counters["stats"]["unique_graphs"])
+        np.testing.assert_allclose(uf, eager.command(x, ref), rtol=1e-5, atol=1e-2)
+        x = model.step(x, torch.as_tensor(uf, dtype=torch.float32))
+    assert graphs[-1] == graphs[0], f"graphs compiled per step: {graphs}"  # none after the first call
+
+
 # -- 6. fast path vs a plain loop-based MPPI ----------------------------------------------------
 class PlainMPPI:
     """The textbook algorithm, one sample and one time step at a time (no batching tricks)."""

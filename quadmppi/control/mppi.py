@@ -472,8 +472,9 @@ class MPPI:
         options, self.chunk = compile_options(self.device, cfg.T, chunk)
         # torch.compile's mode of the rollout ('default'; 'reduce-overhead' on CUDA); None: eager
         self.compile_mode = options.get("mode", "default") if compile else None
-        # dynamic=None: static shapes first; after keep() changes E PyTorch recompiles once with a
-        # symbolic batch size and reuses that for every later size.
+        # the batch size E is marked dynamic in every call (rollout_costs, where E > 1), so one graph serves the
+        # whole batch and every size keep() leaves; a static first graph and its symbolic recompile at the first
+        # keep() cost a second compile (~20 s cold) for the same numbers (bit-identical, tests/test_mppi.py)
         self._steps = self._horizon_steps
         if compile:
             # every controller instance and batch size adds a guarded entry for the same code; PyTorch's
@@ -595,8 +596,14 @@ class MPPI:
         d = self.d[:, :, None].contiguous() if self.cfg.observer_gain else None
         if self.slope is not None:  # (3, n_obs, E, 1): d, its slope c and the components' values now
             d = torch.stack([d, self.slope.slope[:, :, None], x0[:, self.observe].T[:, :, None]]).contiguous()
+        dyn = self.compile_mode is not None and E > 1  # one graph for every batch size (see __init__)
         for t in range(0, T, self.chunk):
-            s, dead, S, c = self._steps(s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
+            args = (s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
+            if dyn:  # E's dimension in each argument
+                for a, dim in zip(args, (1, 2, 2, 0, 0, None if d is None else d.dim() - 2), strict=True):
+                    if dim is not None:
+                        torch._dynamo.mark_dynamic(a, dim)
+            s, dead, S, c = self._steps(*args)
         terminal = self.cost.terminal(c, dead)
         if terminal is not None:
             S = S + terminal

@@ -80,15 +80,18 @@ def mean_abs_delta_u(rpm: np.ndarray, mask: np.ndarray | None = None) -> np.ndar
         return np.where(n > 0, (du * both).sum(0) / np.maximum(n, 1), np.nan)
 
 
-def control_quality(rpm: np.ndarray, rot: np.ndarray, mask: np.ndarray, max_rpm: float) -> dict[str, np.ndarray]:
+def control_quality(rpm: np.ndarray, rot: np.ndarray, mask: np.ndarray, max_rpm: float,
+                    crashed: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-episode control quality from a flight's commands and attitudes.
 
     ``rpm`` (S, E, 4) applied from t_k to t_{k+1}, ``rot`` (S+1, E, 3, 3) body→world, ``mask`` (S+1, E)
-    the samples in each episode's metrics window. Returns ``du_mean`` (mean |Δu| per step, RPM: see
-    :func:`mean_abs_delta_u`), ``motor_limit_frac`` (fraction of the window's control steps in which a
-    motor sits at 0 or MAX_RPM) and ``tilt_max`` (peak angle between body z and world z, rad).
+    the samples in each episode's metrics window, ``crashed`` (S+1, E) the crash flags (None: no crash): the
+    commands count while the drone flies, up to the one that led into its crash (a wreck's commands are not
+    control). Returns ``du_mean`` (mean |Δu| per step, RPM: see :func:`mean_abs_delta_u`),
+    ``motor_limit_frac`` (fraction of those control steps in which a motor sits at 0 or MAX_RPM) and
+    ``tilt_max`` (peak angle between body z and world z over the window, rad).
     """
-    cmd = mask[1:]  # command k leads to sample k + 1
+    cmd = mask[1:] if crashed is None else mask[1:] & ~crashed[:-1]  # command k leads to sample k + 1
     at_limit = ((rpm <= 0.0) | (rpm >= max_rpm * (1 - 1e-9))).any(-1)
     n = np.maximum(cmd.sum(0), 1)
     tilt = np.arccos(np.clip(rot[..., 2, 2], -1.0, 1.0))
@@ -132,7 +135,9 @@ def evaluate(
     all E episodes, divided by E (batch-amortised ms per episode and control step). ``compile``
     fuses MPPI's horizon step with torch.compile. ``q`` is the Q of MPPI's eq. (3) cost (a preset name,
     a 12-vector diagonal or a 12×12 matrix).
-    A crash freezes that drone (its error keeps counting) and never stops the others.
+    A crash freezes that drone (its error keeps counting) and never stops the others; MPPI drops a crashed
+    episode from its batch at the next control step (the wreck gets HOVER_RPM; its commands leave the
+    control-quality metrics, :func:`control_quality`), so a crash costs no more rollouts.
     The PID flies with ``pid_gains`` (default: ``default_gains(Physics.pid_inner_hz)``) and,
     where the physics asks for it (``Physics.pid_inner_hz``), its attitude loop at the physics rate.
     ``drone_ids`` are the simulated drones' indices (``Simulator``; default 0 … E − 1): ``[i]`` flies episode i
@@ -198,8 +203,9 @@ def evaluate(
         def policy(k: int, state: DroneState) -> np.ndarray:
             nonlocal active
             # step k moves the state to t_{k+1}; an episode whose window ended before that hovers on
-            # outside the metrics, and MPPI drops it from its batch
-            keep = durations[active] >= (k + 1) * DT_CTRL - 1e-9
+            # outside the metrics, and MPPI drops it from its batch, as it drops a crashed one (frozen by the
+            # simulator, whatever it is sent)
+            keep = (durations[active] >= (k + 1) * DT_CTRL - 1e-9) & ~state.crashed[active]
             if not keep.all():
                 nonfinite[active[~keep]] = mppi.nonfinite[torch.as_tensor(~keep)].numpy()
                 active = active[keep]
@@ -242,7 +248,7 @@ def evaluate(
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
     m = tracking_metrics(flight.pos, rot, ref, mask)
-    m |= control_quality(flight.rpm, rot, mask, sim.params.max_rpm)
+    m |= control_quality(flight.rpm, rot, mask, sim.params.max_rpm, flight.crashed)
     crashed = (flight.crashed & mask).any(0)
     df = pd.DataFrame({"episode": np.arange(E), **m, "crashed": crashed, "duration_s": durations})
     if controller == "mppi":
