@@ -52,11 +52,21 @@ def hover(n=1, z=1.0):
 # -- every effect off: today's simulators, bit for bit ----------------------------------------------
 
 # sha256 of Flight.states of the flight below, computed with the code before the effects existed.
-GOLDEN = {
-    "explicit": "a6cbd189a2b954380da71be9345e3c64679765dc38a1e4d9058bc67d8b90a0ac",
-    "pybullet": "a788346d35a368986e58d1c0e50baeb932cfca7d6444dd15793c26386c360777",
-    "pybullet-aero": "749221e04241b06cf61723e0093044938c0f9ecde0e54f3b2512dd6418b6eba3",
+GOLDEN = {  # drone 0's final state, the sample at which drone 1 has crashed and where it lies (recorded at ec137c0)
+    "explicit": ([-0.190119653259, -0.354356726239, 0.878423352241, 0.672853748477, -0.240070365459, 0.058542067485,
+                  0.697285364198, -1.096282187371, -2.239309990642, -1.214284881268, 5.157150848369, -0.112907490093,
+                  0.401966089527], 22, [0.702376821881, -0.39029158985, 0.011085960193]),
+    "pybullet": ([-0.20834699978, -0.395096802076, 0.857214136028, 0.688352800533, -0.231659379944, 0.074105381141,
+                  0.683383308378, -1.105080252876, -2.369003296864, -1.354790998517, 3.986795111886, 0.449194114497,
+                  0.726741756317], 19, [0.621829555688, -0.316987855745, 0.054227248869]),
+    "pybullet-aero": ([-0.203083345547, -0.385190403183, 0.85942763461, 0.688389876593, -0.231636923499,
+                       0.074140937779, 0.68334971634, -1.063351986878, -2.288580900637, -1.329201897836,
+                       3.985490232287, 0.450599348018, 0.726744376634], 25, [0.79118804166, -0.456579844759,
+                                                                            0.037795078476]),
 }
+"""The flights of :func:`_golden_flight` before the effects existed, to 1e-9: a recorded hash of the states held only
+on one CPU (the last bits of NumPy's and PyBullet's float maths differ between AVX2 and AVX-512 machines; the
+hashes recorded on an AVX-512 machine failed on an AVX2 one), so bit-identity is checked within the run."""
 NEUTRAL = Effects(motor=MotorLag(0.0), latency=Latency(0), spread=ParamSpread())
 """Effects switched on at values that change nothing: lag 0, latency 0, every factor 1."""
 
@@ -72,7 +82,12 @@ def _golden_flight(physics, **kw):
 @pytest.mark.parametrize("effects", [None, Effects(), NEUTRAL], ids=["none", "all-off", "neutral"])
 def test_every_effect_off_is_bit_identical_to_today(physics, effects):
     flight = _golden_flight(physics, effects=effects)
-    assert hashlib.sha256(np.ascontiguousarray(flight.states).tobytes()).hexdigest() == GOLDEN[physics]
+    bare = flight if effects is None else _golden_flight(physics)
+    np.testing.assert_array_equal(flight.states, bare.states)  # effects off: bit-identical to no effects
+    final, k_crash, wreck = GOLDEN[physics]
+    np.testing.assert_allclose(flight.states[-1, 0], final, rtol=1e-9, atol=1e-11)
+    assert int(np.argmax(flight.crashed[:, 1])) == k_crash
+    np.testing.assert_allclose(flight.states[-1, 1, :3], wreck, rtol=1e-9, atol=1e-11)
     assert flight.observed is None
 
 

@@ -90,10 +90,12 @@ class PyBulletSim(Simulator):
         self._urdf_text = params_urdf(self.params)
         self._client = p.connect(p.DIRECT)
         self._ids: list[int] = []
+        self._cached: np.ndarray | None = None  # the last _read() while nothing has moved the bodies since
         self._build_world()
 
     def _build_world(self) -> None:
         c = self._client
+        self._cached = None
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -self.params.gravity, physicsClientId=c)
         p.setTimeStep(self.dt, physicsClientId=c)
@@ -142,6 +144,7 @@ class PyBulletSim(Simulator):
     # -- hooks ------------------------------------------------------------------------------
     def _set_state(self, x: np.ndarray, mask: np.ndarray | None = None) -> None:
         c = self._client
+        self._cached = None
         for i, body in enumerate(self._ids):
             if mask is not None and not mask[i]:
                 continue
@@ -151,14 +154,20 @@ class PyBulletSim(Simulator):
             p.resetBaseVelocity(body, x[i, 7:10].tolist(), w_world.tolist(), physicsClientId=c)
 
     def _read(self) -> np.ndarray:
-        """Flat [pos, quat, vel, ang_vel(world)] (N, 13) straight from PyBullet."""
-        c = self._client
-        out = np.empty((self.n_drones, 13))
-        for i, body in enumerate(self._ids):
-            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
-            lin, ang = p.getBaseVelocity(body, physicsClientId=c)
-            out[i] = (*pos, *orn, *lin, *ang)
-        return out
+        """Flat [pos, quat, vel, ang_vel(world)] (N, 13) from PyBullet, a fresh array.
+
+        Read once per state: a step's substep state (an inner loop's) and the next substep's wrench, or a control
+        step's end state and the next one's first wrench, share one read (until a step or a reset moves the bodies).
+        """
+        if self._cached is None:
+            c = self._client
+            out = np.empty((self.n_drones, 13))
+            for i, body in enumerate(self._ids):
+                pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
+                lin, ang = p.getBaseVelocity(body, physicsClientId=c)
+                out[i] = (*pos, *orn, *lin, *ang)
+            self._cached = out
+        return self._cached.copy()
 
     def _get_state(self) -> np.ndarray:
         x = self._read()
@@ -199,6 +208,7 @@ class PyBulletSim(Simulator):
             p.applyExternalForce(body, -1, force[i].tolist(), pos[i].tolist(), p.WORLD_FRAME, physicsClientId=c)
             p.applyExternalTorque(body, -1, torque[i].tolist(), p.WORLD_FRAME, physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
+        self._cached = None
 
     def _detect_crash(self, x: np.ndarray) -> np.ndarray:
         crashed = super()._detect_crash(x)
