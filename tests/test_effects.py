@@ -1,7 +1,6 @@
 """The realistic effects (quadmppi/sim/effects.py), each against its own formula, in both backends."""
 
 import dataclasses
-import hashlib
 import math
 import subprocess
 from pathlib import Path
