@@ -50,7 +50,7 @@ def hover(n=1, z=1.0):
 
 # -- every effect off: today's simulators, bit for bit ----------------------------------------------
 
-# sha256 of Flight.states of the flight below, computed with the code before the effects existed.
+# the flight below as the code before the effects existed flew it (GOLDEN's docstring says why not a hash).
 GOLDEN = {  # drone 0's final state, the sample at which drone 1 has crashed and where it lies (recorded at ec137c0)
     "explicit": ([-0.190119653259, -0.354356726239, 0.878423352241, 0.672853748477, -0.240070365459, 0.058542067485,
                   0.697285364198, -1.096282187371, -2.239309990642, -1.214284881268, 5.157150848369, -0.112907490093,

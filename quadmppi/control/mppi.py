@@ -599,7 +599,7 @@ class MPPI:
         dyn = self.compile_mode is not None and E > 1  # one graph for every batch size (see __init__)
         for t in range(0, T, self.chunk):
             args = (s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
-            if dyn:  # E's dimension in each argument
+            if dyn and t == 0:  # E's dimension in each argument (later calls match the symbolic graph's guards)
                 for a, dim in zip(args, (1, 2, 2, 0, 0, None if d is None else d.dim() - 2), strict=True):
                     if dim is not None:
                         torch._dynamo.mark_dynamic(a, dim)
