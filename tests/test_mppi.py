@@ -532,6 +532,65 @@ def test_chunked_rollout_gives_the_same_costs(model):
     torch.testing.assert_close(a.rollout_costs(x, v, ref), b.rollout_costs(x, v, ref))
 
 
+@pytest.mark.parametrize(("E", "block", "sizes"), [(1, 3, [1]), (5, 0, [5]), (5, 2, [2, 3]), (7, 3, [2, 2, 3]),
+                                                    (9, 4, [3, 3, 3]), (3, 1, [3]), (4, 1, [2, 2])])
+def test_rollout_blocks_cover_the_batch_without_a_lone_episode(model, E, block, sizes):
+    mppi = quad_mppi(model, MPPIConfig(K=32, T=2))
+    mppi.block = block
+    blocks = mppi.blocks(E)
+    assert [b.stop - b.start for b in blocks] == sizes
+    assert blocks[0].start == 0 and blocks[-1].stop == E
+    assert all(a.stop == b.start for a, b in zip(blocks[:-1], blocks[1:], strict=True))
+
+
+def _blocked_pair(compile: bool = False) -> tuple:
+    """Controllers of a random residual network over E = 7 episodes, one batch and in blocks of 2, 2, 3 episodes,
+    with the model-error estimate and its slope on; and their rollout inputs (x, v, ref)."""
+    from quadmppi.models.learned import MLPConfig, build_learned
+
+    torch.manual_seed(3)
+    net = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", batch_norm=False, history=2))
+    for p in net.parameters():
+        p.data.normal_(0.0, 0.3)
+    K, T, E = 24, 5, 7
+    cfg = MPPIConfig(K=K, T=T, observer_gain=0.5, observer_slope=0.02, include_nominal=False)
+    whole, blocked = (quad_mppi(net, cfg, n_episodes=E, compile=compile) for _ in range(2))
+    assert whole.block == net.rollout_block // K > 0  # a network is blocked on CPU by default
+    whole.block, blocked.block = 0, 3
+    assert [b.stop - b.start for b in blocked.blocks(E)] == [2, 2, 3]
+    x = torch.cat([_state(pos=(0.1 * e, 0.0, 1.0), vel=(0.2, 0.0, -0.1 * e))[None] for e in range(E)])
+    x = torch.cat([x, net.initial_extra(x)], -1)
+    ref = torch.stack([_ref(T, pos=(0.1 * e + 0.2, 0.1, 1.0)) for e in range(E)])
+    for m in (whole, blocked):
+        m.d = torch.randn(m.d.shape, generator=torch.Generator().manual_seed(2)) * 0.01
+        m.slope.stats[2:] = 1.0
+        m.slope.stats[3] = -0.5
+    v = whole.U[..., None] + 200.0 * torch.randn(T, 4, E, K, generator=torch.Generator().manual_seed(1))
+    return whole, blocked, (x, v, ref)
+
+
+def test_blocked_rollout_gives_the_same_costs_bit_for_bit():
+    """A learned model's rollouts in blocks of episodes cost each sample exactly what one batch does (a matrix
+    product's column does not depend on the other columns)."""
+    whole, blocked, args = _blocked_pair()
+    a, b = whole.rollout_costs(*args), blocked.rollout_costs(*args)
+    assert torch.isfinite(a).all() and a.std() > 0
+    assert torch.equal(a, b)
+
+
+@pytest.mark.slow
+def test_compiled_blocked_rollout_gives_the_same_costs_in_one_graph():
+    """Compiled, blocks of 2 and 3 episodes share the one symbolic graph, and cost what the whole batch does."""
+    from torch._dynamo.utils import counters
+
+    whole, blocked, args = _blocked_pair(compile=True)
+    a = whole.rollout_costs(*args)
+    before = counters["stats"]["unique_graphs"]
+    b = blocked.rollout_costs(*args)
+    assert counters["stats"]["unique_graphs"] == before  # the whole batch's symbolic graph serves both block sizes
+    assert torch.equal(a, b)
+
+
 # -- 10. the sampler knows no quadcopter ---------------------------------------------------------
 class DoubleIntegrator:
     """A 1-D double integrator [p, v] under an acceleration u (no quadcopter, no DynamicsModel)."""

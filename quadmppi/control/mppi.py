@@ -470,6 +470,9 @@ class MPPI:
         self.u_init = torch.as_tensor(init, dtype=self.dtype, device=self.device)
         self._lo64, self._hi64 = lo, hi
         options, self.chunk = compile_options(self.device, cfg.T, chunk)
+        # episodes per rollout block (0: the whole batch): on CPU a model's ``rollout_block`` samples
+        samples = int(getattr(self.model, "rollout_block", 0)) if self.device.type == "cpu" else 0
+        self.block = max(1, samples // cfg.K) if samples else 0
         # torch.compile's mode of the rollout ('default'; 'reduce-overhead' on CUDA); None: eager
         self.compile_mode = options.get("mode", "default") if compile else None
         # the batch size E is marked dynamic in every call (rollout_costs, where E > 1), so one graph serves the
@@ -585,18 +588,41 @@ class MPPI:
 
         A non-finite total (the model produced NaN/inf along that sample) counts as 1e30, so the sample
         gets no weight, and is counted per episode in ``self.nonfinite`` (since ``reset``), so that a
-        model that diverges inside the rollouts is reported instead of hidden.
+        model that diverges inside the rollouts is reported instead of hidden. The episodes are rolled out
+        in blocks of ``self.block`` (:meth:`blocks`), each block's whole horizon before the next; every
+        sample's cost is the same as in one batch (its arithmetic does not depend on the others).
         """
         T, _, E, K = v.shape
         nx = x0.shape[-1]
-        s = x0.T[:, :, None].expand(nx, E, K).contiguous()
-        refs = ref.permute(1, 2, 0).unsqueeze(-1).contiguous()  # (T, n_ref, E, 1)
-        dead = torch.zeros(E, K, dtype=torch.bool, device=self.device)
-        S = torch.zeros(E, K, dtype=self.dtype, device=self.device)
-        d = self.d[:, :, None].contiguous() if self.cfg.observer_gain else None
+        s = x0.T[:, :, None].expand(nx, E, K)
+        refs = ref.permute(1, 2, 0).unsqueeze(-1)  # (T, n_ref, E, 1)
+        d = self.d[:, :, None] if self.cfg.observer_gain else None
         if self.slope is not None:  # (3, n_obs, E, 1): d, its slope c and the components' values now
-            d = torch.stack([d, self.slope.slope[:, :, None], x0[:, self.observe].T[:, :, None]]).contiguous()
-        dyn = self.compile_mode is not None and E > 1  # one graph for every batch size (see __init__)
+            d = torch.stack([d, self.slope.slope[:, :, None], x0[:, self.observe].T[:, :, None]])
+        out = [self._block_costs(s[:, b].contiguous(), v[:, :, b].contiguous(), refs[:, :, b].contiguous(),
+                                 None if d is None else d[..., b, :].contiguous()) for b in self.blocks(E)]
+        S = out[0] if len(out) == 1 else torch.cat(out, 0)
+        finite = torch.isfinite(S)
+        self.nonfinite += (~finite).sum(-1).cpu()
+        return torch.where(finite, S, torch.full_like(S, 1e30))
+
+    def blocks(self, E: int) -> list[slice]:
+        """The episode ranges of a batch of E, rolled out one after the other.
+
+        ⌈E / block⌉ ranges of near-equal size (never one episode alone in a larger batch: that would compile a
+        graph of its own); one range when ``block`` is 0.
+        """
+        n = min(-(-E // self.block), max(1, E // 2)) if self.block else 1
+        edges = [E * i // n for i in range(n + 1)]
+        return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+    def _block_costs(self, s: torch.Tensor, v: torch.Tensor, refs: torch.Tensor, d: torch.Tensor | None
+                     ) -> torch.Tensor:
+        """Cost (n, K) of one block's rollouts: states s (n_x, n, K), v (T, n_u, n, K), refs (T, n_ref, n, 1), d."""
+        T, _, n, K = v.shape
+        dead = torch.zeros(n, K, dtype=torch.bool, device=self.device)
+        S = torch.zeros(n, K, dtype=self.dtype, device=self.device)
+        dyn = self.compile_mode is not None and n > 1  # one graph for every batch size (see __init__)
         for t in range(0, T, self.chunk):
             args = (s, v[t:t + self.chunk], refs[t:t + self.chunk], dead, S, d)
             if dyn and t == 0:  # E's dimension in each argument (later calls match the symbolic graph's guards)
@@ -605,11 +631,7 @@ class MPPI:
                         torch._dynamo.mark_dynamic(a, dim)
             s, dead, S, c = self._steps(*args)
         terminal = self.cost.terminal(c, dead)
-        if terminal is not None:
-            S = S + terminal
-        finite = torch.isfinite(S)
-        self.nonfinite += (~finite).sum(-1).cpu()
-        return torch.where(finite, S, torch.full_like(S, 1e30))
+        return S if terminal is None else S + terminal
 
     def _total_cost(self, x0: torch.Tensor, v: torch.Tensor, ref: torch.Tensor,
                     base: torch.Tensor | None) -> torch.Tensor:

@@ -34,6 +34,11 @@ class DynamicsModel(nn.Module):
     0: a Markov model. ``step`` / ``step_soa`` then take and return (…, 13 + extra_dim) states, and the
     extra part is carried by the model itself (``models.history``: from a log, and inside MPPI)."""
 
+    rollout_block: int = 0
+    """Rollout samples per block on CPU: MPPI rolls out a batch's episodes in blocks of about this many samples,
+    each block's whole horizon before the next, so that a network's hidden activations stay in the cache
+    (0: the whole batch at once; the numbers are the same either way, ``control.mppi.MPPI.rollout_costs``)."""
+
     observes: bool = False
     """Whether :meth:`observe` changes the carried state (an online estimate, ``models.estimate``)."""
 

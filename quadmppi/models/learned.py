@@ -244,6 +244,10 @@ class LearnedModel(DynamicsModel):
     n_in: int
     n_out: int = 6
     norm_mode: str
+    rollout_block = 4096
+    """64 hidden units × 4096 samples × 4 B: 1 MiB per layer's activations, which stay in a core's cache (measured
+    on an AVX2 AMD EPYC, 1 thread, 100 episodes × K 512, 96 control steps of the explicit mlp-residual: blocks of
+    1024 / 2048 / 4096 / 8192 samples 60.2 / 55.5 / 46.7 / 48.8 s, the whole batch 60.0 s)."""
 
     def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
         super().__init__()
