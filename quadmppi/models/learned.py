@@ -245,9 +245,10 @@ class LearnedModel(DynamicsModel):
     n_out: int = 6
     norm_mode: str
     rollout_block = 4096
-    """64 hidden units × 4096 samples × 4 B: 1 MiB per layer's activations, which stay in a core's cache (measured
-    on an AVX2 AMD EPYC, 1 thread, 100 episodes × K 512, 96 control steps of the explicit mlp-residual: blocks of
-    1024 / 2048 / 4096 / 8192 samples 60.2 / 55.5 / 46.7 / 48.8 s, the whole batch 60.0 s)."""
+    """64 hidden units × 4096 samples × 4 B: 1 MiB per layer's activations, which stay in the caches. Measured (AVX2 AMD
+    EPYC, 1 thread, the Makefile's malloc settings, 100 episodes × K 512, 0.5 s, median of 5 interleaved runs),
+    blocks of 0 (the whole batch) / 4096 / 8192 samples: explicit mlp-residual 12.8 / 11.0 / 11.4 s, realistic-random
+    mlp-residual 24.3 / 22.3 / 23.1 s; 2048 was slower than the whole batch."""
 
     def __init__(self, cfg: MLPConfig, params: QuadParams | None = None) -> None:
         super().__init__()
