@@ -15,7 +15,7 @@ from quadmppi.core.params import DT_CTRL, cf2x
 from quadmppi.core.state import DroneState
 from quadmppi.evaluation.runner import evaluate
 from quadmppi.models.analytical import AnalyticalModel
-from quadmppi.models.history import MotorLagModel, augmented_states, exact_model
+from quadmppi.models.history import MotorLagModel, augmented_states, backend_effects, exact_model
 from quadmppi.sim import make_sim
 from quadmppi.sim.effects import Battery, Effects, Latency, MotorLag, ParamSpread, Wind
 from quadmppi.sim.rollout import fly
@@ -468,3 +468,9 @@ def test_a_subclass_state_after_the_motor_estimates_is_seen_alike_by_both_steps(
         soa = torch.stack(m.for_inference().step_soa(list(x.unbind(-1)), list(u.unbind(-1))), -1)
         torch.testing.assert_close(soa, m.step(x, u), rtol=1e-5, atol=1e-3)
     torch.testing.assert_close(soa[:, -18:-16], x[:, -18:-16])
+
+
+def test_backend_effects_add_damping_only_for_pybullet():
+    assert backend_effects(("drag", "ground_effect"), None) == (("drag", "ground_effect"), {})
+    assert backend_effects((), 0.3) == (("damping",), {"damping": 0.3})
+    assert backend_effects(("drag",), 0.0) == (("drag", "damping"), {"damping": 0.0})  # 0 is a damping, not none

@@ -171,6 +171,16 @@ class MotorLagModel(AnalyticalModel):
         return out + ([q] if b is not None else [])
 
 
+def backend_effects(aero: tuple[str, ...], damping: float | None) -> tuple[tuple[str, ...], dict[str, float]]:
+    """An analytical model's ``effects`` and keyword arguments for a backend.
+
+    ``aero``: its extras ('drag', 'ground_effect'); ``damping``: PyBullet's damping (None: the explicit backend, none).
+    """
+    if damping is None:
+        return tuple(aero), {}
+    return (*aero, "damping"), {"damping": damping}
+
+
 def exact_model(effects: Effects, params: QuadParams | None = None, aero: tuple[str, ...] = (),
                 damping: float | None = None, name: str = "oracle", **kw: object) -> MotorLagModel:
     """The exact model of one simulated drone with these ``effects`` (the realistic oracle).
@@ -187,12 +197,12 @@ def exact_model(effects: Effects, params: QuadParams | None = None, aero: tuple[
     p = params or cf2x()
     if effects.spread is not None:
         p = effects.spread.apply(p)
-    extra = tuple(aero) + (("damping",) if damping is not None else ())
+    extra, damping_kw = backend_effects(aero, damping)
     return MotorLagModel(p, tau_s=effects.motor.tau_s if effects.motor else 0.0,
                          latency_substeps=effects.latency.substeps if effects.latency else 0,
                          battery=effects.battery, effects=extra,
                          wind=effects.wind.steady if effects.wind is not None else None,
-                         name=name, **({"damping": damping} if damping is not None else {}), **kw)
+                         name=name, **damping_kw, **kw)
 
 
 def lagged_step(base: AnalyticalModel, kin: Components, motor: Components, u: Components, u1: Components,
@@ -253,9 +263,8 @@ class DroneBatchOracle(AnalyticalModel):
     def __init__(self, drones: Sequence[Effects] | None = None, params: QuadParams | None = None,
                  aero: tuple[str, ...] = (), damping: float | None = None, battery: Battery | None = None,
                  name: str = "oracle", device: str | torch.device = "cpu") -> None:
-        extra = tuple(aero) + (("damping",) if damping is not None else ())
-        super().__init__(params, substeps=SUBSTEPS, effects=extra, name=name, device=device,
-                         **({"damping": damping} if damping is not None else {}))
+        extra, damping_kw = backend_effects(aero, damping)
+        super().__init__(params, substeps=SUBSTEPS, effects=extra, name=name, device=device, **damping_kw)
         self.aero, self._damping_arg, self._device_arg = tuple(aero), damping, device
         self.drones: tuple[Effects, ...] | None = None
         if drones is not None:
