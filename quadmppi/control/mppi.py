@@ -399,12 +399,13 @@ class MPPI:
 
     The rollout keeps the state as n_x tensors of shape (E, K) (structure of arrays) and the noise
     time-major (T, n_u, E, K), so every operation is a contiguous vector op over all samples of all
-    episodes; with ``compile=True`` each run of ``chunk`` horizon steps (model + cost step) is
-    fused by ``torch.compile`` (static shapes until ``keep`` changes E, then once more with a
-    symbolic E; cached on disk by PyTorch); a longer chunk spreads the per-call overhead over more
-    steps but compiles proportionally longer. On CUDA (:func:`compile_options`) each compiled call is
-    captured as a CUDA graph (``mode='reduce-overhead'``) of :data:`CUDA_CHUNK` steps by default, so a
-    rollout is a few graph launches; the noise is drawn on the device by per-episode generators.
+    episodes (on CPU a model with a network, ``rollout_block``, in blocks of episodes: :meth:`blocks`); with
+    ``compile=True`` each run of ``chunk`` horizon steps (model + cost step) is fused by ``torch.compile`` (one
+    graph with a symbolic E for every batch and block size above 1; cached on disk by PyTorch); a longer chunk
+    spreads the per-call overhead over more steps but compiles proportionally longer. On CUDA
+    (:func:`compile_options`) each compiled call is captured as a CUDA graph (``mode='reduce-overhead'``) of
+    :data:`CUDA_CHUNK` steps by default, so a rollout is a few graph launches; the noise is drawn on the device by
+    per-episode generators.
     """
 
     def __init__(
