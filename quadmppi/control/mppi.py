@@ -476,9 +476,10 @@ class MPPI:
         self.block = max(1, samples // cfg.K) if samples else 0
         # torch.compile's mode of the rollout ('default'; 'reduce-overhead' on CUDA); None: eager
         self.compile_mode = options.get("mode", "default") if compile else None
-        # the batch size E is marked dynamic in every call (rollout_costs, where E > 1), so one graph serves the
-        # whole batch and every size keep() leaves; a static first graph and its symbolic recompile at the first
-        # keep() cost a second compile (~20 s cold) for the same numbers (bit-identical, tests/test_mppi.py)
+        # the batch size E is marked dynamic on a rollout's first compiled call (each block's, where it holds more than
+        # one episode), so one graph serves the whole batch, every block and every size keep() leaves; a static first
+        # graph and its symbolic recompile at the first keep() cost a second compile (~20 s cold) for the same numbers
+        # (bit-identical, tests/test_mppi.py)
         self._steps = self._horizon_steps
         if compile:
             # every controller instance and batch size adds a guarded entry for the same code; PyTorch's
@@ -610,8 +611,8 @@ class MPPI:
     def blocks(self, E: int) -> list[slice]:
         """The episode ranges of a batch of E, rolled out one after the other.
 
-        ⌈E / block⌉ ranges of near-equal size (never one episode alone in a larger batch: that would compile a
-        graph of its own); one range when ``block`` is 0.
+        ⌈E / block⌉ ranges of near-equal size, fewer where that would leave one episode alone in a larger batch
+        (a lone episode compiles a graph of its own); one range when ``block`` is 0.
         """
         n = min(-(-E // self.block), max(1, E // 2)) if self.block else 1
         edges = [E * i // n for i in range(n + 1)]
