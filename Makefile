@@ -89,6 +89,9 @@ OMP_WAIT_POLICY ?= PASSIVE
 ENVVARS := MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=17179869184 MALLOC_TOP_PAD_=268435456 \
 	OMP_WAIT_POLICY=$(OMP_WAIT_POLICY) $(if $(QUADMPPI_THREADS),QUADMPPI_THREADS=$(QUADMPPI_THREADS))
 TIMINGS := --timings $(RESULTS)/timings.csv
+# Runs a command with the SIMD pins (AVX2 kernels on any x86-64 CPU, quadmppi/core/isa.py); the stage runner
+# sets them itself for each notebook's kernel.
+PINNED = $(PY) -m quadmppi.core.isa
 
 # The physics and learned-model names come from the registries (quadmppi/sim/physics.py, models/learned.py),
 # read as text so that no environment is needed to parse this file; `make names` prints them (a test
@@ -275,7 +278,7 @@ tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
 		prev=docs/measurements/tuned/$${t%%:*}-$${t#*:}.json; start=; \
 		if [ -f $$prev ]; then start="--start-from $$prev"; fi; \
-		$(ENVVARS) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) $$start \
+		$(ENVVARS) $(PINNED) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) $$start \
 			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
 			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) $(TUNE_SPACE) \
 			--models-dir $(MODELS) \
@@ -311,7 +314,8 @@ check-report: $(STAMP)
 # JupyterLab on notebooks/ with the project's environment (README: 'Rerunning a notebook interactively').
 # Its python3 kernel (build/jupyter, found first through JUPYTER_PATH) is the .venv's ipykernel started in
 # the repository root, as papermill runs the stages, so the parameters' relative paths (data, results)
-# mean the same; the kernels get the stages' environment variables ($(ENVVARS)). As root it adds --allow-root.
+# mean the same; the kernels get the stages' environment variables ($(ENVVARS)) and SIMD pins ($(PINNED)). As root
+# it adds --allow-root.
 LAB_KERNEL := build/jupyter/kernels/python3
 LAB_ARGS ?=
 lab: $(STAMP)
@@ -319,7 +323,7 @@ lab: $(STAMP)
 		"Python 3 (quadmppi)", "language": "python", "argv": [os.path.abspath("$(PY)"), "-m", "ipykernel_launcher", \
 		"-f", "{connection_file}", "--IPKernelApp.exec_lines=import os; os.chdir(%r)" % os.getcwd()]}, \
 		open("$(LAB_KERNEL)/kernel.json", "w"), indent=1)'
-	JUPYTER_PATH=$(CURDIR)/build/jupyter $(ENVVARS) $(PY) -m jupyter lab --notebook-dir=notebooks \
+	JUPYTER_PATH=$(CURDIR)/build/jupyter $(ENVVARS) $(PINNED) $(PY) -m jupyter lab --notebook-dir=notebooks \
 		$(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 clean:

@@ -36,12 +36,13 @@ import contextlib
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any, TypeVar
 
+from quadmppi.core import isa
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.threads import available_cores
 
@@ -54,7 +55,18 @@ ADDRESS_ENV = "RAY_ADDRESS"
 """The environment variable naming a running Ray cluster (Ray's own)."""
 FORWARDED_ENV = ("OMP_WAIT_POLICY", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_",
                  "QUADMPPI_THREADS")
-"""Variables of this process that a local Ray's workers get too (Makefile's ENVVARS: set before torch starts)."""
+"""Variables of this process that a local Ray's workers get too (Makefile's ENVVARS: set before torch starts);
+the SIMD pins of :data:`quadmppi.core.isa.PINS` go to a cluster's workers as well."""
+
+
+def worker_env(environ: Mapping[str, str], local: bool) -> dict[str, str]:
+    """The variables of ``environ`` that Ray's workers get.
+
+    :data:`FORWARDED_ENV` on a local Ray, and on any Ray the SIMD pins (:data:`quadmppi.core.isa.PINS`: they decide
+    results, so a cluster's workers need them too).
+    """
+    names = (*FORWARDED_ENV, *isa.PINS) if local else tuple(isa.PINS)
+    return {k: environ[k] for k in names if k in environ}
 
 
 @dataclass(frozen=True)
@@ -368,9 +380,9 @@ class RayExecutor(Executor):
             if not self.address:
                 # at least this process's thread count, so that a default task fits on a 1-core machine
                 kw["num_cpus"] = self.num_cpus or max(available_cores(), torch_threads())
-                env = {k: os.environ[k] for k in FORWARDED_ENV if k in os.environ}
-                if env:
-                    kw.setdefault("runtime_env", {"env_vars": env})
+            env = worker_env(os.environ, local=not self.address)
+            if env:
+                kw.setdefault("runtime_env", {"env_vars": env})
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
             ray.init(**kw)
             self._started = True

@@ -11,7 +11,9 @@ stage never leaves an output that looks finished. A notebook writes its own outp
 checkpoint) part-way through, though, so the Make target of a stage is its completion stamp
 ``--done``: removed when the stage starts, written atomically as the very last step (after the HTML)
 with the stage, its parameters and the sha256 of its outputs (``quadmppi.pipeline.stamps``). A stage
-killed anywhere leaves no stamp, and the next ``make`` reruns it.
+killed anywhere leaves no stamp, and the next ``make`` reruns it. The notebook's kernel starts with the
+SIMD pins of :mod:`quadmppi.core.isa` (AVX2 kernels on any x86-64 CPU), so a stage's numbers do not depend on
+the machine's instruction set.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from quadmppi.core import isa
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write, atomic_write_text
 
@@ -125,6 +128,21 @@ def render_html(executed: str | Path, html: str | Path) -> None:
 
 
 @contextlib.contextmanager
+def _isa_pinned() -> Iterator[dict[str, str]]:
+    """Within the block, ``os.environ`` holds :func:`quadmppi.core.isa.pinned`'s variables (for the kernel it starts).
+
+    Afterwards the ones it added are removed. Yields the variables added.
+    """
+    added = {k: v for k, v in isa.pinned(os.environ).items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield added
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+@contextlib.contextmanager
 def _interrupts_remembered() -> Iterator[list[int]]:
     """Within the block, SIGINT raises KeyboardInterrupt as usual and is also recorded in the yielded list.
 
@@ -174,7 +192,7 @@ def run_stage(
     tmp = executed.with_name(executed.stem + ".tmp.ipynb")
     t0 = time.perf_counter()
     try:
-        with _interrupts_remembered() as interrupted:
+        with _interrupts_remembered() as interrupted, _isa_pinned():
             pm.execute_notebook(str(notebook), str(tmp), parameters=parameters, kernel_name="python3",
                                 progress_bar=False, cwd=str(Path.cwd()))
         if interrupted:  # a Ctrl-C that the notebook executor swallowed still means the stage did not finish

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from quadmppi.core import io
+from quadmppi.core import io, isa
 from quadmppi.core.errors import ConfigError
 from quadmppi.evaluation.stats import paired_comparison, paired_from_episodes
 
@@ -419,7 +419,11 @@ def git_commit(short: bool = False) -> str:
 
 
 def machine() -> dict[str, str]:
-    """The machine the report was built on: CPU model, core count, Python version and platform."""
+    """The machine the report was built on.
+
+    CPU model, core count, the SIMD level NumPy and torch use (AVX2 under the runner's pins, ``core.isa``), Python
+    version and platform.
+    """
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -428,8 +432,9 @@ def machine() -> dict[str, str]:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
-            "platform": platform.platform()}
+    simd = isa.in_use()
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "simd": f"NumPy {simd['numpy']}, torch {simd['torch']}",
+            "python": platform.python_version(), "platform": platform.platform()}
 
 
 def package_versions(names: Iterable[str] = ("quadmppi", "torch", "pybullet", "numpy", "scipy", "pandas", "pyarrow",
