@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,8 @@ CPU_FLAGS = Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").e
 HAS_AVX2 = "avx2" in CPU_FLAGS
 HAS_AVX512 = HAS_AVX2 and "avx512f" in CPU_FLAGS
 needs_avx2 = pytest.mark.skipif(not HAS_AVX2, reason="the pins cover x86-64 CPUs with AVX2")
+needs_x86_64 = pytest.mark.skipif(platform.machine().lower() not in isa.X86_64,
+                                  reason="the pins are set on x86-64 only")
 
 NUMPY_PROBE = """
 import hashlib, numpy as np
@@ -45,9 +48,15 @@ def _probe(env: dict[str, str]) -> str:
 
 
 def test_pinned_adds_each_pin_and_keeps_a_value_already_set():
-    env = isa.pinned({"ATEN_CPU_CAPABILITY": "avx512", "PATH": "/bin"})
+    env = isa.pinned({"ATEN_CPU_CAPABILITY": "avx512", "PATH": "/bin"}, machine="x86_64")
     assert env == {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR", "ATEN_CPU_CAPABILITY": "avx512",
                    "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2", "PATH": "/bin"}
+    assert isa.pinned({"PATH": "/bin"}, machine="AMD64") == {**isa.PINS, "PATH": "/bin"}
+
+
+@pytest.mark.parametrize("machine", ["arm64", "aarch64", "ppc64le"])
+def test_pinned_leaves_the_environment_alone_on_a_cpu_other_than_x86_64(machine):
+    assert isa.pinned({"PATH": "/bin"}, machine=machine) == {"PATH": "/bin"}
 
 
 def test_ray_workers_get_the_pins_on_a_cluster_and_the_thread_settings_only_locally():
@@ -64,6 +73,7 @@ def test_numpy_under_the_pins_gives_the_recorded_avx2_result():
         assert _probe({}) != PINNED_PROBE_SHA
 
 
+@needs_x86_64
 def test_a_stage_kernel_runs_with_the_pins_and_the_runner_leaves_its_environment_as_it_was(tmp_path, monkeypatch):
     for k in isa.PINS:
         monkeypatch.delenv(k, raising=False)

@@ -8,11 +8,13 @@ machine had other hashes than the same code's on an AVX2 machine; with NumPy's A
 (docs/DESIGN.md §8, "SIMD kernels"). The stage runner (:func:`quadmppi.pipeline.runner.run_stage`) starts every notebook
 kernel with :data:`PINS` set, unless a variable is already set in the environment (that value wins; the
 numbers may then differ from the committed report's). Each variable must be set before its library loads, so
-none can be set from inside a running kernel. A CPU without AVX2 runs older kernels and is not covered.
+none can be set from inside a running kernel. A CPU without AVX2 runs older kernels and is not covered; on a CPU
+other than x86-64 nothing is set.
 """
 
 from __future__ import annotations
 
+import platform
 from collections.abc import Mapping
 
 PINS: Mapping[str, str] = {
@@ -24,9 +26,19 @@ PINS: Mapping[str, str] = {
 """Environment variables → values: NumPy's AVX-512 dispatch groups off (NumPy 2.4's names; a name the CPU
 lacks is ignored), ATen and torch.compile at AVX2, MKL and oneDNN at most AVX2."""
 
+X86_64: tuple[str, ...] = ("x86_64", "amd64")
+"""``platform.machine()`` names (lower case) of the CPUs the pins are for."""
 
-def pinned(environ: Mapping[str, str]) -> dict[str, str]:
-    """``environ`` with every :data:`PINS` variable it does not set added (a set one keeps its value)."""
+
+def pinned(environ: Mapping[str, str], machine: str | None = None) -> dict[str, str]:
+    """``environ`` with every :data:`PINS` variable it does not set added (a set one keeps its value).
+
+    ``machine`` (default ``platform.machine()``) other than x86-64: ``environ`` unchanged, since the pins name x86
+    instruction sets (on an ARM CPU torch would warn of an invalid ``ATEN_CPU_CAPABILITY`` in every stage).
+    """
+    arch = platform.machine() if machine is None else machine
+    if arch.lower() not in X86_64:
+        return dict(environ)
     return {**PINS, **environ}
 
 
