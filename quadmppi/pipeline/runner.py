@@ -128,15 +128,15 @@ def render_html(executed: str | Path, html: str | Path) -> None:
 
 
 @contextlib.contextmanager
-def _isa_pinned() -> Iterator[dict[str, str]]:
+def _isa_pinned() -> Iterator[None]:
     """Within the block, ``os.environ`` holds :func:`quadmppi.core.isa.pinned`'s variables (for the kernel it starts).
 
-    Afterwards the ones it added are removed. Yields the variables added.
+    Afterwards the ones it added are removed.
     """
     added = {k: v for k, v in isa.pinned(os.environ).items() if k not in os.environ}
     os.environ.update(added)
     try:
-        yield added
+        yield
     finally:
         for k in added:
             os.environ.pop(k, None)
