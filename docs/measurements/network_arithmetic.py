@@ -5,7 +5,7 @@
 
 Counts, for every Table 1 setup notebook 03 flies with a network (its four groups, the searched row with its
 settings, the generalisation set's report half; notebook 03's defaults), the sample-steps MPPI rolls out: per
-episode ⌈(duration + 0.5 s) / Δt⌉ control steps × K × T, every episode to its end (a crashed episode ends early, so
+episode ⌊(duration + 0.5 s) / Δt⌋ control steps × K × T, every episode to its end (a crashed episode ends early, so
 a row with crashes does less). Per sample-step a network costs Σ 2·n_in·n_out floating-point operations in its
 matrix products (the folded layers ``FoldedMLP``, e.g. 14 → 64 → 64 → 6) and one tanh per hidden unit.
 
@@ -91,6 +91,7 @@ def main() -> None:
     nets: dict[tuple[str, str], list[tuple[int, int]]] = {}
     flops: dict[tuple[int, int], float] = defaultdict(float)  # per layer shape (n_out, n_in): product FLOPs
     tanh_elems = 0.0
+    sample_steps = dropped_steps = 0
     dropped_flops: dict[tuple[int, int], float] = defaultdict(float)
     dropped_tanh = 0.0
     print(f"{'group':15s} {'physics':17s} {'model':13s} {'preset':10s} {'eps':>4s} {'K':>4s} {'T':>3s} "
@@ -109,25 +110,30 @@ def main() -> None:
                                            s.model)
                 K, T = cfg.K, cfg.T
             trajs, _ = _task_set(task_set, n, 12345, s.physics)
-            steps = sum(math.ceil((tr.duration + TAIL_S) / DT_CTRL - 1e-9) for tr in trajs)
+            # evaluate() plans step k for an episode while its window reaches t_{k+1}: ⌊(duration + tail) / Δt⌋ steps
+            steps = sum(math.floor((tr.duration + TAIL_S) / DT_CTRL + 1e-9) for tr in trajs)
             samples = steps * K * T
             layers = nets[key]
             row = sum(2.0 * o * i for o, i in layers) * samples
             for o, i in layers:
                 flops[(o, i)] += 2.0 * o * i * samples
             tanh_elems += sum(o for o, _ in layers[:-1]) * samples
+            sample_steps += samples
             if (s.physics, s.model, s.q_preset) in CRASHING:
+                dropped_steps += samples
                 for o, i in layers:
                     dropped_flops[(o, i)] += 2.0 * o * i * samples
                 dropped_tanh += sum(o for o, _ in layers[:-1]) * samples
             print(f"{group:15s} {s.physics:17s} {s.model:13s} {s.q_preset:10s} {n:4d} {K:4d} {T:3d} {samples:13.3e} "
                   f"{row / 1e9:8.0f}  {' → '.join([str(layers[0][1])] + [str(o) for o, _ in layers])}")
     total = sum(flops.values())
-    print(f"\nnetwork rows: {total / 1e12:.2f} TFLOP in products, {tanh_elems / 1e9:.1f} G tanh")
+    print(f"\nnetwork rows: {sample_steps:.3e} sample-steps ({sample_steps - dropped_steps:.3e} without the crashing "
+          f"rows), {total / 1e12:.2f} TFLOP in products, {tanh_elems / 1e9:.1f} G tanh")
 
     # the host's rates, interleaved
     shapes = sorted(flops)
-    mats = {sh: (torch.randn(*sh), torch.randn(sh[1], BLOCK), torch.empty(sh[0], BLOCK)) for sh in shapes}
+    # W as forward_fm multiplies it: the transposed view of a contiguous (n_in, n_out) buffer
+    mats = {sh: (torch.randn(sh[1], sh[0]).T, torch.randn(sh[1], BLOCK), torch.empty(sh[0], BLOCK)) for sh in shapes}
     big = (torch.randn(1024, 1024), torch.randn(1024, 1024), torch.empty(1024, 1024))
     act = torch.compile(lambda x, b: _tanh(x - (-b)[:, None], True), dynamic=False)
     xa, ba = torch.randn(64, BLOCK) * 2, torch.randn(64) * 0.1
