@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import OURS
 from quadmppi.core.params import DT_CTRL
 from quadmppi.evaluation.runner import (
     SEARCHED,
@@ -87,7 +87,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=15)
     a = ap.parse_args()
     torch.set_num_threads(1)
-    base = MPPIConfig(K=512, T=16)
+    base = OURS  # notebook 03's mppi_cfg, the searched settings' base
     nets: dict[tuple[str, str], list[tuple[int, int]]] = {}
     flops: dict[tuple[int, int], float] = defaultdict(float)  # per layer shape (n_out, n_in): product FLOPs
     tanh_elems = 0.0

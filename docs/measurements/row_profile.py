@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import torch
 import torch._inductor.config as inductor_config
 from torch.profiler import ProfilerActivity, profile
 
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import OURS
 from quadmppi.evaluation.runner import _task_set, evaluate
 from quadmppi.learning.checkpoints import get_model
 
@@ -36,8 +37,7 @@ def main() -> None:
     inductor_config.cpp.enable_kernel_profile = True
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    cfg = MPPIConfig(K=512, T=16, sigma=0.0075, ess=20.0, nominal="feedforward", noise_rho=0.8, du_weight=6.0,
-                     observer_gain=0.5, observer_slope=0.02, seed=12345)  # notebook 03's mppi_cfg
+    cfg = replace(OURS, seed=12345)  # notebook 03's mppi_cfg
     trajs, _ = _task_set("eval", 100, 12345, a.physics)
     model = get_model(a.physics, a.model, a.models, a.data)
     evaluate(a.physics, "mppi", trajs[:12], model=model, mppi_cfg=cfg, compile=True, progress=False,

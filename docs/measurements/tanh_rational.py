@@ -22,12 +22,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 
 import quadmppi.models.learned as learned
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import OURS
 from quadmppi.evaluation.runner import _task_set, evaluate
 from quadmppi.learning.checkpoints import get_model
 
@@ -131,8 +132,7 @@ def flight(variant: str, models: str, data: str, seconds: float) -> None:
         learned._tanh = lambda x, fused: tanh_rational(x) if fused else torch.tanh(x)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    cfg = MPPIConfig(K=512, T=16, sigma=0.0075, ess=20.0, nominal="feedforward", noise_rho=0.8, du_weight=6.0,
-                     observer_gain=0.5, observer_slope=0.02, seed=12345)  # notebook 03's mppi_cfg
+    cfg = replace(OURS, seed=12345)  # notebook 03's mppi_cfg
     trajs, _ = _task_set("eval", 100, 12345, "explicit")
     model = get_model("explicit", "mlp-residual", models, data)
     evaluate("explicit", "mppi", trajs[:8], model=model, mppi_cfg=cfg, compile=True, progress=False,
