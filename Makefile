@@ -5,7 +5,7 @@
 #   make smoke           the same pipeline with tiny parameters into smoke/ (never touches report/)
 #   make verify          run the smoke stages up to table1 twice from scratch; fail if their artifacts differ
 #   make test            the test suite          make lint    ruff
-#   make tune            search MPPI's settings (Ray Tune + Optuna) into docs/measurements/tuned/
+#   make tune            search MPPI's settings (Ray Tune + Optuna) into experiments/recorded/searched/
 #   make lock            recompile environment.lock from requirements.in (pip-tools)
 #   make clean           remove artifacts of the full pipeline (data, models, results, build)
 
@@ -64,7 +64,7 @@ EVAL_SECONDS ?= 0.0
 EVAL_COMPILE ?= True
 SWEEP_EPISODES ?= 10
 PRESET_EPISODES ?= 20
-# rows flown with the paper's plain MPPI, and the report half of the generalisation set (docs/DESIGN.md §5)
+# rows flown with the paper's plain MPPI, and the report half of the generalisation set (docs/design.md)
 PLAIN_EPISODES ?= 20
 GEN_EPISODES ?= 50
 VIDEO_FRAMES ?= 120
@@ -81,7 +81,7 @@ MODELS := $(ART)/models
 RESULTS := $(ART)/results
 BUILD := $(ART)/build
 RUN = $(ENVVARS) $(PY) -m quadmppi.pipeline
-# glibc malloc settings for steady timings (docs/DESIGN.md §7.9): no mmap/trim churn on the large tensors.
+# glibc malloc settings for steady timings (docs/decisions.md): no mmap/trim churn on the large tensors.
 # OMP_WAIT_POLICY=PASSIVE: OpenMP's idle threads sleep instead of spinning, so a stage does not slow
 # down ~40x when another process holds one of its cores. QUADMPPI_THREADS (make QUADMPPI_THREADS=1)
 # sets torch's thread count; unset, it is the number of cores this process may use (core/threads.py).
@@ -99,7 +99,7 @@ PINNED = $(PY) -m quadmppi.core.isa
 PHYSICS := $(shell grep -oE '^ +Physics."[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
 LEARNED := $(shell grep -oE '^LEARNED_MODELS = .*' quadmppi/models/learned.py | grep -oE '"[a-z0-9-]+"' | tr -d '"')
 # `make report STAGED=1` adds the staged worlds (quadmppi/sim/physics.py STAGED_PHYSICS, written `Physics(name=`;
-# none since session 22) to every stage: their datasets, trainings (learning.training.recipe) and Table 1 rows.
+# none today) to every stage: their datasets, trainings (learning.training.recipe) and Table 1 rows.
 STAGED_NAMES := $(shell grep -oE '^ +Physics.name="[a-z0-9-]+"' quadmppi/sim/physics.py | cut -d'"' -f2)
 STAGED ?= 0
 ifeq ($(STAGED),1)
@@ -128,10 +128,22 @@ space := $(subst ,, )
 .FORCE:
 
 # A stage's parameters go into a stamp file whose time changes only when its text does,
-# so changing a parameter reruns exactly the stages that use it.
+# so changing a parameter reruns exactly the stages that use it. Goals that build no stage (make names,
+# make test, make lint, ...) leave the stamp files alone: `make names STAGED=1` must not make the next
+# `make report` rerun notebook 03 (tests/test_registry.py checks it).
+NO_STAGE_GOALS := names venv test lint lock clean check-report bench bench-cuda lab
+ifneq ($(MAKECMDGOALS),)
+ifeq ($(filter-out $(NO_STAGE_GOALS),$(MAKECMDGOALS)),)
+STAMPS_READ_ONLY := 1
+endif
+endif
+ifeq ($(STAMPS_READ_ONLY),1)
+stamp = $(BUILD)/$(1).params
+else
 define stamp
 $(shell mkdir -p $(BUILD) && echo '$(2)' | cmp -s - $(BUILD)/$(1).params || echo '$(2)' > $(BUILD)/$(1).params)$(BUILD)/$(1).params
 endef
+endif
 
 # ---- environment ----------------------------------------------------------------------------------
 $(STAMP): environment.lock pyproject.toml
@@ -154,24 +166,24 @@ test: $(STAMP)
 	$(PY) -m pytest -n 2 tests
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check quadmppi tests
+	$(VENV)/bin/ruff check quadmppi tests notebooks experiments
 
 lock: $(STAMP)
 	$(VENV)/bin/pip-compile --strip-extras --no-emit-index-url --no-emit-find-links -q -o environment.lock requirements.in
 
 # Benchmarks run on an otherwise idle machine with OpenMP's spinning workers (BENCH_OMP_WAIT_POLICY): with
 # PASSIVE each parallel region waits for its sleeping threads to wake, and the MLP MPPI step at E = 1 took
-# 11–14 ms instead of 7.2 (measured side by side, docs/DESIGN.md §6.7).
+# 11–14 ms instead of 7.2 (measured side by side, docs/decisions.md).
 BENCH_OMP_WAIT_POLICY ?= ACTIVE
 bench: $(STAMP)
 	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench sim
-	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench mppi --out docs/measurements/bench_mppi.csv
+	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench mppi --out experiments/recorded/bench_mppi.csv
 
 # The GPU benchmark (README 'GPU'): our MPPI (CUDA graphs) beside pytorch_mppi eager and compiled on one GPU,
 # K 1k…65k × T 30/50, E 1/100; needs a CUDA build of torch (the lock's is CPU-only). Bounded to 9 minutes.
 bench-cuda: $(STAMP)
 	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) timeout 540 $(PY) -m quadmppi.bench mppi --grid cuda --device cuda --repeats 10 \
-		--out docs/measurements/bench_mppi_cuda.csv
+		--out experiments/recorded/bench_mppi_cuda.csv
 
 # ---- 00: simulator ------------------------------------------------------------------------------------
 P00 := -p results_dir $(RESULTS)
@@ -228,7 +240,10 @@ A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.par
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
 	$(RESULTS)/gen_episodes.parquet
 # The committed search results (make tune) are flown as Table 1's "searched" rows: a new one reruns the evaluation.
-SEARCHED := $(wildcard docs/measurements/tuned/*.json)
+SEARCHED := $(wildcard experiments/recorded/searched/*.json)
+# What the report reads but `make report` does not rebuild (benchmarks, the search, frozen experiment tables;
+# experiments/recorded/README.md gives each file's provenance): notebook 04 reruns when one of them changes.
+RECORDED := $(shell find experiments/recorded -type f 2>/dev/null | sort)
 $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(SEARCHED) $(call stamp,03,$(P03)) \
 		$(call need,$(A03) $(OUT)/03_evaluate.html) | $(STAMP)
 	$(RAY_ENV) $(RUN) $< $(BUILD)/03_evaluate.ipynb --html $(OUT)/03_evaluate.html \
@@ -238,8 +253,7 @@ $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
 $(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done \
-		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(wildcard docs/measurements/*.csv) $(SEARCHED) \
-		$(wildcard docs/measurements/realistic_figure8/traces/*.npz) \
+		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(RECORDED) \
 		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
@@ -256,34 +270,34 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 
 # ---- MPPI tuned by search (README: 'Tuning MPPI'): not part of `make report`, which flies the committed results.
 # Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
-# K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into docs/measurements/tuned/.
+# K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into experiments/recorded/searched/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
 TUNE_TRIALS ?= 32
 TUNE_EPISODES ?= 100
 TUNE_BUDGET ?= 8192
 # episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
-# at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/DESIGN.md §7.14).
+# at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/decisions.md).
 TUNE_SECONDS ?= 0
 # the Q preset whose blocks the search scales; Table 1 pairs the searched row with it. The committed search
-# (docs/measurements/tuned/) is these defaults: 32 trials × 100 whole tuning episodes around "tuned"
-TUNE_BASE ?= tuned
+# (experiments/recorded/searched/) is these defaults: 32 trials × 100 whole tuning episodes around "hand-tuned"
+TUNE_BASE ?= hand-tuned
 # the objective's robustness: the share of worst tuning episodes left out of its mean (5 %: the 3 tuning
 # episodes that crash under almost every setting no longer decide the search), and the crash rate above which a
-# trial is penalised (1: none — a limit judged on ASHA's partial rungs stopped the hand-tuned trial; DESIGN §7.14)
+# trial is penalised (1: none — a limit judged on ASHA's partial rungs stopped the hand-tuned trial; docs/decisions.md)
 TUNE_TRIM ?= 0.05
 TUNE_MAX_CRASH ?= 1
 # the space around the hand-tuned point: K, T, σ, ESS and Q's block factors (quadmppi.tune --help)
 TUNE_SPACE ?= --k-choices 256,512 --t-range 10 16 --sigma-range 0.004 0.015 --ess-range 10 40 --q-range 0.5 2
 tune: $(TRAINED) | $(STAMP)
 	@set -e; for t in $(TUNE_TARGETS); do \
-		prev=docs/measurements/tuned/$${t%%:*}-$${t#*:}.json; start=; \
+		prev=experiments/recorded/searched/$${t%%:*}-$${t#*:}.json; start=; \
 		if [ -f $$prev ]; then start="--start-from $$prev"; fi; \
 		$(ENVVARS) $(PINNED) $(PY) -m quadmppi.tune --physics $${t%%:*} --model $${t#*:} --trials $(TUNE_TRIALS) $$start \
 			--episodes $(TUNE_EPISODES) --seconds $(TUNE_SECONDS) --budget $(TUNE_BUDGET) --base $(TUNE_BASE) \
 			--trim $(TUNE_TRIM) --max-crash-rate $(TUNE_MAX_CRASH) $(TUNE_SPACE) \
 			--models-dir $(MODELS) \
 			--data-dir $(DATA) \
-			--out-dir docs/measurements/tuned; done
+			--out-dir experiments/recorded/searched; done
 
 report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done
 	@echo "report written to $(OUT)/index.html"

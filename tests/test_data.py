@@ -1,4 +1,4 @@
-"""The bootstrap dataset (docs/DESIGN.md §4.2): determinism, schema, eq. (2) labels, split, load errors, config."""
+"""The bootstrap dataset (docs/design.md): determinism, schema, eq. (2) labels, split, load errors, config."""
 
 import dataclasses
 import json

@@ -364,7 +364,7 @@ def test_wind_pushes_through_the_drag_model(backend, params):
     omega_sum = 4 * params.hover_rpm * RPM_TO_RAD_S
     expected = np.array([params.drag_xy, params.drag_xy, params.drag_z]) * omega_sum * wind / params.mass
     np.testing.assert_allclose(s.vel[0] / DT_CTRL, expected, rtol=2e-3, atol=1e-9)
-    assert abs(expected[0]) == pytest.approx(0.206 * 2.0, rel=0.01)  # DESIGN §5.4: 0.206 m/s² per m/s
+    assert abs(expected[0]) == pytest.approx(0.206 * 2.0, rel=0.01)  # docs/design.md: 0.206 m/s² per m/s
 
 
 def test_with_drag_on_a_drone_moving_with_the_wind_feels_no_drag(params):
@@ -427,7 +427,7 @@ def test_closed_loop_metrics_use_the_true_state(params):
 def test_the_realistic_worlds_are_pipeline_physics():
     assert not set(STAGED_PHYSICS) & set(PHYSICS_NAMES)
     out = subprocess.run(["make", "--no-print-directory", "names"], cwd=ROOT, capture_output=True, text=True,
-                         check=True).stdout.splitlines()  # in every stage since session 22
+                         check=True).stdout.splitlines()  # in every stage
     assert out[0].split(":")[1].split() == ["explicit", "pybullet", "pybullet-aero", "realistic", "realistic-random"]
     r = get_physics("realistic")
     assert r.backend == "pybullet" and set(r.aero) == {"drag", "ground_effect"}

@@ -167,7 +167,7 @@ def test_crash_in_mid_flight_keeps_counting_error():
 def test_mppi_drops_a_crashed_episode_without_changing_the_others():
     """A drone diving into the ground leaves MPPI's batch at the step after its crash: it is sent HOVER_RPM from
     then on, its post-crash commands leave the control-quality metrics, and the healthy drone flies exactly as
-    beside a drone that never crashes (keep() is exact)."""
+    beside a drone that never crashes (retain_episodes() is exact)."""
     from quadmppi.core.params import cf2x
     from quadmppi.evaluation.runner import control_quality
 
@@ -274,7 +274,7 @@ def test_table_setups_rows():
         assert second == {"analytical"} | ({"oracle"} if ph == "pybullet-aero" else set())
     assert len(setups) == len(set(setups))  # no duplicates
     # preset_models=None: every model gets every preset
-    every = table_setups(["explicit"], ["controlled", "aggressive", "tuned"])
+    every = table_setups(["explicit"], ["controlled", "aggressive", "hand-tuned"])
     assert len(every) == 1 + 3 * 3
     assert all(s.controller == "mppi" for s in every[1:])
 

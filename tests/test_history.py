@@ -204,10 +204,10 @@ def test_training_rows_carry_the_history_the_rollout_builds(tmp_path):
     torch.testing.assert_close(x[1:n, 13:17], rpm[:n - 1])
 
 
-# -- the feed-forward's error estimate of a history model (control.mppi.HeldTransient) --------------------
+# -- the feed-forward's error estimate of a history model (ReferencePlusTransient) ---
 def _estimates(model_for_estimate, f, states: torch.Tensor) -> torch.Tensor:
     """The feed-forward's error estimate (6, 2) on the velocities and rates after a logged flight, β = 0.5."""
-    from quadmppi.control.mppi import ErrorEstimate
+    from quadmppi.control.error_estimate import ErrorEstimate
     from quadmppi.control.quad import OBSERVED
 
     est = ErrorEstimate(model_for_estimate, OBSERVED, 0.5, 2)
@@ -222,16 +222,16 @@ def _estimates(model_for_estimate, f, states: torch.Tensor) -> torch.Tensor:
 
 def test_the_feedforward_estimate_of_a_history_model_leaves_out_the_transient_it_predicts():
     """On an exactly modelled lagged, late drone, the lag-free analytical model's one-step error is the motors'
-    transient (here > 1e-3 m/s or rad/s per step); with ``HeldTransient`` it is nothing: the exact model's own
+    transient (here > 1e-3 m/s or rad/s per step); with ``ReferencePlusTransient`` it is nothing: the exact model's own
     error (0) plus its held-command difference from the analytical model (0 without aero or battery)."""
-    from quadmppi.control.mppi import HeldTransient
+    from quadmppi.control.error_estimate import ReferencePlusTransient
 
     fx = Effects(motor=MotorLag(0.072), latency=Latency(4))
     f = _logged_flight(fx)
     lag = MotorLagModel(P, tau_s=0.072, latency_substeps=4)
     xs = augmented_states(lag, torch.as_tensor(f.states), torch.as_tensor(f.rpm))
     plain = _estimates(AnalyticalModel(P), f, torch.as_tensor(f.states))
-    held = _estimates(HeldTransient(AnalyticalModel(P), lag), f, xs)
+    held = _estimates(ReferencePlusTransient(AnalyticalModel(P), lag), f, xs)
     assert plain.max() > 1e-3
     assert held.max() < 1e-5 * plain.max() + 1e-6
 
@@ -252,13 +252,13 @@ def test_held_extra_of_the_history_models():
     for i in range(4):
         torch.testing.assert_close(out[i], u[i] * volt / b.v_ref)
     torch.testing.assert_close(out[4], q)
-    from quadmppi.control.mppi import HeldTransient
+    from quadmppi.control.error_estimate import ReferencePlusTransient
     from quadmppi.models.learned import MLPConfig, build_learned
 
     res = build_learned("mlp-residual", MLPConfig(kind="mlp-residual", history=3))
     assert [t.tolist() for t in res.held_extra([torch.zeros(3)] * 12, u)] == [t.tolist() for t in u * 3]
     with pytest.raises(ConfigError, match="history"):
-        HeldTransient(AnalyticalModel(P), AnalyticalModel(P))
+        ReferencePlusTransient(AnalyticalModel(P), AnalyticalModel(P))
 
 
 def test_residual_with_motion_history_carries_the_measured_motions():

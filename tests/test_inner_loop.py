@@ -1,7 +1,7 @@
 """The PID's fast attitude loop (``PIDController(inner_hz=240)``, ``Simulator.step(rpm, inner=...)``).
 
 The Crazyflie's firmware runs its attitude loop faster than its position loop; a lagged, late motor
-defeats the paper's 48 Hz cascade (docs/DESIGN.md §8). These tests pin the inner loop's plumbing (called
+defeats the paper's 48 Hz cascade (docs/decisions.md). These tests pin the inner loop's plumbing (called
 once per later substep with that substep's state, the commands averaged, latency applied) and the physics
 claim that motivates it.
 """

@@ -35,9 +35,10 @@ print(h.hexdigest())
 """float64 functions whose AVX-512 kernels round differently from the AVX2 ones (measured on an AMD EPYC with
 AVX-512: exp, log1p, arctan2 and power differ; tanh differs only without AVX2)."""
 PINNED_PROBE_SHA = "02c61903063fd693e0d09a1ff8ba453252f6d146b3439dd9b129bbea97d5e5f7"
-"""The probe's hash under the pins, recorded on an AMD EPYC with AVX-512 (session 25). Unpinned there it is cc35dc89…,
+"""The probe's hash under the pins, recorded on an AMD EPYC with AVX-512 (48c3bf1, 2026-12-23).
+Unpinned there it is cc35dc89…,
 and with AVX2 off too (NumPy's baseline kernels) 6699d312…; under the pins the datasets there had the hashes of an
-AVX2-only machine's build (docs/DESIGN.md §8), so this hash is what an AVX2 machine computes unpinned."""
+AVX2-only machine's build (docs/decisions.md), so this hash is what an AVX2 machine computes unpinned."""
 
 
 def _probe(env: dict[str, str]) -> str:

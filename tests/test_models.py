@@ -1,4 +1,4 @@
-"""Dynamics models (docs/DESIGN.md §6): interface, exactness against the simulators, normalisation,
+"""Dynamics models (docs/decisions.md): interface, exactness against the simulators, normalisation,
 training, checkpoints and the prediction-error metrics."""
 
 import dataclasses
@@ -15,7 +15,8 @@ from quadmppi.learning.checkpoints import load_model, save_model
 from quadmppi.learning.prediction import HORIZONS_S, one_step_mse, prediction_error
 from quadmppi.learning.training import TrainConfig, train_model, transitions, windows
 from quadmppi.models import AnalyticalModel, oracle
-from quadmppi.models.learned import Affine, FoldedMLP, MLPConfig, build_learned
+from quadmppi.models.folded import FoldedMLP
+from quadmppi.models.learned import Affine, MLPConfig, build_learned
 from quadmppi.sim import make_sim
 
 KINDS = ("mlp-paper", "mlp-residual")
@@ -413,36 +414,3 @@ def test_folded_mlp_compiled_matches_eager(params):
     torch.testing.assert_close(fm_compiled, eager, **tol)
 
 
-@pytest.mark.parametrize("name", ["mlp-paper", "mlp-residual"])
-def test_bfloat16_products_are_the_network_to_bfloat16_rounding(name, params):
-    """``for_inference('bfloat16')``: only the matrix products are rounded (8-bit mantissa, ≈ 0.4 % per product), so
-    the predictions stay within 2 % of the output scale of the float32 fold, but do differ from it; the compiled
-    feature-major path (MPPI's) is the same function; a frozen copy keeps its format."""
-    model = _scrambled(name)
-    f32, b16 = model.for_inference(), model.for_inference("bfloat16")
-    assert b16.net.products == "bfloat16" and b16.net.w0.dtype == torch.bfloat16 and b16.net.b0.dtype == torch.float32
-    assert b16.for_inference() is b16 and b16.for_inference("bfloat16") is b16
-    x, rpm = _random_inputs((256,), params)
-    with torch.no_grad():
-        ref, low = f32.predict(x, rpm), b16.predict(x, rpm)
-        scale = ref.abs().max().item()
-        assert low.dtype == torch.float32 and 0 < (low - ref).abs().max().item() < 0.02 * scale
-        soa = torch.stack(b16.predict_soa(list(b16.features(x, rpm).T)), -1)
-        torch.testing.assert_close(soa, low, rtol=1e-2, atol=1e-2 * scale)
-        fm = torch.compile(b16.net.forward_fm, dynamic=False)(b16.features(x, rpm).T.contiguous()).T
-        torch.testing.assert_close(fm, low, rtol=1e-2, atol=1e-2 * scale)
-        step = b16.step(x, rpm)
-        assert step.dtype == torch.float32 and (step - f32.step(x, rpm)).abs().max() < 1e-3
-    from quadmppi.control.mppi import MPPIConfig
-    from quadmppi.control.quad import quad_mppi
-
-    mppi = quad_mppi(b16, MPPIConfig(K=32, T=3))
-    assert mppi.model is b16  # MPPI rolls out the bfloat16 copy as it is
-    x0 = torch.zeros(1, 13)
-    x0[:, 2], x0[:, 6] = 1.0, 1.0
-    with torch.inference_mode():
-        assert np.isfinite(mppi.command(x0, torch.zeros(1, 3, 12))).all()
-    with pytest.raises(ConfigError, match="this frozen copy computes in bfloat16; fold the original model"):
-        b16.for_inference("float32")
-    with pytest.raises(ConfigError, match=r"products='float16' unknown; allowed: \('float32', 'bfloat16'\)"):
-        model.for_inference("float16")

@@ -29,7 +29,7 @@ from quadmppi.models.base import DynamicsModel
 P = cf2x()
 HOVER, MAX_RPM = P.hover_rpm, P.max_rpm
 HALF_H = 0.5 * P.collision_height  # 0.0125 m
-_TUNED = (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5)  # Q_PRESETS["tuned"], written out
+_TUNED = (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5)  # Q_PRESETS["hand-tuned"], written out
 POINT_Q = (10.0, 10.0, 10.0, 0, 0, 0, 1.0, 1.0, 1.0, 0, 0, 0)
 
 
@@ -91,7 +91,7 @@ def test_point_mass_reaches_goal_and_cost_falls():
 # -- 2. seeding -----------------------------------------------------------------------------------
 def _run_commands(model, seed, n=4, x=None):
     cfg = MPPIConfig(K=64, T=6, sigma=0.05, seed=seed)
-    ctrl = quad_mppi(model, cfg, q="tuned")
+    ctrl = quad_mppi(model, cfg, q="hand-tuned")
     x = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None] if x is None else x
     ref = _ref(6)[None]
     out = []
@@ -107,7 +107,7 @@ def test_same_seed_same_controls_different_seed_different(model):
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1.0
     # reset(seeds) restarts the noise stream: the same controller repeats itself
-    ctrl = quad_mppi(model, MPPIConfig(K=64, T=6, seed=3), q="tuned")
+    ctrl = quad_mppi(model, MPPIConfig(K=64, T=6, seed=3), q="hand-tuned")
     x, ref = _state(pos=(0.1, -0.1, 0.9), vel=(0.2, 0.0, 0.0))[None], _ref(6)[None]
     first = ctrl.command(x, ref)
     ctrl.reset([3])
@@ -119,11 +119,11 @@ def test_same_seed_same_controls_different_seed_different(model):
 F32_ULP = float(np.spacing(np.float32(MAX_RPM)))  # ≈ 0.002 RPM: float32 resolution at MAX_RPM
 
 
-def _huge_sigma_commands(model, ess, smoothing=0.0):
+def _huge_sigma_commands(model, ess):
     T = 6
     # ess=None with a tiny λ: the action is (nearly) the single best sample, whose RPM sit on the bounds
-    cfg = MPPIConfig(K=128, T=T, sigma=2.0, seed=0, ess=ess, lam=1e-3, smoothing=smoothing)
-    ctrl = quad_mppi(model, cfg, q="tuned")
+    cfg = MPPIConfig(K=128, T=T, sigma=2.0, seed=0, ess=ess, lam=1e-3)
+    ctrl = quad_mppi(model, cfg, q="hand-tuned")
     x = _state()[None]
     refs = [_ref(T, pos=(0.0, 0.0, 3.0))[None], _ref(T, pos=(0.0, 0.0, 0.2))[None], _ref(T, pos=(2.0, 0, 1))[None]]
     out = []
@@ -134,10 +134,9 @@ def _huge_sigma_commands(model, ess, smoothing=0.0):
     return np.concatenate(out)
 
 
-@pytest.mark.parametrize(("ess", "smoothing"), [(20.0, 0.0), (None, 0.0), (None, 0.8)],
-                         ids=["ess20", "lam-tiny", "lam-tiny-smoothed"])
-def test_rpm_within_bounds_with_huge_sigma(model, ess, smoothing):
-    u = _huge_sigma_commands(model, ess, smoothing)
+@pytest.mark.parametrize("ess", [20.0, None], ids=["ess20", "lam-tiny"])
+def test_rpm_within_bounds_with_huge_sigma(model, ess):
+    u = _huge_sigma_commands(model, ess)
     assert np.isfinite(u).all()
     assert (u >= 0.0).all() and (u <= MAX_RPM + F32_ULP).all(), (u.min(), u.max())
     if ess is None:  # the bounds were really reached, so the clamp is what kept the RPM inside
@@ -183,8 +182,8 @@ def test_batched_equals_separate_runs(model):
                      _state(pos=(-0.2, 0.4, 1.3), rpy=(0.0, 0.1, 3.1), ang_vel=(0.5, 0.0, 0.2))])
     ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8), yaw=0.3),
                        _ref(T, pos=(-0.2, 0.4, 1.0), yaw=-3.1)])
-    batched = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
-    singles = [quad_mppi(model, cfg, q="tuned", n_episodes=1, seeds=[s]) for s in seeds]
+    batched = quad_mppi(model, cfg, q="hand-tuned", n_episodes=3, seeds=seeds)
+    singles = [quad_mppi(model, cfg, q="hand-tuned", n_episodes=1, seeds=[s]) for s in seeds]
     for _ in range(3):
         ub = batched.command(x, ref)
         us = np.concatenate([c.command(x[e:e + 1], ref[e:e + 1]) for e, c in enumerate(singles)])
@@ -200,11 +199,11 @@ def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
     cfg = MPPIConfig(K=48, T=T)
     x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
     ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8)), _ref(T, pos=(-0.2, 0.4, 1.0))])
-    batched = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
-    singles = [quad_mppi(model, cfg, q="tuned", n_episodes=1, seeds=[s]) for s in seeds]
+    batched = quad_mppi(model, cfg, q="hand-tuned", n_episodes=3, seeds=seeds)
+    singles = [quad_mppi(model, cfg, q="hand-tuned", n_episodes=1, seeds=[s]) for s in seeds]
     for step in range(4):
         if step == 2:
-            batched.keep([0, 2])
+            batched.retain_episodes([0, 2])
             x, ref, singles = x[[0, 2]], ref[[0, 2]], [singles[0], singles[2]]
         ub = batched.command(x, ref)
         us = np.concatenate([c.command(x[e:e + 1], ref[e:e + 1]) for e, c in enumerate(singles)])
@@ -213,12 +212,13 @@ def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
     assert batched.E == 2 and batched.nominal.shape == (2, T, 4)
     for bad in ([], [0, 0], [2], [-1]):
         with pytest.raises(ConfigError, match="keep"):
-            batched.keep(bad)
+            batched.retain_episodes(bad)
 
 
 @pytest.mark.slow
 def test_compiled_keep_reuses_one_graph_for_every_batch_size(model):
-    """Compiled, the batch size is symbolic from the first call: keep() from 3 episodes to 2 compiles nothing new,
+    """Compiled, the batch size is symbolic from the first call: retain_episodes() from 3 episodes to 2 compiles
+    nothing new,
     and the commands are those of the episodes flown eagerly batch by batch (rtol 1e-5, the fused tanh's rounding)."""
     from torch._dynamo.utils import counters
 
@@ -226,13 +226,13 @@ def test_compiled_keep_reuses_one_graph_for_every_batch_size(model):
     cfg = MPPIConfig(K=32, T=T)
     x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
     ref = torch.stack([_ref(T, pos=(0.2, 0.0, 1.0)), _ref(T, pos=(0.3, 0.3, 0.8)), _ref(T, pos=(-0.2, 0.4, 1.0))])
-    fast = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds, compile=True)
-    eager = quad_mppi(model, cfg, q="tuned", n_episodes=3, seeds=seeds)
+    fast = quad_mppi(model, cfg, q="hand-tuned", n_episodes=3, seeds=seeds, compile=True)
+    eager = quad_mppi(model, cfg, q="hand-tuned", n_episodes=3, seeds=seeds)
     graphs = []
     for step in range(4):
         if step == 2:
-            fast.keep([0, 2])
-            eager.keep([0, 2])
+            fast.retain_episodes([0, 2])
+            eager.retain_episodes([0, 2])
             x, ref = x[[0, 2]], ref[[0, 2]]
         uf = fast.command(x, ref)
         graphs.append(counters["stats"]["unique_graphs"])
@@ -245,9 +245,9 @@ def test_compiled_keep_reuses_one_graph_for_every_batch_size(model):
 class PlainMPPI:
     """The textbook algorithm, one sample and one time step at a time (no batching tricks)."""
 
-    def __init__(self, model, q, lam, T, E, crash_cost=CRASH_COST, terminal_weight=1.0, smoothing=0.0):
+    def __init__(self, model, q, lam, T, E, crash_cost=CRASH_COST, terminal_weight=1.0):
         self.model, self.q, self.lam, self.T = model, torch.as_tensor(q, dtype=torch.float32), lam, T
-        self.crash_cost, self.terminal_weight, self.smoothing = crash_cost, terminal_weight, smoothing
+        self.crash_cost, self.terminal_weight = crash_cost, terminal_weight
         self.U = torch.full((E, T, 4), HOVER)
 
     def command(self, x, ref, noise):
@@ -270,8 +270,6 @@ class PlainMPPI:
                 S[k] = total
             w = torch.softmax(-(S - S.min()) / self.lam, 0)
             du = (w[:, None, None] * eps).sum(0)
-            for t in range(1, self.T):  # optional exponential smoothing along the horizon
-                du[t] = self.smoothing * du[t - 1] + (1 - self.smoothing) * du[t]
             new = torch.clamp(self.U[e] + du, 0.0, MAX_RPM)
             actions.append(new[0].clone())
             self.U[e] = torch.cat([new[1:], torch.full((1, 4), HOVER)])
@@ -286,15 +284,15 @@ def _coupled_q() -> tuple:
     return tuple(map(tuple, q))
 
 
-def _compare_with_plain(model, monkeypatch, E, q, compile=False, n_cmd=3, sigma=0.05, lam=20.0, smoothing=0.0):
+def _compare_with_plain(model, monkeypatch, E, q, compile=False, n_cmd=3, sigma=0.05, lam=20.0):
     T, K = 6, 24
-    cfg = MPPIConfig(K=K, T=T, ess=None, lam=lam, include_nominal=False, sigma=sigma, smoothing=smoothing)
+    cfg = MPPIConfig(K=K, T=T, ess=None, lam=lam, include_nominal=False, sigma=sigma)
     fast = quad_mppi(model, cfg, q=q, n_episodes=E, seeds=list(range(E)), compile=compile)
     gen = torch.Generator().manual_seed(11)
     noises = [torch.randn(T, 4, E, K, generator=gen) * sigma * HOVER for _ in range(n_cmd)]
     it = iter(noises)
     monkeypatch.setattr(fast, "sample_noise", lambda: next(it))
-    plain = PlainMPPI(model, np.diag(_TUNED) if q == "tuned" else np.asarray(q), lam, T, E, smoothing=smoothing)
+    plain = PlainMPPI(model, np.diag(_TUNED) if q == "hand-tuned" else np.asarray(q), lam, T, E)
     x = torch.stack([_state(pos=(0.05, -0.02, 0.95), rpy=(0.02, -0.01, 3.1), vel=(0.1, 0.0, 0.0)),
                      _state(pos=(0.2, -0.1, 0.8), rpy=(0.0, 0.05, 0.2), ang_vel=(0.3, -0.2, 0.1))])[:E]
     ref = torch.stack([_ref(T, pos=(0.1, 0.0, 1.0), yaw=-3.1), _ref(T, pos=(0.3, 0.0, 0.9), yaw=0.1)])[:E]
@@ -309,20 +307,20 @@ def _compare_with_plain(model, monkeypatch, E, q, compile=False, n_cmd=3, sigma=
 
 
 @pytest.mark.parametrize("E", [1, 2])
-@pytest.mark.parametrize("q", ["tuned", _coupled_q()], ids=["diagonal-Q", "full-Q"])
+@pytest.mark.parametrize("q", ["hand-tuned", _coupled_q()], ids=["diagonal-Q", "full-Q"])
 def test_fast_path_matches_plain_reference(model, monkeypatch, E, q):
     _compare_with_plain(model, monkeypatch, E, q)
 
 
-def test_fast_path_matches_plain_reference_clamped_and_smoothed(model, monkeypatch):
+def test_fast_path_matches_plain_reference_clamped(model, monkeypatch):
     """σ = 60 % of hover: many samples hit 0 or MAX_RPM, so ε must be the *clamped* perturbation."""
-    _compare_with_plain(model, monkeypatch, 2, "tuned", sigma=0.6, lam=200.0, smoothing=0.5)
+    _compare_with_plain(model, monkeypatch, 2, "hand-tuned", sigma=0.6, lam=200.0)
 
 
 @pytest.mark.slow
 def test_compiled_fast_path_matches_plain_reference(model, monkeypatch):
     """torch.compile of the horizon step (measured here: ~16–20 s cold, < 5 s with PyTorch's disk cache)."""
-    _compare_with_plain(model, monkeypatch, 2, "tuned", compile=True)
+    _compare_with_plain(model, monkeypatch, 2, "hand-tuned", compile=True)
 
 
 # -- 7. ESS temperature -------------------------------------------------------------------------
@@ -375,11 +373,10 @@ def test_ess_temperature_costs_clustered_at_min():
         (TrackingCostConfig, {"q": (1.0,) * 5 + (-1.0,) + (1.0,) * 6}, "positive semi-definite"),
         (TrackingCostConfig, {"crash_cost": -1.0}, "crash_cost="),
         (TrackingCostConfig, {"terminal_weight": -0.5}, "terminal_weight="),
-        (MPPIConfig, {"smoothing": 1.0}, "smoothing="),
         (MPPIConfig, {"K": 32, "ess": 64.0}, "ess="),
         (MPPIConfig, {"sigma": ((0.1, 0.1),)}, "sigma="),
     ],
-    ids=["K0", "T0", "lam0", "lam-1", "q-unknown", "Q3x3", "Q11", "Q-not-psd", "crash<0", "terminal<0", "smoothing1",
+    ids=["K0", "T0", "lam0", "lam-1", "q-unknown", "Q3x3", "Q11", "Q-not-psd", "crash<0", "terminal<0",
          "ess>K", "sigma-2d"],
 )
 def test_config_validation(cls, kw, match):
@@ -426,7 +423,7 @@ def test_nan_samples_do_not_poison_the_command():
     sigma = 0.05
     m = NaNModel(sigma * HOVER)
     K, T = 128, 6
-    ctrl = quad_mppi(m, MPPIConfig(K=K, T=T, sigma=sigma, seed=2), q="tuned")
+    ctrl = quad_mppi(m, MPPIConfig(K=K, T=T, sigma=sigma, seed=2), q="hand-tuned")
     x, ref = _state(pos=(0, 0, 0.9))[None], _ref(T, pos=(0.0, 0.0, 1.2))[None]
     # the noise really produces NaN rollouts
     v = torch.clamp(ctrl.U[..., None] + ctrl.sample_noise(), 0.0, MAX_RPM)
@@ -463,58 +460,11 @@ def test_soa_cost_agrees_with_the_matrix_form():
     x = torch.randn(50, 13, generator=g)
     x[:, 3:7] = x[:, 3:7] / x[:, 3:7].norm(dim=-1, keepdim=True)
     ref = torch.randn(50, 12, generator=g)
-    for name in ("controlled", "aggressive", "tuned"):
+    for name in ("controlled", "aggressive", "hand-tuned"):
         q = [float(v) for v in Q_PRESETS[name]]
         s, r = list(x.T), list(ref.T)
         want = quadratic_cost(state_error(x, ref), torch.tensor(q))
         torch.testing.assert_close(soa_cost(s, r, torch.tensor(q)), want, rtol=1e-5, atol=1e-4)
-
-
-def test_tilt_cost_is_its_formula_above_the_limit_only():
-    """w·max(0, cos θ_max − cos θ)², θ the angle of body z from world z; hand values at 30°, 60° and 90°."""
-    lim, w = np.pi / 4, 1000.0
-    base, tilted = TrackingCost("controlled"), TrackingCost("controlled", tilt_limit=lim, tilt_weight=w)
-    ref = list(_ref(1)[0][:, None])
-    dead = torch.zeros(1, dtype=torch.bool)
-    for deg, roll_pitch in ((30, (np.radians(30), 0.0)), (60, (0.0, np.radians(60))), (90, (np.radians(90), 0.0)),
-                            (60, (np.radians(45), np.radians(45)))):
-        x = list(_state(rpy=(*roll_pitch, 0.3))[:, None])
-        cos_tilt = np.cos(roll_pitch[0]) * np.cos(roll_pitch[1])
-        want = w * max(0.0, np.cos(lim) - cos_tilt) ** 2
-        got = (tilted.step(x, ref, dead)[0] - base.step(x, ref, dead)[0]).item()
-        assert got == pytest.approx(want, rel=1e-4, abs=1e-3), deg
-        assert (want > 0) == (cos_tilt < np.cos(lim))
-    assert tilted.step(x, ref, dead)[2] > base.step(x, ref, dead)[2]  # also in the terminal candidate q(x_T)
-    # quad_mppi: the weight is relative to Q's mean position weight, like du_weight
-    cost = quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=2, ess=None, tilt_limit=0.5, tilt_weight=2.0),
-                     q="controlled").cost
-    assert cost.tilt_weight == pytest.approx(2.0 * (125 + 125 + 1000) / 3)
-    assert cost.tilt_cos == pytest.approx(np.cos(0.5))
-    assert quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=2, ess=None)).cost.tilt_weight == 0.0
-
-
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"tilt_weight": 1.0}, "tilt_weight=1.0 needs a tilt_limit"), ({"tilt_limit": 0.0}, r"tilt_limit=0.0 must be an"),
-    ({"tilt_limit": 3.2}, r"in \(0, π\)"), ({"tilt_limit": 1.0, "tilt_weight": -1.0}, "tilt_weight=-1.0 must be ≥ 0"),
-    ({"tilt_limit": float("nan")}, "tilt_limit=nan")])
-def test_bad_tilt_settings_are_named(kw, match):
-    with pytest.raises(ConfigError, match=match):
-        MPPIConfig(**kw)
-    with pytest.raises(ConfigError, match=match):
-        TrackingCostConfig(**kw)
-
-
-def test_a_tilt_cost_flies_a_hard_turn_at_a_smaller_tilt():
-    """Closed loop: the tilt term keeps MPPI's peak tilt lower on a fast line start (explicit physics)."""
-    from quadmppi.evaluation.runner import evaluate
-    from quadmppi.tasks.trajectories import Line
-
-    line = [Line(np.array([0.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0]), speed=2.0)]
-    cfg = MPPIConfig(K=128, T=12, sigma=0.05)
-    tilt = {w: evaluate("explicit", "mppi", line, model=AnalyticalModel(P), progress=False, max_duration_s=0.6,
-                        mppi_cfg=MPPIConfig(K=128, T=12, sigma=0.05, tilt_limit=0.2, tilt_weight=w) if w else cfg
-                        ).episodes.tilt_max.iloc[0] for w in (0.0, 50.0)}
-    assert tilt[0.0] > 0.6 and tilt[50.0] < 0.5 * tilt[0.0], tilt  # 0.83 → 0.28 rad when written
 
 
 @pytest.mark.parametrize("chunk", [0, -2, 1.5, True])
@@ -553,7 +503,7 @@ def _blocked_pair(compile: bool = False) -> tuple:
     for p in net.parameters():
         p.data.normal_(0.0, 0.3)
     K, T, E = 24, 5, 7
-    cfg = MPPIConfig(K=K, T=T, observer_gain=0.5, observer_slope=0.02, include_nominal=False)
+    cfg = MPPIConfig(K=K, T=T, error_gain=0.5, error_slope=0.02, include_nominal=False)
     whole, blocked = (quad_mppi(net, cfg, n_episodes=E, compile=compile) for _ in range(2))
     assert whole.block == net.rollout_block // K > 0  # a network is blocked on CPU by default
     whole.block, blocked.block = 0, 3
@@ -632,7 +582,8 @@ def test_mppi_controls_a_system_it_knows_nothing_about():
 
 
 def test_quad_mppi_supplies_the_quadcopter_facts(model):
-    ctrl = quad_mppi(model, MPPIConfig(K=16, T=4, sigma=0.05, ess=None), q="tuned", crash_cost=7.0, terminal_weight=0.5)
+    ctrl = quad_mppi(model, MPPIConfig(K=16, T=4, sigma=0.05, ess=None), q="hand-tuned", crash_cost=7.0,
+                     terminal_weight=0.5)
     assert ctrl.nu == 4
     torch.testing.assert_close(ctrl.u_min, torch.zeros(4))
     torch.testing.assert_close(ctrl.u_max, torch.full((4,), MAX_RPM))
@@ -657,7 +608,7 @@ def test_terminal_weight_scales_the_terminal_cost(model):
     v = torch.full((T, 4, 1, 3), HOVER)
     v[:, 0, 0, 1] += 300.0
     v[:, 2, 0, 2] -= 200.0
-    S = [quad_mppi(model, MPPIConfig(K=3, T=T, ess=None), q="tuned", terminal_weight=w).rollout_costs(x0, v, ref)
+    S = [quad_mppi(model, MPPIConfig(K=3, T=T, ess=None), q="hand-tuned", terminal_weight=w).rollout_costs(x0, v, ref)
          for w in (0.0, 1.0, 2.5)]
     torch.testing.assert_close(S[2] - S[0], 2.5 * (S[1] - S[0]), rtol=1e-5, atol=1e-3)
     assert (S[1] > S[0]).all()
@@ -699,10 +650,10 @@ def test_run_table_gives_each_setup_its_q_preset(monkeypatch):
 
     monkeypatch.setattr(runner, "quad_mppi", spy)
     cfg = MPPIConfig(K=8, T=2, ess=None)
-    setups = [runner.Setup("explicit", "analytical", "mppi", q) for q in ("aggressive", "tuned")]
+    setups = [runner.Setup("explicit", "analytical", "mppi", q) for q in ("aggressive", "hand-tuned")]
     eps, _ = runner.run_table(setups, lambda ph, name: AnalyticalModel(), n_episodes=1, mppi_cfg=cfg,
                               progress=False, max_duration_s=2 / 48)
-    assert seen == [("aggressive", cfg), ("tuned", cfg)] and list(eps.q_preset) == ["aggressive", "tuned"]
+    assert seen == [("aggressive", cfg), ("hand-tuned", cfg)] and list(eps.q_preset) == ["aggressive", "hand-tuned"]
 
 
 def test_command_flushes_subnormals_and_restores_the_setting(model):

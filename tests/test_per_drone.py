@@ -1,14 +1,14 @@
-"""The per-drone oracle of a randomised family (quadmppi/evaluation/per_drone.py)."""
+"""The per-drone oracle of a randomised family (reference_per_drone.py: the batched oracle's eager reference)."""
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from reference_per_drone import drone_oracle, evaluate_each_drone, has_drone_oracles
 
-from quadmppi.control.quad import OURS
+from quadmppi.control.quad import EXTENDED_MPPI
 from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
-from quadmppi.evaluation.per_drone import drone_oracle, evaluate_each_drone, has_drone_oracles
 from quadmppi.evaluation.runner import eval_tasks, evaluate
 from quadmppi.models.history import MotorLagModel
 from quadmppi.sim import make_sim
@@ -67,18 +67,18 @@ def test_an_episode_flown_alone_is_its_episode_of_the_batch(batch):
 
 def test_each_drone_flies_with_its_own_oracle(batch):
     trajs = batch[3][:2]
-    df, wall = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.25)
+    df, wall = evaluate_each_drone(PH, trajs, EXTENDED_MPPI, progress=False, max_duration_s=0.25)
     assert list(df.episode) == [0, 1] and wall > 0 and not df.crashed.any()
     assert np.isfinite(df[["pos_err", "rot_err", "ms_per_step"]].to_numpy()).all()
     # episode 1 is drone 1 with drone 1's model: what one evaluation with both gives
-    one = evaluate(PH, "mppi", [trajs[1]], model=drone_oracle(PH, 1), mppi_cfg=OURS, progress=False,
+    one = evaluate(PH, "mppi", [trajs[1]], model=drone_oracle(PH, 1), mppi_cfg=EXTENDED_MPPI, progress=False,
                    max_duration_s=0.25, drone_ids=[1]).episodes
     cols = ["pos_err", "rot_err", "du_mean", "crashed"]
     pd.testing.assert_frame_equal(df[cols].iloc[1:].reset_index(drop=True), one[cols])
-    forked, _ = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.25, executor="processes")
+    forked, _ = evaluate_each_drone(PH, trajs, EXTENDED_MPPI, progress=False, max_duration_s=0.25, executor="processes")
     pd.testing.assert_frame_equal(forked[cols], df[cols])  # the same numbers in forked workers
     with pytest.raises(ConfigError, match="trajectories is empty"):
-        evaluate_each_drone(PH, [], OURS)
+        evaluate_each_drone(PH, [], EXTENDED_MPPI)
 
 
 def test_the_oracle_of_another_simulator_seed_is_that_seeds_drone(batch):
@@ -92,15 +92,16 @@ def test_the_oracle_of_another_simulator_seed_is_that_seeds_drone(batch):
     assert m.tau_s == e.motor.tau_s and m.latency == e.latency.substeps and m.wind == e.wind.steady
     assert m.tau_s != drone_oracle(PH, 1).tau_s  # another seed, another drone
     trajs = batch[3]
-    df, _ = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.25, sim_seed=1, episodes=[2, 1])
+    df, _ = evaluate_each_drone(PH, trajs, EXTENDED_MPPI, progress=False, max_duration_s=0.25, sim_seed=1,
+                                episodes=[2, 1])
     assert list(df.episode) == [2, 1]
-    one = evaluate(PH, "mppi", [trajs[1]], model=m, mppi_cfg=OURS, progress=False, max_duration_s=0.25,
+    one = evaluate(PH, "mppi", [trajs[1]], model=m, mppi_cfg=EXTENDED_MPPI, progress=False, max_duration_s=0.25,
                    drone_ids=[1], sim_seed=1).episodes
     cols = ["pos_err", "rot_err", "du_mean", "crashed"]
     pd.testing.assert_frame_equal(df[cols].iloc[1:].reset_index(drop=True), one[cols])
     for bad in ([], [3], [1, 1], [True], [-1]):
         with pytest.raises(ConfigError, match=r"episodes=.* must be distinct indices in \[0, 3\)"):
-            evaluate_each_drone(PH, trajs, OURS, episodes=bad)
+            evaluate_each_drone(PH, trajs, EXTENDED_MPPI, episodes=bad)
 
 
 # -- the batched oracle: every drone's exact model in one (models.history.DroneBatchOracle) -------------------
@@ -156,8 +157,8 @@ def test_a_batched_oracle_flies_each_episode_as_its_drones_own_oracle(batch):
     from quadmppi.models.registry import physical_model
 
     trajs = batch[3]
-    alone, _ = evaluate_each_drone(PH, trajs, OURS, progress=False, max_duration_s=0.5)
-    together = evaluate(PH, "mppi", trajs, model=physical_model("oracle", PH), mppi_cfg=OURS, progress=False,
+    alone, _ = evaluate_each_drone(PH, trajs, EXTENDED_MPPI, progress=False, max_duration_s=0.5)
+    together = evaluate(PH, "mppi", trajs, model=physical_model("oracle", PH), mppi_cfg=EXTENDED_MPPI, progress=False,
                         max_duration_s=0.5).episodes
     for c in ("pos_err", "rot_err", "du_mean"):
         np.testing.assert_allclose(together[c], alone[c], rtol=1e-3)
@@ -169,12 +170,12 @@ def test_an_mppi_episode_flown_alone_draws_its_batch_episodes_noise(batch):
     from quadmppi.models.analytical import AnalyticalModel
 
     trajs = batch[3]
-    together = evaluate("explicit", "mppi", trajs, model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+    together = evaluate("explicit", "mppi", trajs, model=AnalyticalModel(), mppi_cfg=EXTENDED_MPPI, progress=False,
                         max_duration_s=0.5).episodes
-    alone = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+    alone = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=EXTENDED_MPPI, progress=False,
                      max_duration_s=0.5, drone_ids=[2]).episodes
     assert alone.pos_err.iloc[0] == pytest.approx(together.pos_err.iloc[2], rel=1e-4)
-    other = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=OURS, progress=False,
+    other = evaluate("explicit", "mppi", [trajs[2]], model=AnalyticalModel(), mppi_cfg=EXTENDED_MPPI, progress=False,
                      max_duration_s=0.5).episodes  # drone id 0: another noise draw
     assert abs(other.pos_err.iloc[0] - together.pos_err.iloc[2]) > 1e-3 * together.pos_err.iloc[2]
 

@@ -30,7 +30,7 @@ def _table1(rows=None) -> pd.DataFrame:
         ("explicit", "mlp-paper", "mppi", "controlled", 0.333, 0.444),
         ("explicit", "mlp-residual", "mppi", "controlled", 0.121, 0.232),
         ("explicit", "analytical", "mppi", "aggressive", 0.0123, 1.5),
-        ("explicit", "analytical", "mppi", "tuned", 0.0234, 0.0456),
+        ("explicit", "analytical", "mppi", "hand-tuned", 0.0234, 0.0456),
         ("pybullet", "analytical", "mppi", "controlled", 0.141, 0.25),
         ("pybullet", "mlp-residual", "mppi", "controlled", 0.151, 0.26),
         ("pybullet-aero", "analytical", "mppi", "controlled", 0.2, 0.3),
@@ -153,7 +153,7 @@ def test_load_traces_takes_the_model_names_from_the_registry(tmp_path, monkeypat
     assert list(got) == [m for m in registry.MODEL_NAMES if m in ("analytical", "mlp-residual", "oracle")]
     assert set(got["analytical"]) == {"t", "states", "rpm", "ref", "duration"}
     assert list(tables.load_traces(tmp_path, "explicit", pid=True)) == ["pid", *got]
-    assert list(tables.load_traces(tmp_path, "explicit", q="tuned")) == ["analytical"]
+    assert list(tables.load_traces(tmp_path, "explicit", q="hand-tuned")) == ["analytical"]
     assert list(tables.load_traces(tmp_path, "explicit", models=["oracle", "mlp-paper"])) == ["oracle"]
     assert tables.load_traces(tmp_path, "pybullet-aero") == {}
     monkeypatch.setattr(registry, "MODEL_NAMES", ("oracle", "analytical"))
@@ -165,7 +165,7 @@ def test_preset_comparison_from_table1_and_the_traces(tmp_path):
     t1 = _table1()
     _trace(tmp_path / "traces" / "explicit-analytical-mppi-controlled.npz", offset=0.25, roll=0.1)
     _trace(tmp_path / "traces" / "explicit-analytical-mppi-aggressive.npz", offset=0.5, roll=-0.4)
-    # no trace for "tuned": left out; a trace without a table row: left out
+    # no trace for "hand-tuned": left out; a trace without a table row: left out
     _trace(tmp_path / "traces" / "explicit-analytical-mppi-extreme.npz")
     before = _files(tmp_path)
     cmp = tables.preset_comparison(t1, tmp_path)
@@ -322,15 +322,15 @@ def test_smoothness_against_the_pid_counts_all_episodes_and_those_neither_crashe
     pid = [{**base, "episode": i, "du_mean": d, "crashed": i == 3} for i, d in enumerate([10.0, 20.0, 10.0, 100.0])]
     mppi = [{**base, "model": "analytical", "controller": "mppi", "q_preset": "controlled", "episode": i,
              "du_mean": 30.0, "crashed": False} for i in range(4)]
-    few = [{**r, "q_preset": "tuned"} for r in mppi[:2]]  # a row of fewer episodes: the PID's first two
+    few = [{**r, "q_preset": "hand-tuned"} for r in mppi[:2]]  # a row of fewer episodes: the PID's first two
     out = report.smoothness_vs_pid(pd.DataFrame(pid + mppi + few)).set_index("q_preset")
     assert out.loc["controlled", "ratio, all"] == pytest.approx(30.0 / 35.0)
     assert out.loc["controlled", "ratio, neither crashed"] == pytest.approx(30.0 / (40.0 / 3))
     assert out.loc["controlled", "neither crashed"] == 3
     assert out.loc["controlled", "PID |Δu|, neither crashed"] == pytest.approx(40 / 3)
     assert not out.loc["controlled", "within"]  # 0.86× over all, 2.25× without the crash
-    assert out.loc["tuned", "ratio, all"] == pytest.approx(2.0) and out.loc["tuned", "within"]
-    assert list(out.index) == ["controlled", "tuned"]
+    assert out.loc["hand-tuned", "ratio, all"] == pytest.approx(2.0) and out.loc["hand-tuned", "within"]
+    assert list(out.index) == ["controlled", "hand-tuned"]
 
 
 def test_plain_vs_ours_pairs_rows():

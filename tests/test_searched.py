@@ -10,13 +10,13 @@ import pandas as pd
 import pytest
 
 from quadmppi.control.cost import Q_PRESETS
-from quadmppi.control.quad import OURS
+from quadmppi.control.quad import EXTENDED_MPPI
 from quadmppi.core.errors import ConfigError
 from quadmppi.evaluation.runner import SEARCHED, Setup, eval_tasks, evaluate, run_table, search_bases, searched_settings
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.report import figures, tables
 
-BASE = replace(OURS, K=32, T=5)
+BASE = replace(EXTENDED_MPPI, K=32, T=5)
 Q = [2 * v for v in Q_PRESETS["controlled"]]
 
 
@@ -113,30 +113,31 @@ def test_searched_vs_hand_is_paired_over_the_same_episodes():
 
 
 def test_searched_vs_hand_pairs_with_the_searchs_base_preset():
-    # a search around "tuned" is compared with "tuned", not with Table 1's main preset
+    # a search around "hand-tuned" is compared with "hand-tuned", not with Table 1's main preset
     ep = pd.DataFrame({"physics": "explicit", "model": "analytical", "episode": list(range(3)) * 3,
-                       "q_preset": ["controlled"] * 3 + ["tuned"] * 3 + [SEARCHED] * 3,
+                       "q_preset": ["controlled"] * 3 + ["hand-tuned"] * 3 + [SEARCHED] * 3,
                        "pos_err": [9.0, 9, 9, 2, 2, 2, 1, 1, 1], "rot_err": [0.1] * 9})
     t1 = pd.DataFrame({"physics": "explicit", "model": "analytical", "controller": "mppi",
-                       "q_preset": ["controlled", "tuned", SEARCHED], "ms_per_step": [10.0, 9.0, 8.0]})
-    res = {"explicit-analytical": {"physics": "explicit", "model": "analytical", "search": {"base_preset": "tuned"},
+                       "q_preset": ["controlled", "hand-tuned", SEARCHED], "ms_per_step": [10.0, 9.0, 8.0]})
+    res = {"explicit-analytical": {"physics": "explicit", "model": "analytical",
+                                   "search": {"base_preset": "hand-tuned"},
                                    "best": {"K": 256, "T": 16, "sigma": 0.01, "ess": 20.0}}}
     r = tables.searched_vs_hand(ep, t1, res).iloc[0]
-    assert r["hand-tuned preset"] == "tuned" and r["hand-tuned: pos (m)"] == 2.0
+    assert r["hand-tuned preset"] == "hand-tuned" and r["hand-tuned: pos (m)"] == 2.0
     assert r["pos change"] == pytest.approx(-0.5) and r["hand-tuned: ms/step"] == 9.0
     bad = {"explicit-analytical": {**res["explicit-analytical"], "search": {"base_preset": "fancy"}}}
-    with pytest.raises(ConfigError, match="base_preset='fancy' unknown; allowed: .*'tuned'"):
+    with pytest.raises(ConfigError, match="base_preset='fancy' unknown; allowed: .*'hand-tuned'"):
         tables.searched_vs_hand(ep, t1, bad)
 
 
 def test_search_bases_name_each_searched_setups_hand_tuned_peer(tmp_path):
     write_result(tmp_path / "explicit-analytical.json")  # no base recorded: "controlled"
     res = json.loads(write_result(tmp_path / "pybullet-analytical.json", physics="pybullet").read_text())
-    res["search"]["base_preset"] = "tuned"
+    res["search"]["base_preset"] = "hand-tuned"
     (tmp_path / "pybullet-analytical.json").write_text(json.dumps(res))
     rows = [Setup("explicit", "analytical", "mppi", SEARCHED), Setup("pybullet", "analytical", "mppi", SEARCHED)]
     assert search_bases(rows, tmp_path) == [Setup("explicit", "analytical", "mppi", "controlled"),
-                                            Setup("pybullet", "analytical", "mppi", "tuned")]
+                                            Setup("pybullet", "analytical", "mppi", "hand-tuned")]
     with pytest.raises(ConfigError, match="explicit-oracle.json is not a search result"):
         search_bases([Setup("explicit", "oracle", "mppi", SEARCHED)], tmp_path)
 
@@ -151,5 +152,5 @@ def test_the_hand_point_is_notebook_03s_setting():
     from quadmppi.tune.search import hand_point, search_space
 
     h = hand_point()
-    assert (h["K"], h["T"], h["sigma"], h["ess"]) == (512, 16, OURS.sigma, OURS.ess)
+    assert (h["K"], h["T"], h["sigma"], h["ess"]) == (512, 16, EXTENDED_MPPI.sigma, EXTENDED_MPPI.ess)
     assert set(h) == set(search_space())

@@ -50,7 +50,7 @@ def test_free_fall(backend, params):
 
 
 def test_pybullet_default_damping_slows_free_fall(params):
-    """PyBullet's damping d acts as a = −d·v·(1+|v|) on the base (docs/DESIGN.md §5.5)."""
+    """PyBullet's damping d acts as a = −d·v·(1+|v|) on the base (docs/design.md)."""
     sim = make_sim("pybullet", 1)  # default damping 0.04
     sim.reset(DroneState.hover([[0.0, 0.0, 10.0]]))
     for _ in range(48):
@@ -217,7 +217,7 @@ def _vertical_accel(sim, z, rpm):
 @pytest.mark.parametrize(("height", "expected"), [(0.05, 1.152), (0.10, 1.038)])
 def test_ground_effect_thrust_ratio(height, expected, params):
     gain = params.k_ge * (params.prop_radius / (4 * height)) ** 2
-    assert 1 + gain == pytest.approx(expected, abs=1e-3)  # docs/DESIGN.md §5.4: ~+15 % at 5 cm, +3.8 % at 10 cm
+    assert 1 + gain == pytest.approx(expected, abs=1e-3)  # docs/design.md: ~+15 % at 5 cm, +3.8 % at 10 cm
     on = sim_for("pybullet", aero=("ground_effect",))
     a = _vertical_accel(on, height, params.hover_rpm)
     ratio = (a + params.gravity) / params.gravity

@@ -28,8 +28,8 @@ def _loader() -> Callable[[str, str], DynamicsModel]:
 
 def test_q_diagonal_scales_each_block_of_the_base_preset():
     cfg = {"q_pos": 2.0, "q_rpy": 0.5, "q_vel": 1.0, "q_rate": 4.0}
-    base = Q_PRESETS["tuned"]
-    q = search.q_diagonal(cfg, "tuned")
+    base = Q_PRESETS["hand-tuned"]
+    q = search.q_diagonal(cfg, "hand-tuned")
     assert q == [2 * v for v in base[:3]] + [0.5 * v for v in base[3:6]] + list(base[6:9]) + [4 * v for v in base[9:]]
     with pytest.raises(ConfigError, match=r"base='wild' unknown; allowed"):
         search.q_diagonal(cfg, "wild")
@@ -61,7 +61,7 @@ def test_the_ranges_bound_the_space_and_a_degenerate_one_holds_its_value():
 
 
 def test_a_start_point_outside_the_space_is_recognised():
-    hand = search.hand_point()  # K 512, T 16, OURS' σ and ESS, every scale 1
+    hand = search.hand_point()  # K 512, T 16, EXTENDED_MPPI' σ and ESS, every scale 1
     assert search.in_space(hand) and search.in_space(hand, q_range=(0.5, 2.0), t_range=(10, 16))
     assert not search.in_space(hand, k_choices=(256,)) and not search.in_space(hand, t_range=(8, 15))
     assert not search.in_space(hand, q_range=(1.5, 2.0)) and not search.in_space(hand, sigma_range=(0.01, 0.02))
@@ -83,7 +83,7 @@ def test_the_command_line_passes_the_ranges(monkeypatch):
 def test_over_budget_trial_is_not_flown():
     got = []
     out = search.trial({"K": 64, "T": 10}, "explicit", "analytical", _loader(), 2, 0.2, 0.1, budget=100,
-                       base="tuned", report=got.append)
+                       base="hand-tuned", report=got.append)
     assert out["over_budget"] and out["objective"] == search.OVER_BUDGET and got == [out]
 
 
@@ -108,8 +108,8 @@ def test_tiny_search_writes_the_best_config_with_provenance(tmp_path, monkeypatc
     assert saved["search"]["compile"] is False
     assert saved["search"]["q_range"] == list(search.Q_RANGE) and saved["search"]["t_range"] == [3, 4]
     assert r["best"] == saved["best"]
-    from quadmppi.control.quad import OURS  # the settings the search held fixed, so its row can fly them later
-    assert saved["fixed"]["du_weight"] == OURS.du_weight and saved["fixed"]["nominal"] == OURS.nominal
+    from quadmppi.control.quad import EXTENDED_MPPI  # the settings the search held fixed, so its row can fly them later
+    assert saved["fixed"]["du_weight"] == EXTENDED_MPPI.du_weight and saved["fixed"]["nominal"] == EXTENDED_MPPI.nominal
     assert set(saved["fixed"]).isdisjoint({"K", "T", "sigma", "ess", "seed"})
 
 
@@ -121,7 +121,7 @@ def test_the_hand_tuned_setting_is_the_first_trial(tmp_path, monkeypatch):
                          out_dir=tmp_path, compile=False)
     (only,) = r["trials"]
     assert only["hand"] and only["config"]["K"] == 512 and only["config"]["T"] == 16
-    assert only["config"]["sigma"] == pytest.approx(search.OURS.sigma)
+    assert only["config"]["sigma"] == pytest.approx(search.EXTENDED_MPPI.sigma)
     assert r["best"]["q_diag"] == pytest.approx(list(Q_PRESETS["controlled"]))  # base: Table 1's main preset
 
 
@@ -144,12 +144,12 @@ def test_a_previous_best_is_the_second_trial(tmp_path, monkeypatch):
 def test_a_bad_previous_result_is_named(tmp_path):
     with pytest.raises(ConfigError, match="start_from=.*missing.json.* is not a search result"):
         search.previous_point(tmp_path / "missing.json", "explicit", "analytical", "controlled")
-    other = {"physics": "pybullet", "model": "analytical", "search": {"base_preset": "tuned"},
+    other = {"physics": "pybullet", "model": "analytical", "search": {"base_preset": "hand-tuned"},
              "best": {"K": 8, "T": 4, "sigma": 0.01, "ess": 5.0, "q_scale": dict.fromkeys(search.BLOCKS, 1.0)}}
     (tmp_path / "o.json").write_text(json.dumps(other))
-    with pytest.raises(ConfigError, match="search of pybullet-analytical around 'tuned', not explicit-analytical"):
+    with pytest.raises(ConfigError, match="search of pybullet-analytical around 'hand-tuned', not explicit-analytical"):
         search.previous_point(tmp_path / "o.json", "explicit", "analytical", "controlled")
-    assert search.previous_point(tmp_path / "o.json", "pybullet", "analytical", "tuned")["K"] == 8
+    assert search.previous_point(tmp_path / "o.json", "pybullet", "analytical", "hand-tuned")["K"] == 8
 
 
 def test_trimmed_objective_by_hand():
@@ -174,7 +174,7 @@ def test_bad_robustness_settings_are_named():
 def test_a_trial_reports_the_trimmed_objective_and_the_plain_means():
     got = []
     out = search.trial({"K": 16, "T": 3, "sigma": 0.01, "ess": 5.0, **{f"q_{b}": 1.0 for b in search.BLOCKS}},
-                       "explicit", "analytical", _loader(), 4, 0.3, 0.1, budget=64, base="tuned",
+                       "explicit", "analytical", _loader(), 4, 0.3, 0.1, budget=64, base="hand-tuned",
                        report=got.append, trim=0.25)
     assert [r["episodes"] for r in got] == [1, 2, 4]
     assert not out["over_budget"] and np.isfinite(out["pos_err"])

@@ -40,7 +40,6 @@ NAN, INF = float("nan"), float("inf")
         (MPPIConfig, "sigma", (0.05, NAN, 0.05, 0.05)),
         (MPPIConfig, "sigma", True),
         (MPPIConfig, "ess", NAN),
-        (MPPIConfig, "smoothing", NAN),
         (MPPIConfig, "K", True),
         (MPPIConfig, "K", 64.0),
         (MPPIConfig, "seed", "0"),
@@ -73,7 +72,7 @@ def test_good_values_pass_and_are_kept():
     cfg = MPPIConfig(K=np.int64(16), T=4, lam=2, ess=None, sigma=[0.05, 0.05, 0.1, 0.1], seed=3)
     assert cfg.lam == 2 and cfg.sigma == [0.05, 0.05, 0.1, 0.1]
     assert MPPIConfig(sigma=np.float32(0.1)).sigma == np.float32(0.1)
-    assert TrackingCostConfig(q="tuned", crash_cost=0, terminal_weight=0.0).crash_cost == 0
+    assert TrackingCostConfig(q="hand-tuned", crash_cost=0, terminal_weight=0.0).crash_cost == 0
     assert PIDGains(p_pos=np.array([0.4, 0.4, 1.25])).p_pos == (0.4, 0.4, 1.25)
 
 

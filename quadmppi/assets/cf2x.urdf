@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- Crazyflie 2.x in the "X" configuration, written for quadmppi.
-     Facts from the gym-pybullet-drones CF2X model (see docs/DESIGN.md §5.1); every coefficient the
+     Facts from the gym-pybullet-drones CF2X model (see docs/design.md); every coefficient the
      simulator needs is an attribute of <properties>, read by quadmppi.params.load_params.
      Units: SI; kf in N/RPM^2, km in N*m/RPM^2, drag coefficients in kg/rad.
      Props sit at (±L/√2, ±L/√2, 0) with L = 0.0397 m, in the official motor order

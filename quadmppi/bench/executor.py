@@ -2,7 +2,7 @@
 
 ``python -m quadmppi.bench executor [--episodes 4] [--seconds 2] [--K 256] [--T 16] [--noop 40]``
 runs one fixed small workload (explicit physics: the PID and MPPI with the analytical model under the
-controlled, aggressive and tuned Q presets, ``--episodes`` episodes each, ``--seconds`` long) with
+controlled, aggressive and hand-tuned Q presets, ``--episodes`` episodes each, ``--seconds`` long) with
 
 - ``serial`` with 2 threads (one process, 1 × 2 threads) and with 1 thread;
 - ``processes``: 2 forked workers × 1 thread (what ``make report`` uses);
@@ -33,7 +33,7 @@ from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
 
 SETUPS = [Setup("explicit", "none", "pid", "none")] + [
-    Setup("explicit", "analytical", "mppi", q) for q in ("controlled", "aggressive", "tuned")]
+    Setup("explicit", "analytical", "mppi", q) for q in ("controlled", "aggressive", "hand-tuned")]
 """The fixed workload: four setups of very different cost (the PID is ~10× cheaper than an MPPI setup)."""
 
 

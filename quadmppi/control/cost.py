@@ -7,7 +7,6 @@ tracking cost with the crash term, one implementation of it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -24,8 +23,8 @@ Q_PRESETS: dict[str, tuple[float, ...]] = {
     "controlled": (125, 125, 1000, 50, 50, 50, 5, 5, 5, 0, 0, 0),
     "aggressive": (25, 25, 25, 0, 0, 0, 0, 0, 0, 0, 0, 0),
     # Ours: tight position weights, a little attitude and yaw, velocity damping and a small body-rate
-    # weight (an unpenalised yaw spins up; see docs/DESIGN.md §8).
-    "tuned": (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5),
+    # weight (an unpenalised yaw spins up; see docs/decisions.md).
+    "hand-tuned": (400, 400, 800, 20, 20, 20, 20, 20, 20, 0.5, 0.5, 0.5),
 }
 """Diagonals of Q over the 12-vector [pos (m), rpy (rad), vel (m/s), body rates (rad/s)]."""
 CRASH_COST = 10000.0
@@ -156,46 +155,23 @@ class RolloutCost(Protocol):
         ...
 
 
-def check_tilt(owner: str, limit: float | None, weight: float) -> None:
-    """ConfigError unless weight ≥ 0, limit is None or in (0, π) rad, and a weight > 0 comes with a limit."""
-    if not weight >= 0.0:
-        raise ConfigError(f"{owner}.tilt_weight={weight!r} must be ≥ 0 (0: no tilt cost)")
-    if limit is not None and not 0.0 < limit < math.pi:
-        raise ConfigError(f"{owner}.tilt_limit={limit!r} must be an angle in (0, π) rad (or None: no tilt cost)")
-    if weight and limit is None:
-        raise ConfigError(f"{owner}.tilt_weight={weight!r} needs a tilt_limit (the tilt above which it costs)")
-
-
-def soa_tilt_cost(s: list, cos_limit: float, weight: float) -> torch.Tensor:
-    """w·max(0, cos θ_max − cos θ)² of a structure-of-arrays state, cos θ = R_zz = 1 − 2(q_x² + q_y²)."""
-    cos_tilt = 1.0 - 2.0 * (s[3] * s[3] + s[4] * s[4])
-    excess = torch.clamp(cos_limit - cos_tilt, min=0.0)
-    return weight * excess * excess
-
-
 @dataclass(frozen=True)
 class TrackingCostConfig:
     """Settings of :class:`TrackingCost`, the paper's eq. (3)."""
 
     q: str | tuple[float, ...] | tuple[tuple[float, ...], ...] = "controlled"
-    """Q preset name ('controlled', 'aggressive', 'tuned'), a 12-vector diagonal or a 12×12 matrix."""
+    """Q preset name ('controlled', 'aggressive', 'hand-tuned'), a 12-vector diagonal or a 12×12 matrix."""
     crash_cost: float = CRASH_COST
     """Cost added at every step from a sample's first crash on (and once more in φ)."""
     terminal_weight: float = 1.0
     """Weight of the terminal cost φ(x_T) = q(x_T) + crash term (the paper: the running cost again);
     0: no terminal cost."""
-    tilt_limit: float | None = None
-    """Tilt θ_max (rad, in (0, π)): the angle between body z and world z above which the tilt cost starts (None:
-    no tilt cost)."""
-    tilt_weight: float = 0.0
-    """Weight w of the tilt cost w·max(0, cos θ_max − cos θ)² per step (cost units; 0: none)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
         for name in ("crash_cost", "terminal_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"TrackingCostConfig.{name}={getattr(self, name)!r} must be ≥ 0")
-        check_tilt("TrackingCostConfig", self.tilt_limit, self.tilt_weight)
         if not isinstance(self.q, str):  # as hashable tuples of the shape given (validated below)
             arr = np.asarray(self.q, dtype=float)
             object.__setattr__(self, "q", tuple(arr.tolist()) if arr.ndim == 1 else tuple(map(tuple, arr.tolist())))
@@ -205,10 +181,8 @@ class TrackingCostConfig:
 class TrackingCost:
     """The paper's eq. (3) as a :class:`RolloutCost`.
 
-    Per step q(x) = (x − x_d)ᵀQ(x − x_d) [+ tilt_weight·max(0, cos θ_max − cos θ)²] + crash_cost·C, C = 1 from the
-    sample's first crash (on/under the ground, flipped or non-finite) on; terminal cost
-    φ = terminal_weight·(q(x_T) + crash_cost·C_T). The optional tilt term (θ the angle between body z and world z,
-    θ_max ``tilt_limit``) keeps an attitude margin before the crash term's flip.
+    Per step q(x) = (x − x_d)ᵀQ(x − x_d) + crash_cost·C, C = 1 from the sample's first crash (on/under the
+    ground, flipped or non-finite) on; terminal cost φ = terminal_weight·(q(x_T) + crash_cost·C_T).
 
     A diagonal Q is kept as its (12,) diagonal tensor ``q_diag``, an *input* of MPPI's compiled
     step, so one compiled graph serves every Q preset; a full Q (``q_diag`` None) goes through the
@@ -222,9 +196,8 @@ class TrackingCost:
     def __init__(self, q: str | Sequence[float] | Sequence[Sequence[float]] | np.ndarray = "controlled",
                  crash_cost: float = CRASH_COST, terminal_weight: float = 1.0,
                  collision_half_height: float | None = None, device: str | torch.device = "cpu",
-                 dtype: torch.dtype = torch.float32, tilt_limit: float | None = None,
-                 tilt_weight: float = 0.0) -> None:
-        self.cfg = TrackingCostConfig(q, crash_cost, terminal_weight, tilt_limit, tilt_weight)
+                 dtype: torch.dtype = torch.float32) -> None:
+        self.cfg = TrackingCostConfig(q, crash_cost, terminal_weight)
         if collision_half_height is None:
             from quadmppi.core.params import cf2x
 
@@ -234,8 +207,6 @@ class TrackingCost:
             raise ConfigError(f"collision_half_height={collision_half_height!r} must be a finite number (m)")
         self.crash_cost = float(self.cfg.crash_cost)
         self.terminal_weight = float(self.cfg.terminal_weight)
-        self.tilt_weight = float(self.cfg.tilt_weight)
-        self.tilt_cos = math.cos(self.cfg.tilt_limit) if self.cfg.tilt_limit is not None else -1.0
         self.collision_half_height = float(collision_half_height)
         qm = resolve_q(self.cfg.q if isinstance(self.cfg.q, str) else list(self.cfg.q))
         self.q_full = torch.as_tensor(qm.copy(), dtype=dtype, device=device)
@@ -247,18 +218,15 @@ class TrackingCost:
         cls, cfg: TrackingCostConfig, **kw: float | str | torch.device | torch.dtype | None
     ) -> TrackingCost:
         """The cost of a :class:`TrackingCostConfig` (``kw``: collision_half_height, device, dtype)."""
-        return cls(cfg.q, cfg.crash_cost, cfg.terminal_weight, tilt_limit=cfg.tilt_limit, tilt_weight=cfg.tilt_weight,
-                   **kw)
+        return cls(cfg.q, cfg.crash_cost, cfg.terminal_weight, **kw)
 
     def step(self, s: list, ref: list, dead: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(q(x) + crash term, crash flags so far, q(x)) of the next state ``s`` (q with its tilt term)."""
+        """(q(x) + crash term, crash flags so far, q(x)) of the next state ``s``."""
         if self.q_diag is not None:
             c = soa_cost(s, ref, self.q_diag)
         else:
             err = soa_error(s, ref, [True] * 12)
             c = quadratic_cost(torch.stack(err, -1), self.q_full)
-        if self.tilt_weight:
-            c = c + soa_tilt_cost(s, self.tilt_cos, self.tilt_weight)
         dead = dead | soa_crashed(s, self.collision_half_height)
         return c + self.crash_cost * dead.to(c.dtype), dead, c
 

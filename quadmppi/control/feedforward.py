@@ -3,7 +3,7 @@
 For a reference with acceleration a, jerk j and heading ψ, the collective thrust is f = m‖a + g·e_z‖
 (along the flat thrust axis), the body rates ω_d follow from (a, j, ψ, ψ̇) (``tasks.trajectories.
 flat_body_rates``) and the body torque is τ = J·ω̇_d + ω_d × J·ω_d (Euler's equation). The wrench
-(f, τ) is mixed to motor speeds by inverting the motor model of docs/DESIGN.md §3.1
+(f, τ) is mixed to motor speeds by inverting the motor model of docs/design.md
 (f = kf·Σω_i², τ = (kf·Σ y_i ω_i², −kf·Σ x_i ω_i², km·Σ s_i ω_i²)).
 
 Control step k acts from t_k to t_{k+1} = t_k + DT_CTRL, so its feed-forward uses the mean

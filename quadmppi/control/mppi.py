@@ -17,7 +17,8 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from quadmppi.control.cost import RolloutCost, check_tilt
+from quadmppi.control.cost import RolloutCost
+from quadmppi.control.error_estimate import SlopeEstimate, blend_error, observed_error, one_step, sloped_mask
 from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.validation import check_fields
@@ -42,8 +43,6 @@ class MPPIConfig:
     sigma: float | tuple[float, ...] = 0.05
     """Noise std per control channel as a *fraction* of the noise scale, which defaults to |u_init|
     (scalar or one per channel): for the quadcopter 0.05 = 5 % of HOVER_RPM."""
-    smoothing: float = 0.0
-    """Exponential smoothing of the nominal update along the horizon, in [0, 1) (0: none)."""
     noise_rho: float = 0.0
     """Time correlation of the sampling noise along the horizon, in [0, 1): AR(1) (low-pass, "coloured")
     noise ε_t = ρ·ε_{t−1} + √(1 − ρ²)·n_t with white n, so every step keeps the std σ and the
@@ -53,31 +52,25 @@ class MPPIConfig:
     over the horizon, δ_t = u_t − u_ff,t the departure from the feed-forward ('plain': from 0, so
     δ = u), δ_{−1} that of the command applied last (cost units; scale = the noise scale; 0: none).
     The feed-forward's own changes are not penalised."""
-    tilt_limit: float | None = None
-    """Tilt θ_max (rad) above which the quadcopter's cost adds a tilt term (``quad_mppi``: ``TrackingCost``'s
-    tilt_limit; None: none). A sampler setting only in that it shapes the cost quad_mppi builds."""
-    tilt_weight: float = 0.0
-    """Weight of that tilt term, like ``du_weight`` relative to Q's mean position weight in ``quad_mppi``
-    (cost units per (cos θ_max − cos θ)² and step per unit of that weight; 0: none)."""
     nominal: str = "plain"
     """'plain': the paper's form, the shifted nominal sequence is filled with ``u_init`` (hover);
     'feedforward': the nominal is the feed-forward ``u_ff`` passed to ``command`` plus MPPI's
     correction, which is carried (shifted) from step to step."""
-    observer_gain: float = 0.0
+    error_gain: float = 0.0
     """Gain β ∈ [0, 1) of the model-error estimate ("offset-free" MPPI; 0: none). After each step the
     observed components (``MPPI(observe=...)``) of the measured state are compared with the model's
     one-step prediction from the last state and command, d ← (1 − β)·d + β·(x − f(x_prev, u_prev)),
     and every rollout step adds d to them: a constant or slowly varying model error (an unmodelled
     drag, a wrong mass) is then cancelled the way a PID's integral cancels it. Time constant
     ≈ dt/β (β = 0.2 at 48 Hz: 0.1 s)."""
-    observer_slope: float = 0.0
+    error_slope: float = 0.0
     """Rate γ ∈ [0, 1) of the regression that lets the estimate vary along the horizon (0: d constant).
     Per sloped component (``MPPI(sloped=...)``: by default every observed one; for the quadcopter the
     velocities), the one-step error is regressed on the component's own value z at the step's start,
     forgetting at γ per step (memory ≈ 1/γ steps): slope
     c = cov(z, e) / (var(z) + :data:`SLOPE_RIDGE`), clipped to [:data:`SLOPE_MIN`, 0] (an unmodelled damping
     or drag takes energy out). A rollout step from a state whose component is z then adds d + c·(z − z₀),
-    z₀ its value now. Needs ``observer_gain`` > 0."""
+    z₀ its value now. Needs ``error_gain`` > 0."""
     include_nominal: bool = True
     """Sample 0 of every episode is the unperturbed nominal sequence."""
     seed: int = 0
@@ -96,22 +89,19 @@ class MPPIConfig:
         if sig.ndim > 1 or sig.size == 0 or (sig < 0).any():
             raise ConfigError(f"MPPIConfig.sigma={self.sigma!r} must be ≥ 0 (a fraction of the noise scale, "
                               "|u_init| by default), a scalar or one value per control channel")
-        if not 0.0 <= self.smoothing < 1.0:
-            raise ConfigError(f"MPPIConfig.smoothing={self.smoothing!r} must be in [0, 1)")
         if not 0.0 <= self.noise_rho < 1.0:
             raise ConfigError(f"MPPIConfig.noise_rho={self.noise_rho!r} must be in [0, 1) (0: white noise)")
         if not self.du_weight >= 0.0:
             raise ConfigError(f"MPPIConfig.du_weight={self.du_weight!r} must be ≥ 0 (0: no control-rate cost)")
-        if not 0.0 <= self.observer_gain < 1.0:
-            raise ConfigError(f"MPPIConfig.observer_gain={self.observer_gain!r} must be in [0, 1) (0: no model-error "
+        if not 0.0 <= self.error_gain < 1.0:
+            raise ConfigError(f"MPPIConfig.error_gain={self.error_gain!r} must be in [0, 1) (0: no model-error "
                               "estimate)")
-        if not 0.0 <= self.observer_slope < 1.0:
-            raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} must be in [0, 1) (0: a constant "
+        if not 0.0 <= self.error_slope < 1.0:
+            raise ConfigError(f"MPPIConfig.error_slope={self.error_slope!r} must be in [0, 1) (0: a constant "
                               "estimate over the horizon)")
-        if self.observer_slope and not self.observer_gain:
-            raise ConfigError(f"MPPIConfig.observer_slope={self.observer_slope!r} needs observer_gain > 0 (the slope "
+        if self.error_slope and not self.error_gain:
+            raise ConfigError(f"MPPIConfig.error_slope={self.error_slope!r} needs error_gain > 0 (the slope "
                               "refines the model-error estimate, which is off)")
-        check_tilt("MPPIConfig", self.tilt_limit, self.tilt_weight)
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
 
@@ -177,174 +167,6 @@ class RolloutModel(Protocol):
         ...
 
 
-def one_step(model: RolloutModel, x: torch.Tensor, u: torch.Tensor) -> list[torch.Tensor]:
-    """The model's next state as component tensors (N,) from states x (N, n_x) and controls u (N, n_u)."""
-    return [c[:, 0] for c in model.step_soa([c[:, None] for c in x.unbind(1)], [c[:, None] for c in u.unbind(1)])]
-
-
-def blend_error(d: torch.Tensor, err: torch.Tensor, ok: torch.Tensor, gain: float) -> torch.Tensor:
-    """(1 − gain)·d + gain·err (n_obs, N) for the one-step errors ``err`` of :func:`observed_error`.
-
-    A drone outside ``ok`` (N,) (its prediction not finite — a crash, a diverging model — or not measured) keeps d.
-    """
-    return torch.where(ok, (1.0 - gain) * d + gain * err, d)
-
-
-SLOPE_RIDGE = 0.05
-"""Ridge added to var(z) in the estimate's slope regression ((m/s)² for velocities, (rad/s)² for body rates):
-a component that varied by less than ≈ 0.2 m/s (rad/s) within the regression's memory gets a slope near 0."""
-SLOPE_MIN = -0.2
-"""The steepest slope allowed (per control step: an error of −20 % of the component's departure per step)."""
-
-
-class SlopeEstimate:
-    """How the one-step model error changes with the state: e ≈ a + c·z per observed component and drone.
-
-    An exponentially forgotten regression (rate γ per step) of the error e on the component's own value z
-    at the step's start; ``slope`` c = cov(z, e) / (var(z) + :data:`SLOPE_RIDGE`), clipped to
-    [:data:`SLOPE_MIN`, 0]: a damping or drag the model lacks removes energy, so only c ≤ 0 is believed.
-    A drone's first update only sets its means. Shapes (n_obs, N); ``active`` (n_obs,): the components whose
-    slope is used (the others' slope is 0; default all).
-    """
-
-    def __init__(self, rate: float, n_obs: int, n: int, device: torch.device | str = "cpu",
-                 dtype: torch.dtype = torch.float32, active: Sequence[bool] | None = None) -> None:
-        if not 0.0 < rate < 1.0:
-            raise ConfigError(f"rate={rate!r} must be in (0, 1) (the regression's forgetting per step)")
-        if active is not None and len(active) != n_obs:
-            raise ConfigError(f"active has {len(active)} entries for {n_obs} observed components")
-        self.rate = float(rate)
-        self.active = torch.as_tensor([True] * n_obs if active is None else [bool(a) for a in active],
-                                      device=device)[:, None]
-        self.stats = torch.zeros(4, n_obs, n, dtype=dtype, device=device)  # mean z, mean e, var z, cov(z, e)
-        self.started = torch.zeros(n, dtype=torch.bool, device=device)
-
-    def update(self, z: torch.Tensor, e: torch.Tensor, ok: torch.Tensor, sel: torch.Tensor | None = None) -> None:
-        """One step's values z and errors e (n_obs, n) of drones ``sel`` (indices; None: all N, in order).
-
-        Drones where ``ok`` (n,) is False keep their state.
-        """
-        stats, started = (self.stats, self.started) if sel is None else (self.stats[:, :, sel], self.started[sel])
-        g = self.rate
-        mz, me, vz, cze = stats
-        dz, de = z - mz, e - me
-        new = torch.stack([mz + g * dz, me + g * de, (1 - g) * (vz + g * dz * dz), (1 - g) * (cze + g * dz * de)])
-        new = torch.where(started, new, torch.stack([z, e, torch.zeros_like(z), torch.zeros_like(z)]))
-        stats, started = torch.where(ok, new, stats), started | ok
-        if sel is None:
-            self.stats, self.started = stats, started
-        else:
-            self.stats[:, :, sel], self.started[sel] = stats, started
-
-    @property
-    def slope(self) -> torch.Tensor:
-        """The slopes c (n_obs, N), per control step (0 on inactive components)."""
-        c = torch.clamp(self.stats[3] / (self.stats[2] + SLOPE_RIDGE), SLOPE_MIN, 0.0)
-        return torch.where(self.active, c, torch.zeros_like(c))
-
-    def select(self, sel: torch.Tensor) -> None:
-        """Keep the drones ``sel`` (indices) only."""
-        self.stats, self.started = self.stats[:, :, sel].contiguous(), self.started[sel]
-
-
-def sloped_mask(observe: Sequence[int], sloped: Sequence[int] | None) -> list[bool]:
-    """Which of the ``observe`` components get a slope: those in ``sloped`` (state indices; None: all)."""
-    if sloped is None:
-        return [True] * len(observe)
-    want = {int(i) for i in sloped}
-    extra = sorted(want - set(observe))
-    if extra:
-        raise ConfigError(f"sloped={list(sloped)} must be observed components; {extra} are not in "
-                          f"observe={list(observe)}")
-    return [i in want for i in observe]
-
-
-def observed_error(x: torch.Tensor, pred: list[torch.Tensor], observe: Sequence[int]
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The one-step error x − pred on the ``observe`` components (n_obs, N) and where it is finite (N,)."""
-    err = torch.stack([x[:, i] - pred[i] for i in observe], 0)
-    return err, torch.isfinite(err).all(0)
-
-
-class HeldTransient:
-    """A reference model plus the transient a history model predicts: f_ref(x, u) + f(x̃, u) − f(hold(x̃, u), u).
-
-    What the feed-forward's error estimate compares each step with when MPPI's model carries a history
-    (motor speeds, past commands): the feed-forward inverts the lag-free ``reference`` (the analytical model),
-    so the motors' transient — which ``model`` predicts and MPPI's rollouts handle — must not enter its
-    estimate as a disturbance. ``hold`` is ``model.held_extra``: the extra state after u had been held long.
-    For states x̃ (13 + extra_dim components) and 4 commands; returns 13 components.
-    """
-
-    def __init__(self, reference: RolloutModel, model: RolloutModel) -> None:
-        if not getattr(model, "extra_dim", 0):
-            raise ConfigError(f"HeldTransient needs a model with a history (extra_dim > 0); "
-                              f"{getattr(model, 'name', type(model).__name__)!r} has extra_dim="
-                              f"{getattr(model, 'extra_dim', 0)} (a Markov model: use its plain ErrorEstimate)")
-        self.reference, self.model = reference, model
-
-    def step_soa(self, s: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
-        """The 13 kinematic components of f_ref(x, u) + f(x̃, u) − f(hold(x̃, u), u)."""
-        kin = list(s[:13])
-        ref = self.reference.step_soa(kin, u)
-        now = self.model.step_soa(list(s), u)
-        held = self.model.step_soa(kin + list(self.model.held_extra(s[13:], u)), u)
-        return [ref[i] + now[i] - held[i] for i in range(13)]
-
-
-class ErrorEstimate:
-    """The low-passed one-step error of a model on some state components, for N drones.
-
-    d ← (1 − β)·d + β·(x − f(x_prev, u_prev)) on the ``observe`` components, per drone; a drone whose
-    prediction is not finite keeps its estimate; with ``slope`` > 0 a :class:`SlopeEstimate` of the
-    ``sloped`` components runs beside it (``slopes``). ``applied`` records the state a command was computed at
-    and the command; ``update`` measures the next state. Drones are addressed by index (a batch may
-    shrink as episodes end).
-    """
-
-    def __init__(self, model: RolloutModel, observe: Sequence[int], gain: float, n: int, slope: float = 0.0,
-                 sloped: Sequence[int] | None = None) -> None:
-        if not 0.0 < gain < 1.0:
-            raise ConfigError(f"gain={gain!r} must be in (0, 1)")
-        self.model, self.observe, self.gain = model, [int(i) for i in observe], float(gain)
-        self.d = torch.zeros(len(self.observe), n)
-        # with slope > 0 also how the error changes with the ``sloped`` components (MPPIConfig.observer_slope)
-        self.slope = (SlopeEstimate(slope, len(self.observe), n, active=sloped_mask(self.observe, sloped))
-                      if slope else None)
-        self._x: torch.Tensor | None = None  # (n, n_x) and (n, n_u), sized by the first ``applied``
-        self._u: torch.Tensor | None = None
-        self._seen = torch.zeros(n, dtype=torch.bool)
-
-    def applied(self, x: torch.Tensor, u: np.ndarray | torch.Tensor, idx: np.ndarray) -> None:
-        """Drones ``idx`` got commands u (n, n_u) at states x (n, ≥ 13)."""
-        x = torch.as_tensor(x, dtype=torch.float32)
-        u = torch.as_tensor(u, dtype=torch.float32)
-        if self._x is None:
-            self._x = torch.zeros(self.d.shape[1], x.shape[1])
-            self._u = torch.zeros(self.d.shape[1], u.shape[1])
-        sel = torch.as_tensor(idx)
-        self._x[sel], self._u[sel], self._seen[sel] = x, u, True
-
-    def update(self, x: torch.Tensor, idx: np.ndarray) -> torch.Tensor:
-        """Measure the states x (n, ≥ 13) of drones ``idx``; their estimates (n_obs, n)."""
-        sel = torch.as_tensor(idx)
-        seen = self._seen[sel]
-        if seen.any():
-            pred = one_step(self.model, self._x[sel], self._u[sel])
-            err, ok = observed_error(x, pred, self.observe)
-            self.d[:, sel] = blend_error(self.d[:, sel], err, ok & seen, self.gain)
-            if self.slope is not None:
-                self.slope.update(self._x[sel][:, self.observe].T, err, ok & seen, sel)
-        return self.d[:, sel]
-
-    def slopes(self, idx: np.ndarray) -> torch.Tensor:
-        """The slopes c (n_obs, n) of drones ``idx`` (zeros without a slope regression)."""
-        sel = torch.as_tensor(idx)
-        if self.slope is None:
-            return torch.zeros(len(self.observe), len(sel))
-        return self.slope.slope[:, sel]
-
-
 CUDA_CHUNK = 10
 """Horizon steps per compiled call on CUDA by default: one CUDA graph for every 10 steps (T = 30: 3 launches)."""
 
@@ -389,9 +211,9 @@ class MPPI:
         noise_scale: what ``cfg.sigma`` is a fraction of, scalar or per channel (default |u_init|):
             the noise std is ``cfg.sigma · noise_scale``.
         observe: the state components (indices into n_x) whose model error is estimated and added
-            in the rollouts when ``cfg.observer_gain`` > 0 (for the quadcopter: the velocities and
+            in the rollouts when ``cfg.error_gain`` > 0 (for the quadcopter: the velocities and
             body rates); required then.
-        sloped: the observed components whose estimate gets a slope with ``cfg.observer_slope`` (default all;
+        sloped: the observed components whose estimate gets a slope with ``cfg.error_slope`` (default all;
             for the quadcopter the velocities).
 
     The number of control channels n_u is the length of whichever of u_min, u_max, u_init,
@@ -432,8 +254,8 @@ class MPPI:
         if not isinstance(cfg, MPPIConfig):
             raise ConfigError(f"cfg={cfg!r} must be an MPPIConfig")
         obs = [] if observe is None else [int(i) for i in observe]
-        if cfg.observer_gain and (not obs or len(set(obs)) != len(obs) or min(obs) < 0):
-            raise ConfigError(f"MPPIConfig.observer_gain={cfg.observer_gain} needs observe= distinct state indices "
+        if cfg.error_gain and (not obs or len(set(obs)) != len(obs) or min(obs) < 0):
+            raise ConfigError(f"MPPIConfig.error_gain={cfg.error_gain} needs observe= distinct state indices "
                               f"≥ 0 (the components whose model error is estimated); got {observe!r}")
         self.observe = obs
         self._sloped = sloped_mask(obs, sloped)
@@ -477,9 +299,9 @@ class MPPI:
         # torch.compile's mode of the rollout ('default'; 'reduce-overhead' on CUDA); None: eager
         self.compile_mode = options.get("mode", "default") if compile else None
         # the batch size E is marked dynamic on a rollout's first compiled call (each block's, where it holds more than
-        # one episode), so one graph serves the whole batch, every block and every size keep() leaves; a static first
-        # graph and its symbolic recompile at the first keep() cost a second compile (~20 s cold) for the same numbers
-        # (bit-identical, tests/test_mppi.py)
+        # one episode), so one graph serves the whole batch, every block and every size retain_episodes() leaves; a
+        # static first graph and its symbolic recompile at the first retain_episodes() cost a second compile (~20 s
+        # cold) for the same numbers (bit-identical, tests/test_mppi.py)
         self._steps = self._horizon_steps
         if compile:
             # every controller instance and batch size adds a guarded entry for the same code; PyTorch's
@@ -507,20 +329,20 @@ class MPPI:
         # the model-error estimate d (n_obs, E); the last rollout state (E, n_x + extra) and command (E, n_u)
         # that it and the model's carried extra state (``extra_dim``) are predicted from
         self.d = torch.zeros(len(self.observe), self.E, dtype=self.dtype, device=self.device)
-        self.slope = (SlopeEstimate(self.cfg.observer_slope, len(self.observe), self.E, self.device, self.dtype,
-                                    active=self._sloped) if self.cfg.observer_slope else None)
+        self.slope = (SlopeEstimate(self.cfg.error_slope, len(self.observe), self.E, self.device, self.dtype,
+                                    active=self._sloped) if self.cfg.error_slope else None)
         self._x_prev: torch.Tensor | None = None
         self._u_prev: torch.Tensor | None = None
         self._x_now: torch.Tensor | None = None  # this step's rollout start state, once _advance has built it
 
-    def keep(self, idx: Sequence[int] | np.ndarray | torch.Tensor) -> None:
+    def retain_episodes(self, idx: Sequence[int] | np.ndarray | torch.Tensor) -> None:
         """Go on with the episodes ``idx`` (indices into the current batch) only.
 
         Their nominal sequences and noise generators carry on, so each continues exactly as if run alone.
         """
         idx = [int(i) for i in np.asarray(idx).reshape(-1)]
         if not idx or any(not 0 <= i < self.E for i in idx) or len(set(idx)) != len(idx):
-            raise ConfigError(f"keep({idx}) needs distinct indices in [0, {self.E})")
+            raise ConfigError(f"retain_episodes({idx}) needs distinct indices in [0, {self.E})")
         sel = torch.as_tensor(idx, device=self.device)
         self.U = self.U[:, :, sel].contiguous()
         self.dev_last = self.dev_last[:, sel].contiguous()
@@ -563,7 +385,7 @@ class MPPI:
 
         The steps start from states x (n_x, E, K) under v (n, n_u, E, K) with refs (n, n_ref, E, 1);
         d (n_obs, E, 1) is the model-error estimate added to the observed components after every model
-        step (None: none); with ``cfg.observer_slope`` it is (3, n_obs, E, 1): the estimate, its slope c and
+        step (None: none); with ``cfg.error_slope`` it is (3, n_obs, E, 1): the estimate, its slope c and
         the components' values z₀ now, and a step from z adds d + c·(z − z₀). Few, stacked arguments keep
         the per-call guard cost small. Returns the states, the cost's flags, the accumulated cost and the last
         terminal candidate.
@@ -598,7 +420,7 @@ class MPPI:
         nx = x0.shape[-1]
         s = x0.T[:, :, None].expand(nx, E, K)
         refs = ref.permute(1, 2, 0).unsqueeze(-1)  # (T, n_ref, E, 1)
-        d = self.d[:, :, None] if self.cfg.observer_gain else None
+        d = self.d[:, :, None] if self.cfg.error_gain else None
         if self.slope is not None:  # (3, n_obs, E, 1): d, its slope c and the components' values now
             d = torch.stack([d, self.slope.slope[:, :, None], x0[:, self.observe].T[:, :, None]])
         out = [self._block_costs(s[:, b].contiguous(), v[:, :, b].contiguous(), refs[:, :, b].contiguous(),
@@ -669,7 +491,7 @@ class MPPI:
         ``cfg.nominal='feedforward'`` (the samples are drawn around u_ff + the carried correction) and
         refused otherwise. Runs with float32 subnormals flushed to zero (restored afterwards): a
         poorly trained network's subnormal activations made an eager rollout 18× slower without it
-        (docs/DESIGN.md §7).
+        (docs/decisions.md).
         """
         with flush_denormal():
             return self._command(x, ref, u_ff)
@@ -705,17 +527,13 @@ class MPPI:
         S = self._total_cost(x, v, ref, base)
         w = self.weights(S)
         du = torch.einsum("ek,tiek->tie", w, v - U[..., None])
-        if self.cfg.smoothing:
-            a = self.cfg.smoothing
-            for t in range(1, self.cfg.T):
-                du[t] = a * du[t - 1] + (1 - a) * du[t]
         U = torch.clamp(U + du, lo, hi)
         action = U[0].T.clone()
         self.dev_last = U[0].clone() if base is None else U[0] - base[0]
         self.U = torch.roll(U if base is None else U - base, -1, dims=0)
         self.U[-1] = 0.0 if feedforward else self.u_init[:, None]
         out = np.clip(action.cpu().numpy().astype(np.float64), self._lo64, self._hi64)
-        if self.cfg.observer_gain or self.extra_dim:
+        if self.cfg.error_gain or self.extra_dim:
             self._x_prev = x.clone()
             self._u_prev = torch.as_tensor(out, dtype=self.dtype, device=self.device)
         return out
@@ -732,10 +550,10 @@ class MPPI:
         """Update the model-error estimate from this step's measured states x (E, n_x) and return it (n_obs, E).
 
         For a caller that shapes this step's reference or feed-forward by the estimate; the ``command``
-        that follows uses it without updating it again. Needs ``cfg.observer_gain`` > 0.
+        that follows uses it without updating it again. Needs ``cfg.error_gain`` > 0.
         """
-        if not self.cfg.observer_gain:
-            raise ConfigError("update_estimate needs MPPIConfig.observer_gain > 0 (the model-error estimate is off)")
+        if not self.cfg.error_gain:
+            raise ConfigError("update_estimate needs MPPIConfig.error_gain > 0 (the model-error estimate is off)")
         x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
         if x.ndim != 2 or x.shape[0] != self.E or not torch.isfinite(x).all():
             raise ConfigError(f"x {tuple(x.shape)} must be finite, of shape ({self.E}, n_x)")
@@ -746,16 +564,16 @@ class MPPI:
         """This step's rollout start state from the measured x (E, n_x).
 
         The model's one-step prediction from the last state and command gives the carried extra state
-        (``models.history``) and the model error that the estimate d is updated with (``observer_gain``).
+        (``models.history``) and the model error that the estimate d is updated with (``error_gain``).
         """
-        if not (self.cfg.observer_gain or self.extra_dim):
+        if not (self.cfg.error_gain or self.extra_dim):
             return x
         if self._x_prev is None:
             return torch.cat([x, self.model.initial_extra(x)], -1) if self.extra_dim else x
         pred = one_step(self.model, self._x_prev, self._u_prev)
-        if self.cfg.observer_gain:
+        if self.cfg.error_gain:
             err, ok = observed_error(x, pred, self.observe)
-            self.d = blend_error(self.d, err, ok, self.cfg.observer_gain)
+            self.d = blend_error(self.d, err, ok, self.cfg.error_gain)
             if self.slope is not None:
                 self.slope.update(self._x_prev[:, self.observe].T, err, ok)
         if self.extra_dim:

@@ -12,21 +12,21 @@ from quadmppi.control.cost import CRASH_COST, TrackingCost, resolve_q
 from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
 
-OURS = MPPIConfig(sigma=0.0075, nominal="feedforward", noise_rho=0.8, du_weight=6.0, observer_gain=0.5,
-                  observer_slope=0.02)
-"""Our MPPI (notebook 03's defaults, docs/DESIGN.md §7.11, §7.15–§7.17): K 512, T 16, ESS 20, the flatness warm
+EXTENDED_MPPI = MPPIConfig(sigma=0.0075, nominal="feedforward", noise_rho=0.8, du_weight=6.0, error_gain=0.5,
+                  error_slope=0.02)
+"""Our MPPI (notebook 03's defaults, docs/decisions.md): K 512, T 16, ESS 20, the flatness warm
 start, AR(1) noise ρ 0.8 at σ 0.75 % of hover, the control-rate weight 6 (relative to Q), the model-error
 estimate β 0.5 and its velocity slope (memory ≈ 50 steps ≈ 1 s); the paper's plain form is ``MPPIConfig()``."""
 
 OBSERVED = (7, 8, 9, 10, 11, 12)
-"""State components whose model error ``MPPIConfig.observer_gain`` estimates: the velocity (world, m/s)
+"""State components whose model error ``MPPIConfig.error_gain`` estimates: the velocity (world, m/s)
 and the body rates (rad/s) of the 13-state [pos, quat, vel, ang_vel]."""
 
 
 SLOPED = (7, 8, 9)
-"""Observed components whose estimate varies along the horizon with ``MPPIConfig.observer_slope``: the
+"""Observed components whose estimate varies along the horizon with ``MPPIConfig.error_slope``: the
 velocities (an unmodelled damping or drag); a slope on the body rates made the paper's network fly worse
-(docs/DESIGN.md §7.16)."""
+(docs/decisions.md)."""
 
 
 def position_weight(q: str | Sequence[float] | Sequence[Sequence[float]] | np.ndarray) -> float:
@@ -52,8 +52,7 @@ def quad_mppi(
 
     ``cfg.du_weight`` is relative here: the control-rate cost's weight is cfg.du_weight × Q's mean
     position weight (:func:`position_weight`; e.g. 2.4 = 1000 absolute for 'controlled', 60 for 'aggressive'),
-    so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones; ``cfg.tilt_weight``
-    likewise (the cost's tilt term above ``cfg.tilt_limit``).
+    so a preset with light tracking weights is not frozen by a rate cost sized for heavy ones.
     ``params`` default to the CF2X; ``kw`` go to :class:`MPPI` (n_episodes, device, seeds, compile,
     chunk, noise_scale, observe: default :data:`OBSERVED`, sloped: default :data:`SLOPED`).
     """
@@ -62,8 +61,7 @@ def quad_mppi(
     if cfg.du_weight:  # relative to the tracking cost, so that one setting fits every Q
         cfg = replace(cfg, du_weight=cfg.du_weight * position_weight(q))
     cost = TrackingCost(q, crash_cost, terminal_weight, collision_half_height=0.5 * p.collision_height,
-                        device=kw.get("device", "cpu"), tilt_limit=cfg.tilt_limit,
-                        tilt_weight=cfg.tilt_weight * position_weight(q))
+                        device=kw.get("device", "cpu"))
     kw.setdefault("observe", OBSERVED)
     kw.setdefault("sloped", SLOPED)
     return MPPI(model, cost, cfg, 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)

@@ -1,4 +1,4 @@
-"""Aerodynamic extras of the CF2X model (docs/DESIGN.md §5.4), for numpy arrays and torch tensors.
+"""Aerodynamic extras of the CF2X model (docs/design.md), for numpy arrays and torch tensors.
 
 Used by the PyBullet backend (numpy) and by the aero ``oracle`` dynamics model (torch), so the
 simulator and the oracle share one definition of each formula.

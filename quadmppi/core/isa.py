@@ -5,7 +5,7 @@ for the CPU they run on, and an AVX-512 kernel rounds differently from an AVX2 o
 8-lane sum; NumPy's AVX-512 ``sin``/``exp`` differ in the last bit). Measured: the datasets built on an AVX-512
 machine had other hashes than the same code's on an AVX2 machine; with NumPy's AVX-512 kernels turned off
 (:data:`PINS`) the explicit, PyBullet and realistic-random datasets' hashes equal the AVX2 machine's
-(docs/DESIGN.md §8, "SIMD kernels"). The stage runner (:func:`quadmppi.pipeline.runner.run_stage`) starts every notebook
+(docs/decisions.md"SIMD kernels"). The stage runner (:func:`quadmppi.pipeline.runner.run_stage`) starts every notebook
 kernel with :data:`PINS` set, unless a variable is already set in the environment (that value wins; the
 numbers may then differ from the committed report's). Each variable must be set before its library loads, so
 none can be set from inside a running kernel. A CPU without AVX2 runs older kernels and is not covered; on a CPU

@@ -1,6 +1,6 @@
 """Batched rotation helpers for numpy arrays and torch tensors.
 
-Conventions (docs/DESIGN.md §2.4): quaternions are (x, y, z, w), body→world. Euler angles are
+Conventions (docs/design.md): quaternions are (x, y, z, w), body→world. Euler angles are
 (roll, pitch, yaw) with R = Rz(yaw)·Ry(pitch)·Rx(roll) (scipy ``'xyz'`` extrinsic, PyBullet's
 ``getEulerFromQuaternion``). Every function accepts any leading batch shape and returns the same
 kind of array it was given (numpy in, numpy out; torch in, torch out).

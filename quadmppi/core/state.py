@@ -1,4 +1,4 @@
-"""The canonical, batched drone state (docs/DESIGN.md §2.5)."""
+"""The canonical, batched drone state (docs/design.md)."""
 
 from __future__ import annotations
 

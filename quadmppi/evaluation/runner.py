@@ -14,8 +14,9 @@ import pandas as pd
 import torch
 
 from quadmppi.control.cost import Q_PRESETS
+from quadmppi.control.error_estimate import ErrorEstimate, ReferencePlusTransient
 from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
-from quadmppi.control.mppi import ErrorEstimate, HeldTransient, MPPIConfig
+from quadmppi.control.mppi import MPPIConfig
 from quadmppi.control.pid import PIDController, PIDGains, default_gains
 from quadmppi.control.quad import OBSERVED, SLOPED, quad_mppi
 from quadmppi.core import rotations
@@ -183,15 +184,15 @@ def evaluate(
         ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
         ff_t = None  # feed-forward RPM of every control step (E, S+T, 4), for cfg.nominal='feedforward'
         plan = None  # with the model-error estimate on: reference attitude and feed-forward re-solved per step
-        if cfg.nominal == "feedforward" and cfg.observer_gain:
+        if cfg.nominal == "feedforward" and cfg.error_gain:
             plan = FlatPlan(trajectories, times, sim.params)
             # the feed-forward inverts the analytical physics, so its correction is the world's departure from
             # *that* model (for MPPI's own model, e.g. an oracle, MPPI keeps its own estimate for the rollouts)
             # (a model with a history predicts the motors' transient, which the lag-free feed-forward must not
-            # take for a disturbance: HeldTransient)
+            # take for a disturbance: ReferencePlusTransient)
             ff_ref = AnalyticalModel(sim.params)
-            ff_est = ErrorEstimate(HeldTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref, OBSERVED,
-                                   cfg.observer_gain, E, slope=cfg.observer_slope, sloped=SLOPED)
+            ff_est = ErrorEstimate(ReferencePlusTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref, OBSERVED,
+                                   cfg.error_gain, E, slope=cfg.error_slope, sloped=SLOPED)
             obs_ref = [i - 1 for i in OBSERVED]  # the observed state components' columns of the reference rows
         elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(trajectories, times[:-1], sim.params)
@@ -210,7 +211,7 @@ def evaluate(
                 nonfinite[active[~keep]] = mppi.nonfinite[torch.as_tensor(~keep)].numpy()
                 active = active[keep]
                 if len(active):
-                    mppi.keep(np.flatnonzero(keep))
+                    mppi.retain_episodes(np.flatnonzero(keep))
             rpm = hover.copy()
             if len(active):
                 t0 = time.perf_counter()
@@ -220,7 +221,7 @@ def evaluate(
                 if plan is not None:
                     mppi.update_estimate(x)
                     d = ff_est.update(x, active).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
-                    if cfg.observer_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
+                    if cfg.error_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
                         c = ff_est.slopes(active).T.numpy().astype(np.float64) / DT_CTRL
                         z_ref = np.swapaxes(ref[k:k + horizon, active][..., obs_ref], 0, 1)
                         z_now = now[:, OBSERVED]
@@ -263,7 +264,7 @@ TABLE1_COLUMNS = ("physics", "model", "controller", "q_preset", "n_episodes", "p
                   "rot_err_mean", "rot_err_std", "crash_rate", "ms_per_step", "pos_err_median", "pos_err_ci_lo",
                   "pos_err_ci_hi", "rot_err_median", "rot_err_ci_lo", "rot_err_ci_hi", "du_mean",
                   "motor_limit_frac", "tilt_max")
-"""The columns of ``results/table1.csv`` (docs/DESIGN.md §4.2): the paper's mean ± std, then the median
+"""The columns of ``results/table1.csv`` (docs/design.md): the paper's mean ± std, then the median
 and the 95 % bootstrap interval of the mean of each error, then control quality (mean |Δu| per step in
 RPM, the fraction of steps at a motor limit, the peak tilt in rad; :func:`control_quality`);
 :func:`summarize` gives more."""
@@ -271,7 +272,7 @@ RPM, the fraction of steps at a motor limit, the peak tilt in rad; :func:`contro
 
 def summarize(episodes: pd.DataFrame,
               keys: Sequence[str] = ("physics", "model", "controller", "q_preset")) -> pd.DataFrame:
-    """Table 1 rows (docs/DESIGN.md §4.2) from per-episode metrics, one per setup (``keys``), in order of appearance.
+    """Table 1 rows (docs/design.md) from per-episode metrics, one per setup (``keys``), in order of appearance.
 
     Columns: the keys; n_episodes; pos_err_mean, pos_err_std (sample std, ddof 1), rot_err_mean,
     rot_err_std; crash_rate; ms_per_step (median); pos_rmse (mean), pos_max (max); du_mean (mean),
@@ -355,7 +356,8 @@ def searched_settings(path: str | Path, base: MPPIConfig, physics: str, model: s
     """The MPPI settings of the search result at ``path`` and its Q diagonal.
 
     The searched K, T, σ, ESS on the settings the search held fixed (its ``fixed``: the rate weight, noise
-    colour, … of ``OURS`` when it ran), so that the row flies what the search found even after ``OURS``
+    colour, … of ``EXTENDED_MPPI`` when it ran), so that the row flies what the search found even after
+    ``EXTENDED_MPPI``
     changed; a result without ``fixed`` (written before it was recorded) takes them from ``base``.
     ConfigError names the file when it is missing, unreadable, for another physics × model, or lacks a field.
     """
@@ -493,7 +495,7 @@ def run_table(
     setups, its ``episodes`` / ``times`` holding the others. A setup whose ``q_preset`` is
     :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`). ``sim_seed``: the
     simulator's seed, which draws the drones of a randomised physics and every world's gusts and estimate noise
-    (:func:`evaluate`; the default 0 shares drones with the dataset's episode 0, docs/DESIGN.md §7.8).
+    (:func:`evaluate`; the default 0 shares drones with the dataset's episode 0, docs/decisions.md).
     """
     from quadmppi.core.executor import TasksFailed
 

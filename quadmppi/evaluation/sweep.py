@@ -24,7 +24,7 @@ SWEEP_SETUP = Setup("explicit", "analytical", "mppi", "controlled")
 """The setup the sweep flies."""
 SWEEP_COLUMNS = ["knob", "value", "pos_err_mean", "rot_err_mean", "crash_rate", "du_mean", "ms_per_step",
                  "n_episodes"]
-"""The columns of ``results/sweep.csv`` (docs/DESIGN.md §4.2)."""
+"""The columns of ``results/sweep.csv`` (docs/design.md)."""
 
 
 def sweep_grid(K: int, T: Iterable[int] = (8, 24), sigma: Iterable[float] = (0.005, 0.02),

@@ -127,11 +127,11 @@ class TrainConfig:
 REALISTIC_RESIDUAL = MLPConfig(kind="mlp-residual", batch_norm=False, history=4, state_history=8,
                                motor_taus=(0.03, 0.06, 0.12))
 """The residual network of a realistic drone (one set of effects): the last 4 commands, 8 motions and a bank of
-motor-speed estimates (``docs/measurements/realistic_motors16.py``: 1.11× the oracle on ``realistic``)."""
+motor-speed estimates (``experiments/realistic_motor_estimates``: 1.11× the oracle on ``realistic``)."""
 FAMILY_RESIDUAL = MLPConfig(kind="mlp-residual", batch_norm=False, history=4, state_history=12, estimate_drone=True,
-                            identified=True)
-"""The residual network of a randomised family: the identified base under an online estimate of each drone
-(``docs/measurements/realistic_identified.py``: 1.12× the per-drone oracle on ``realistic-random``)."""
+                            estimated_base=True)
+"""The residual network of a randomised family: the estimated base under an online estimate of each drone
+(``experiments/realistic_identified_base``: 1.12× the per-drone oracle on ``realistic-random``)."""
 
 
 def recipe(kind: str, physics: str) -> tuple[TrainConfig, MLPConfig | None]:

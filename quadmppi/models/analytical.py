@@ -1,7 +1,7 @@
 """The explicit physics as a torch dynamics model, and the aero ``oracle`` built on it.
 
 The equations run on a structure-of-arrays state: 13 tensors of shape (N,) (``Components``), so
-every operation is a contiguous vector op; this is the MPPI hot path (docs/DESIGN.md §7.5). The
+every operation is a contiguous vector op; this is the MPPI hot path (docs/decisions.md). The
 batched (…, 13) interface of :class:`DynamicsModel` converts to and from it.
 """
 
@@ -26,7 +26,7 @@ ORACLE_EFFECTS = ("ground_effect", "drag", "damping")
 class DroneFactors(NamedTuple):
     """One drone per sample: its parameters as factors on the model's own, each a tensor (N,) (or a float).
 
-    What an identified model (``models.learned``, ``MLPConfig.identified``) estimates of a randomised family's
+    What an estimated-base model (``models.learned``, ``MLPConfig.estimated_base``) estimates of a randomised family's
     drone and passes to :meth:`AnalyticalModel.motor_accelerations` / :meth:`AnalyticalModel.substep_soa`.
     """
 
@@ -43,11 +43,11 @@ class DroneFactors(NamedTuple):
     wind_y: torch.Tensor
     """Steady wind, world y (m/s)."""
     km: torch.Tensor | float = 1.0
-    """Reaction-torque coefficient factor (1: the model's km, what an identified model keeps)."""
+    """Reaction-torque coefficient factor (1: the model's km, what an estimated-base model keeps)."""
 
 
 class AnalyticalModel(DynamicsModel):
-    """Thrust, gravity, motor torques and ω×Jω integrated like the explicit backend (docs/DESIGN.md §5.3).
+    """Thrust, gravity, motor torques and ω×Jω integrated like the explicit backend (docs/design.md).
 
     Semi-implicit Euler per substep: v and ω first, then p, and the attitude by the quaternion
     exponential map of the body rates.

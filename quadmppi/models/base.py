@@ -55,7 +55,8 @@ class DynamicsModel(nn.Module):
         """The extra state (``extra_dim`` tensors) after the commands u (4 tensors) had been held for long.
 
         Motor speeds settled at u, every past command u (what the model's transient is measured from: see
-        ``control.mppi.HeldTransient``); a component that does not depend on the commands keeps its value.
+        ``control.error_estimate.ReferencePlusTransient``); a component that does not depend on the commands keeps
+        its value.
         """
         return list(extra)
 

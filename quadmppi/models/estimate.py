@@ -11,7 +11,7 @@ constant within a rollout (the drone does not change while MPPI looks ahead):
 
 from the family's prior (mean, variance of the training drones' draws) at a start. The residual network gets ĉ and
 log P as inputs, so it learns how far to trust the estimate. The shape of Kumar et al. 2021's adaptation module,
-with an explicit estimate and a Bayesian fusion instead of a learned latent (docs/DESIGN.md §5.9).
+with an explicit estimate and a Bayesian fusion instead of a learned latent (docs/design.md).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ A model that estimates something from its measurements (``DynamicsModel.observe`
 latency of whole 240 Hz substeps, exactly as ``sim.effects`` simulates them; with the simulated drone's
 τ_m, latency and parameters it is the exact model of that drone (the core of the realistic oracle).
 :class:`DroneBatchOracle` is the exact model of a batch of drones that differ (a randomised family): each row
-carries its own drone in its state, stepped by :func:`lagged_step`, the loop an identified network's base runs too.
+carries its own drone in its state, stepped by :func:`lagged_step`, the loop an estimated-base network's base runs too.
 """
 
 from __future__ import annotations
@@ -91,10 +91,10 @@ class MotorLagModel(AnalyticalModel):
 
     State: the 13 kinematic values, then the four motor speeds (RPM), then the last ⌈d/5⌉ commands
     (RPM, most recent first) that the latency buffer still feeds, then (with a battery) the charge drawn
-    (C). In substep j of a control step the motors get the command of substep 5k + j − d (docs/DESIGN.md
+    (C). In substep j of a control step the motors get the command of substep 5k + j − d (docs/design.md
     §5.9), scaled by V/V_ref with the pack voltage of the previous substep's current, the motor speeds
     follow it by the exact first-order decay over the substep and the wrench comes from the motor speeds
-    (the order of ``sim.effects.EffectState.substep``).
+    (the order of ``sim.effects_state.EffectState.substep``).
 
     Args:
         params: the drone's parameters (the simulated drone's own, spread included, for an oracle).
@@ -124,7 +124,7 @@ class MotorLagModel(AnalyticalModel):
         self.extra_dim = 4 + 4 * self.n_past + (battery is not None)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
-        """The extra state of a hover start (as ``sim.effects.EffectState.reset``).
+        """The extra state of a hover start (as ``sim.effects_state.EffectState.reset``).
 
         Motors at this drone's hover speed, every buffered command the one that holds them there and the
         battery's initial charge drawn.

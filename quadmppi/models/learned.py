@@ -16,15 +16,17 @@ from quadmppi.core.validation import check_fields
 from quadmppi.models.analytical import AnalyticalModel, DroneFactors
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.estimate import DRAWS, DroneEstimator
+from quadmppi.models.folded import FoldedMLP, IdentityNorm, fold_mlp
 from quadmppi.models.history import lagged_step
 from quadmppi.models.norm import Affine
-from quadmppi.sim.effects import EstimateNoise, add_estimate_noise
+from quadmppi.sim.effects import EstimateNoise
+from quadmppi.sim.effects_state import add_estimate_noise
 
 LEARNED_MODELS = ("mlp-paper", "mlp-residual")
 IDENTIFIED_EFFECTS = ("ground_effect", "drag")
-"""The aerodynamic formulas of an identified base (``MLPConfig.identified``; PyBullet's damping is left to the net)."""
+"""The aerodynamic formulas of an estimated base (``MLPConfig.estimated_base``; PyBullet's damping: the net's)."""
 IDENTIFIED_BOUNDS = {"tau_m_s": (0.01, 0.3), "latency_substeps": (0.0, 9.0), "factor": (0.5, 2.0)}
-"""The range an identified base clamps ĉ's draws to: τ_m (s), latency (substeps: two past commands), the factors."""
+"""The range the estimated base clamps ĉ's draws to: τ_m (s), latency (substeps: two past commands), the factors."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ class MLPConfig:
     """An online estimate of the flying drone's draws (``models.estimate``: τ_m, latency, mass, inertia, kf,
     steady wind) carried last in the state, ĉ (8, the draws' units) and log P (8, its precision), and seen by the
     network (mlp-residual only; train on a randomised family's dataset, e.g. 'realistic-random')."""
-    identified: bool = False
+    estimated_base: bool = False
     """The residual's base is the analytical model of the *estimated* drone (needs ``estimate_drone``, ``history`` ≥ 2
     and ``substeps`` = 5): first-order motors with τ̂_m, the latency d̂ over the carried commands (whole 240 Hz
     substeps, interpolated between them for a fractional d̂), mass, inertia, kf and steady wind from ĉ, with the
@@ -87,15 +89,16 @@ class MLPConfig:
             raise ConfigError(f"motor_taus={taus!r} must be a tuple of at most 8 time constants in (0, 10) s")
         if not isinstance(self.estimate_drone, bool):
             raise ConfigError(f"estimate_drone={self.estimate_drone!r} must be True or False")
-        if not isinstance(self.identified, bool):
-            raise ConfigError(f"identified={self.identified!r} must be True or False")
-        for name in ("history", "state_history", "motor_taus", "estimate_drone", "identified"):
+        if not isinstance(self.estimated_base, bool):
+            raise ConfigError(f"estimated_base={self.estimated_base!r} must be True or False")
+        for name in ("history", "state_history", "motor_taus", "estimate_drone", "estimated_base"):
             if getattr(self, name) and self.kind != "mlp-residual":
                 raise ConfigError(f"{name}={getattr(self, name)} is for 'mlp-residual' only; {self.kind!r} is the "
                                   "paper's Markov network")
-        if self.identified and not (self.estimate_drone and self.history >= 2 and self.substeps == SUBSTEPS):
-            raise ConfigError(f"identified=True needs estimate_drone=True, history ≥ 2 and substeps={SUBSTEPS} (its "
-                              f"base steps the estimated drone's motors and latency at 240 Hz); got estimate_drone="
+        if self.estimated_base and not (self.estimate_drone and self.history >= 2 and self.substeps == SUBSTEPS):
+            raise ConfigError(f"estimated_base=True needs estimate_drone=True, history ≥ 2 and substeps={SUBSTEPS} "
+                              f"(its base steps the estimated drone's motors and latency at 240 Hz); got "
+                              f"estimate_drone="
                               f"{self.estimate_drone}, history={self.history}, substeps={self.substeps}")
 
     @classmethod
@@ -131,111 +134,6 @@ def make_mlp(n_in: int, n_out: int, cfg: MLPConfig) -> nn.Sequential:
         width = cfg.hidden
     mods.append(nn.Linear(width, n_out))
     return nn.Sequential(*mods)
-
-
-class IdentityNorm(nn.Module):
-    """The normaliser of a folded model: y = x both ways (its factors live in the folded layers)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Returns x unchanged."""
-        return x
-
-    def inverse(self, y: torch.Tensor) -> torch.Tensor:
-        """Returns y unchanged."""
-        return y
-
-
-PRODUCTS = ("float32", "bfloat16")
-"""The number formats a folded network's matrix products can run in (``LearnedModel.for_inference``)."""
-
-
-class FoldedMLP(nn.Module):
-    """Linear → tanh layers from (W (out, in), b (out,)) pairs; the inference form of a trained net.
-
-    On CPU under ``torch.compile`` tanh is computed as sign(x)·(1 − e)/(1 + e) with e = exp(−2|x|)
-    (within 1e-7 of tanh), which Inductor vectorises about 3× faster than its own tanh.
-    ``products``: the format of the matrix products ('float32', or 'bfloat16': weights and layer inputs rounded to
-    bfloat16's 8-bit mantissa, results and everything else in float32; fast on CPUs with AVX-512 BF16 or AMX and on
-    GPUs, slow where the CPU emulates it).
-    """
-
-    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]], products: str = "float32") -> None:
-        super().__init__()
-        if products not in PRODUCTS:
-            raise ConfigError(f"products={products!r} unknown; allowed: {PRODUCTS}")
-        self.n = len(layers)
-        self.products = products
-        for i, (W, b) in enumerate(layers):
-            self.register_buffer(f"w{i}", W.T.contiguous().to(getattr(torch, products)))
-            self.register_buffer(f"b{i}", b.contiguous())
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """The network output (B, n_out) for inputs x (B, n_in)."""
-        fused = x.device.type == "cpu" and torch.compiler.is_compiling()
-        low = self.products != "float32"
-        for i in range(self.n):
-            w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = torch.mm(x.to(w.dtype), w).float() + b if low else torch.addmm(b, x, w)
-            if i < self.n - 1:
-                x = _tanh(x, fused)
-        return x
-
-    def forward_fm(self, x: torch.Tensor) -> torch.Tensor:
-        """The network output (n_out, B) for feature-major inputs x (n_in, B) (MPPI's layout).
-
-        W·x products without a bias (a bias-initialised product copies the bias into every column
-        first); the bias is applied in the element-wise pass that also applies tanh, which
-        ``torch.compile`` fuses into one kernel. It is subtracted as −b (exactly x + b): Inductor turns
-        ``mm + b`` back into a bias-initialised product on CPU. The same function as ``forward`` to
-        float32 rounding.
-        """
-        fused = x.device.type == "cpu" and torch.compiler.is_compiling()
-        low = self.products != "float32"
-        for i in range(self.n):
-            w, b = getattr(self, f"w{i}"), getattr(self, f"b{i}")
-            x = (torch.mm(w.T, x.to(w.dtype)).float() if low else torch.mm(w.T, x)) - (-b)[:, None]
-            if i < self.n - 1:
-                x = _tanh(x, fused)
-        return x
-
-
-def _tanh(x: torch.Tensor, fused: bool) -> torch.Tensor:
-    """tanh; with ``fused`` as sign(x)·(1 − e)/(1 + e), e = exp(−2|x|) (vectorised by Inductor on CPU)."""
-    if not fused:
-        return torch.tanh(x)
-    e = torch.exp(-2.0 * x.abs())
-    return torch.sign(x) * (1.0 - e) / (1.0 + e)
-
-
-@torch.no_grad()
-def fold_mlp(net: nn.Sequential, in_norm: Affine, out_norm: Affine, products: str = "float32") -> FoldedMLP:
-    """The same function as out_norm⁻¹ ∘ net ∘ in_norm (net in eval mode) as Linear → tanh layers only.
-
-    Each batch norm's running statistics and affine factors go into the linear layer before it, the
-    input normalisation into the first layer and the output de-normalisation into the last. Weights
-    below 1e-30 in magnitude become 0: float32 subnormals (left by units that died in training) slow
-    CPU matrix products by an order of magnitude.
-    """
-    layers: list[list[torch.Tensor]] = []  # [W (out, in), b (out,)] per Linear
-    for mod in net:
-        if isinstance(mod, nn.Linear):
-            layers.append([mod.weight.detach().double().clone(), mod.bias.detach().double().clone()])
-        elif isinstance(mod, nn.BatchNorm1d):
-            g = mod.weight.double() / torch.sqrt(mod.running_var.double() + mod.eps)
-            W, b = layers[-1]
-            layers[-1] = [W * g[:, None], (b - mod.running_mean.double()) * g + mod.bias.double()]
-        elif not isinstance(mod, nn.Tanh):
-            raise ConfigError(f"cannot fold a {type(mod).__name__} layer; only Linear, BatchNorm1d, Tanh")
-    W, b = layers[0]
-    shift, scale = in_norm.shift.double(), in_norm.scale.double()
-    layers[0] = [W / scale, b - (W / scale) @ shift]
-    W, b = layers[-1]
-    layers[-1] = [W * out_norm.scale.double()[:, None], b * out_norm.scale.double() + out_norm.shift.double()]
-
-    def clean(t: torch.Tensor) -> torch.Tensor:
-        return torch.where(t.abs() < 1e-30, 0.0, t).float().to(net[0].weight.device)
-
-    return FoldedMLP([(clean(W), clean(b)) for W, b in layers], products).eval()
 
 
 class LearnedModel(DynamicsModel):
@@ -319,23 +217,17 @@ class LearnedModel(DynamicsModel):
         """Next state (…, 13): ``integrate`` of the ``predict``-ed output; no input checks."""
         return self.integrate(x, rpm, self.predict(x, rpm))
 
-    def for_inference(self, products: str | None = None) -> LearnedModel:
+    def for_inference(self) -> LearnedModel:
         """A frozen copy for control: batch norm and normalisers folded into the linear layers.
 
-        Folded by ``fold_mlp``: the same predictions to float32 rounding, several times faster on CPU.
-        It cannot be trained or saved; train and save the original. A frozen copy returns itself (MPPI calls
-        this without arguments, so ``quad_mppi(model.for_inference("bfloat16"), …)`` rolls out that copy).
-        ``products``: the network's matrix products in 'float32' (None: the default, or a frozen copy's own) or
-        'bfloat16' (:class:`FoldedMLP`; predictions within ≈ 1 % of the network's output scale, the rest of the
-        step in float32).
+        Folded by :func:`~quadmppi.models.folded.fold_mlp`: the same predictions to float32 rounding, several
+        times faster on CPU. It cannot be trained or saved; train and save the original. A frozen copy returns
+        itself.
         """
         if getattr(self, "frozen", False):
-            if products is not None and products != self.net.products:
-                raise ConfigError(f"this frozen copy computes in {self.net.products}; fold the original model "
-                                  f"with for_inference({products!r})")
             return self
         fast = copy.deepcopy(self).eval()
-        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm, products or "float32")  # checks products
+        fast.net = fold_mlp(self.net.eval(), self.in_norm, self.out_norm)
         fast.in_norm, fast.out_norm = IdentityNorm(), IdentityNorm()
         fast.frozen = True
         return fast.requires_grad_(False)
@@ -435,11 +327,11 @@ class MLPResidual(LearnedModel):
         self.base = AnalyticalModel(self.params, substeps=cfg.substeps)
         self.n_cmd, self.n_motion, self.n_filter = 4 * cfg.history, 6 * cfg.state_history, 4 * len(cfg.motor_taus)
         self.n_est = 2 * len(DRAWS) if cfg.estimate_drone else 0
-        self.n_motor = 4 if cfg.identified else 0
+        self.n_motor = 4 if cfg.estimated_base else 0
         self.extra_dim = self.n_cmd + self.n_motion + self.n_filter + self.n_motor + self.n_est
         self.decays = tuple(math.exp(-self.dt / tau) for tau in cfg.motor_taus)
         self.observes = cfg.estimate_drone
-        if cfg.identified:
+        if cfg.estimated_base:
             self.base = AnalyticalModel(self.params, substeps=SUBSTEPS, effects=IDENTIFIED_EFFECTS)
         # φ sees the network's other inputs (its own estimate and the motor speeds integrated with it excluded)
         self.phi = DroneEstimator(self.n_phi_in) if cfg.estimate_drone else None
@@ -448,15 +340,15 @@ class MLPResidual(LearnedModel):
     def n_in(self) -> int:
         """Network inputs: 14, 4 per past command, 6 per past motion, 4 per motor estimate, 4 + 16 (see below).
 
-        The last: an identified base's motor speeds, the drone estimate.
+        The last: an estimated base's motor speeds, the drone estimate.
         """
         return (14 + 4 * self.cfg.history + 6 * self.cfg.state_history + 4 * len(self.cfg.motor_taus)
-                + 4 * self.cfg.identified + (2 * len(DRAWS) if self.cfg.estimate_drone else 0))
+                + 4 * self.cfg.estimated_base + (2 * len(DRAWS) if self.cfg.estimate_drone else 0))
 
     @property
     def n_phi_in(self) -> int:
-        """φ's inputs: the first ``n_phi_in`` network inputs (all but the identified motor speeds and ĉ, log P)."""
-        return self.n_in - self.n_est - 4 * self.cfg.identified
+        """φ's inputs: the first ``n_phi_in`` network inputs (all but the base's motor speeds and ĉ, log P)."""
+        return self.n_in - self.n_est - 4 * self.cfg.estimated_base
 
     def measured_history(self) -> list[tuple[int, str]]:
         """The past motions: v_{t−i} at 13 + 4k + 6(i − 1), ω_{t−i} three columns after."""
@@ -466,11 +358,12 @@ class MLPResidual(LearnedModel):
     def held_extra(self, extra: list[torch.Tensor], u: list[torch.Tensor]) -> list[torch.Tensor]:
         """Past commands u, motions kept, motor estimates and motor speeds settled at u, estimate kept (``held_extra``).
 
-        The motor speeds: an identified base's (``cfg.identified``).
+        The motor speeds: an estimated base's (``cfg.estimated_base``).
         """
         c, n = self.n_cmd, self.n_motion
         est = list(extra[len(extra) - self.n_est:]) if self.n_est else []
-        return (list(u) * self.cfg.history + list(extra[c:c + n]) + list(u) * (len(self.decays) + self.cfg.identified)
+        return (list(u) * self.cfg.history + list(extra[c:c + n])
+                + list(u) * (len(self.decays) + self.cfg.estimated_base)
                 + est)
 
     def initial_extra(self, x: torch.Tensor) -> torch.Tensor:
@@ -517,7 +410,7 @@ class MLPResidual(LearnedModel):
         """The extra state after a step.
 
         u and the commands shifted, today's v, ω (6) and the motions shifted, each motor estimate
-        m ← u + (m − u)·e^(−Δt/τ), an identified base's motor speeds ``motor`` (4, from :meth:`_identified_step`),
+        m ← u + (m − u)·e^(−Δt/τ), an estimated base's motor speeds ``motor`` (4, from :meth:`_estimated_base_step`),
         the drone estimate held (:meth:`observe` updates it at measured steps).
         ``feats``: the step's network inputs (``step_soa``'s components; None from ``integrate``), for a subclass
         whose extra state is updated from them (unused here).
@@ -527,13 +420,14 @@ class MLPResidual(LearnedModel):
         motion = (list(now) + list(extra[c:c + n - 6])) if n else []
         filt = [u[j] + (extra[c + n + 4 * i + j] - u[j]) * a for i, a in enumerate(self.decays) for j in range(4)]
         if self.n_motor and motor is None:
-            raise ConfigError("an identified base's motor speeds are stepped by _identified_step; pass them as motor")
+            raise ConfigError("an estimated base's motor speeds are stepped by _estimated_base_step; pass them as "
+                              "motor")
         est = list(extra[c + n + self.n_filter + self.n_motor:]) if self.n_est else []
         return cmds + motion + filt + (list(motor) if self.n_motor else []) + est
 
-    def _identified_step(self, s: list[torch.Tensor], u: list[torch.Tensor], extra: list[torch.Tensor] | None
+    def _estimated_base_step(self, s: list[torch.Tensor], u: list[torch.Tensor], extra: list[torch.Tensor] | None
                          ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """The identified base's control step (``cfg.identified``): next 13 kinematic values and motor speeds ω̂ (4).
+        """The estimated base's control step (``cfg.estimated_base``): next 13 kinematic values and motor speeds ω̂ (4).
 
         From the full state ``s`` (state_dim components): ĉ's drone (clamped to ``IDENTIFIED_BOUNDS``), ω̂ and the
         last two commands, stepped by ``models.history.lagged_step`` (τ̂, a fractional latency d̂, no battery);
@@ -581,8 +475,8 @@ class MLPResidual(LearnedModel):
 
         The angular residual is in the body frame.
         """
-        if self.n_motor:  # the identified base steps from the whole state (its motor speeds, commands and ĉ)
-            base_next = torch.stack(self._identified_step(list(x.unbind(-1)), list(rpm.unbind(-1)), None)[0], -1)
+        if self.n_motor:  # the estimated base steps from the whole state (its motor speeds, commands and ĉ)
+            base_next = torch.stack(self._estimated_base_step(list(x.unbind(-1)), list(rpm.unbind(-1)), None)[0], -1)
         else:
             base_next = self.base.step(x[..., :13], rpm)
         x, x_next = x[..., :13], x_next[..., :13]
@@ -601,7 +495,7 @@ class MLPResidual(LearnedModel):
         extra_acc = (rot @ out[..., 0:3].unsqueeze(-1)).squeeze(-1)
         motor = None
         if self.n_motor:
-            kin, motor = self._identified_step(list(x.unbind(-1)), list(rpm.to(x.dtype).unbind(-1)),
+            kin, motor = self._estimated_base_step(list(x.unbind(-1)), list(rpm.to(x.dtype).unbind(-1)),
                                                list(torch.cat([extra_acc, out[..., 3:6]], -1).unbind(-1)))
             nxt = torch.stack(kin, -1)
         else:
@@ -630,7 +524,7 @@ class MLPResidual(LearnedModel):
         extra = [r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz,
                  dx, dy, dz]
         if self.n_motor:
-            kin, motor = self._identified_step(s, u, extra)
+            kin, motor = self._estimated_base_step(s, u, extra)
             return kin + self._next_extra(s[7:13], s[13:], u, feats, motor)
         return self.base.step_soa(s[:13], u, extra) + self._next_extra(s[7:13], s[13:], u, feats)
 

@@ -1,11 +1,11 @@
 """Physics models of a real Crazyflie driven by PWM and battery voltage: nominal (CF2X) and fitted.
 
-Every model here steps the state of docs/DESIGN.md §2.5 (13-vector, body rates) over one step ``dt`` of a
+Every model here steps the state of docs/design.md (13-vector, body rates) over one step ``dt`` of a
 resampled :class:`~quadmppi.real.flights.Flight` and takes *controls* ``u`` (…, m) built from the flight's
 command history by its ``controls`` method, so that a rollout needs only x₀ and the recorded commands.
 
 * :class:`NominalModel` — the CF2X analytical model (``models/analytical.py``, 27 g, kf = 3.16e-10 N/RPM²)
-  under the PWM→RPM map of gym-pybullet-drones' DSLPIDControl (docs/DESIGN.md §5.8),
+  under the PWM→RPM map of gym-pybullet-drones' DSLPIDControl (docs/design.md),
   RPM = 0.2685·PWM + 4070.3; no motor lag, no voltage.
 * :class:`FittedPhysics` — rigid body with mass-normalised parameters fitted by least squares on the
   training flights (:func:`fit_physics`): per-motor thrust f_i/m = (k_f + k_fv·(V − V_ref))·p_i² + k_1·p_i
@@ -36,9 +36,9 @@ G_REAL = 9.81
 V_REF = 3.7
 """Reference battery voltage of the voltage law (V): a typical in-flight value."""
 PWM_TO_RPM = (0.2685, 4070.3)
-"""Nominal map RPM = a·PWM + b (gym-pybullet-drones DSLPIDControl; docs/DESIGN.md §5.8)."""
+"""Nominal map RPM = a·PWM + b (gym-pybullet-drones DSLPIDControl; docs/design.md)."""
 ROLL_MIX = np.array([-1.0, -1.0, 1.0, 1.0])
-"""Σ y_i-sign per motor 0..3: + roll ← raise motors 2, 3 (docs/DESIGN.md §2.3)."""
+"""Σ y_i-sign per motor 0..3: + roll ← raise motors 2, 3 (docs/design.md)."""
 PITCH_MIX = np.array([-1.0, 1.0, 1.0, -1.0])
 """−Σ x_i-sign: + pitch ← raise motors 1, 2."""
 YAW_MIX = np.array([-1.0, 1.0, -1.0, 1.0])
@@ -131,7 +131,7 @@ class ConstantVelocity(nn.Module):
 
 
 class NominalModel(nn.Module):
-    """The CF2X analytical model (docs/DESIGN.md §5.3) on PWM: RPM = 0.2685·PWM + 4070.3, integrated at dt.
+    """The CF2X analytical model (docs/design.md) on PWM: RPM = 0.2685·PWM + 4070.3, integrated at dt.
 
     Args:
         dt: step (s); integrated in ``substeps`` equal substeps of the held motor wrench.

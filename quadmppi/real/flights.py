@@ -6,7 +6,7 @@ plus a catalogue ``flights.csv`` (one row per flight). Nothing is downloaded at 
 data were made once from a snapshot of ``syediu/nanobench-iros2026`` by :func:`build_package_data`.
 
 :func:`load_flights` validates schema, units, monotonic time and finite values and names the flight and
-column of any defect; :func:`to_flight` converts one flight into the project's conventions (docs/DESIGN.md
+column of any defect; :func:`to_flight` converts one flight into the project's conventions (docs/design.md
 §2): state [pos (world, m), quat xyzw (body→world), vel (world, m/s), body rates (rad/s)], motor PWM in
 our motor order 0..3 (= firmware m1..m4) and battery voltage, resampled onto a fixed step.
 """
@@ -194,7 +194,7 @@ def read_nanobench_csv(source: str | Path | bytes, flight: str) -> pd.DataFrame:
 
 @dataclass(frozen=True)
 class Flight:
-    """One real flight on a fixed time step, in the project's conventions (docs/DESIGN.md §2)."""
+    """One real flight on a fixed time step, in the project's conventions (docs/design.md)."""
 
     name: str
     """NanoBench recording id, e.g. 'B3_figure8_fast_rep1'."""

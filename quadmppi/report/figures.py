@@ -559,7 +559,7 @@ BENCH_IMPLS = ("quadmppi", "quadmppi-compiled", "pytorch_mppi", "pytorch_mppi-co
 def benchmark_bars(bench: pd.DataFrame) -> Figure:
     """Milliseconds per MPPI step of each implementation: a panel per (K, T), bars per (model, E), log scale.
 
-    From ``docs/measurements/bench_mppi.csv`` (``bench.mppi``). Above our compiled bar: the ratio against the
+    From ``experiments/recorded/bench_mppi.csv`` (``bench.mppi``). Above our compiled bar: the ratio against the
     faster pytorch_mppi of the same row (``peer_over_ours``); rows not timed (too slow) have no bar.
     """
     missing = {"impl", "model", "K", "T", "episodes", "ms_per_step", "peer_over_ours"} - set(bench.columns)

@@ -154,7 +154,7 @@ def load_trace(results_dir: str | Path, physics: str, model: str, controller: st
 # -- what notebook 04 shows (read-only: nothing here writes into results/) -----------------------
 
 PREDICTION_COLUMNS = ["physics", "model", "horizon_s", "pos_err_m", "att_err_rad", "n_episodes"]
-"""The columns of the collected prediction error (docs/DESIGN.md §4.2, ``prediction_error.csv``)."""
+"""The columns of the collected prediction error (docs/design.md``prediction_error.csv``)."""
 
 
 def paper_row(physics: str, model: str) -> pd.Series | None:

@@ -12,7 +12,8 @@ import numpy.typing as npt
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import CTRL_HZ, DT_PHYSICS, PHYSICS_HZ, SUBSTEPS, QuadParams, cf2x
 from quadmppi.core.state import DroneState, crash_flags
-from quadmppi.sim.effects import DroneStreams, Effects, EffectsSpec, EffectState, describe, episode_drones
+from quadmppi.sim.effects import DroneStreams, Effects, EffectsSpec, describe, episode_drones
+from quadmppi.sim.effects_state import EffectState
 
 InnerLoop = Callable[[DroneState], np.ndarray]
 """inner(state) -> RPM (N, 4) for the next physics substep, from the (observed) state between substeps."""

@@ -13,7 +13,7 @@ from quadmppi.core.state import DroneState
 class HoverEnv(gym.Env):
     """Fly one drone to a fixed target position.
 
-    Action: motor speeds (4,) in [0, MAX_RPM] (RPM), motor order 0..3 (docs/DESIGN.md §2.3), held for one
+    Action: motor speeds (4,) in [0, MAX_RPM] (RPM), motor order 0..3 (docs/design.md), held for one
     48 Hz control step. Observation (13,) float32: [pos (world, m), quat (x, y, z, w, body→world),
     vel (world, m/s), ang_vel (body, rad/s)]. Reward: −‖pos − target‖ (m) per step. The episode
     terminates on a crash and is truncated after ``max_steps``. ``reset`` starts hovering at

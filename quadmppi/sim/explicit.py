@@ -9,7 +9,8 @@ import numpy as np
 from quadmppi.core import rotations
 from quadmppi.core.params import QuadParams
 from quadmppi.sim.base import Simulator
-from quadmppi.sim.effects import EffectsSpec, wind_force_body
+from quadmppi.sim.effects import EffectsSpec
+from quadmppi.sim.effects_state import wind_force_body
 
 
 def motor_wrench(params: QuadParams, rpm: np.ndarray, kf: np.ndarray | None = None,

@@ -85,7 +85,7 @@ PHYSICS: dict[str, Physics] = {
         Physics("realistic", "pybullet", aero=("ground_effect", "drag"), effects=Effects.realistic(),
                 oracle_effects=("ground_effect", "drag", "damping"), pid_inner_hz=240.0,
                 description="PyBullet with drag and ground effect, motor lag, latency, battery sag, wind and "
-                            "estimate noise (../shared/DESIGN.md §8)"),
+                            "estimate noise"),
         Physics("realistic-random", "pybullet", aero=("ground_effect", "drag"),
                 effects=RandomEffects(), pid_inner_hz=240.0, oracle_effects=("ground_effect", "drag", "damping"),
                 description="realistic, each drone drawing its motor lag, latency, mass, inertia, kf and wind"),
@@ -98,7 +98,7 @@ PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
 # Staged worlds: simulated, not yet in the default pipeline. Written ``Physics(name=...)`` so that the Makefile's
 # grep (`^ +Physics."name"`) skips them (`make report STAGED=1` adds them to every stage); tests/test_registry.py
 # checks that `make names` = PHYSICS_NAMES. Move an entry up into PHYSICS (as ``Physics("name", ...)``) when its
-# stages fit the build. Empty since session 22, when `realistic` and `realistic-random` moved up.
+# stages fit the build. Empty today: every simulated world is in the pipeline.
 STAGED_PHYSICS: dict[str, Physics] = {}
 """Physics simulated but not yet in the default pipeline, by name."""
 STAGED_PHYSICS_NAMES: tuple[str, ...] = tuple(STAGED_PHYSICS)

@@ -4,7 +4,7 @@ Each physics step reads every base pose, computes the four prop thrusts (plus th
 aerodynamic extras) from that *current* pose, and applies their resultant at the centre of mass
 and their moment about it in ``WORLD_FRAME``. This is the same wrench as four forces at the prop
 positions, without the one-step lag of forces applied in a prop link's ``LINK_FRAME``
-(docs/DESIGN.md §5.6, pitfall 1). Drones do not collide with one another, only with the ground.
+(docs/design.mdpitfall 1). Drones do not collide with one another, only with the ground.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import URDF_PATH, QuadParams
 from quadmppi.sim.base import Simulator
-from quadmppi.sim.effects import EffectsSpec, wind_force_body
+from quadmppi.sim.effects import EffectsSpec
+from quadmppi.sim.effects_state import wind_force_body
 from quadmppi.sim.explicit import motor_wrench
 from quadmppi.sim.physics import AERO_EFFECTS
 

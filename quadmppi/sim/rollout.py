@@ -24,7 +24,7 @@ class Flight:
     t: np.ndarray
     """Sample times, shape (S+1,) (s); t[0] = 0 is the start state."""
     states: np.ndarray
-    """Flat states [pos, quat, vel, ang_vel(body)] (docs/DESIGN.md §2.5), shape (S+1, N, 13)."""
+    """Flat states [pos, quat, vel, ang_vel(body)] (docs/design.md), shape (S+1, N, 13)."""
     rpm: np.ndarray
     """Motor speeds applied from t[k] to t[k+1] (after clipping), shape (S, N, 4) (RPM); with an inner loop
     the mean of its substeps' commands."""

@@ -1,4 +1,4 @@
-"""Reference trajectories and their differentially flat desired states (docs/DESIGN.md §3.4).
+"""Reference trajectories and their differentially flat desired states (docs/design.md).
 
 Every trajectory implements :class:`Trajectory`: ``sample(t)`` for an array of times t (s) returns
 a :class:`TrajectorySample` (position and its derivatives up to jerk in the world frame, ENU z up,

@@ -1,14 +1,14 @@
 """MPPI tuned by search: Ray Tune + Optuna's TPE over K, T, σ, ESS and a scaling of Q's four blocks.
 
 ``python -m quadmppi.tune --physics explicit --model analytical [--trials 16] [--episodes 8]`` searches our
-MPPI's settings (``control.quad.OURS`` with K, T, σ, ESS and Q searched) for one physics × model on a
+MPPI's settings (``control.quad.EXTENDED_MPPI`` with K, T, σ, ESS and Q searched) for one physics × model on a
 **tuning task set disjoint from the evaluation set**: the
 evaluation's task families drawn with :data:`TUNE_SEED` instead of ``EVAL_SEED`` (at low altitude where
 the physics flies there). The objective, minimised, is the mean over episodes of each episode's position
 error (m) + ``rot_weight`` × rotation error (rad) — by default the plain mean; with ``trim`` > 0 the worst
 ``trim`` share of the episodes is left out (a trimmed mean), and with ``max_crash_rate`` < 1 a trial crashing
 more often gets :data:`CRASH_PENALTY` added. (A search on 100 plain-mean episodes beat both robust forms on the
-evaluation set: docs/DESIGN.md §7.14.) Each trial also records its plain means, crash rate
+evaluation set: docs/decisions.md) Each trial also records its plain means, crash rate
 and ms per MPPI step. The compute budget is
 a constraint on the work, not on the clock (the clock of a shared machine is not reproducible): a trial
 with K·T above ``budget`` sample-steps is not flown and gets :data:`OVER_BUDGET` as its objective. The
@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from quadmppi.control.cost import Q_PRESETS
-from quadmppi.control.quad import OURS
+from quadmppi.control.quad import EXTENDED_MPPI
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
 from quadmppi.evaluation.runner import eval_tasks, evaluate
@@ -61,7 +61,7 @@ CRASH_PENALTY = 1.0
 """Added to the objective of a trial whose crash rate exceeds ``max_crash_rate`` (m; above any tracking error)."""
 K_CHOICES = (128, 256, 512, 1024)
 SIGMA_RANGE = (0.003, 0.05)
-"""σ (a fraction of hover RPM) searched around our MPPI's 0.0075 (``control.quad.OURS``)."""
+"""σ (a fraction of hover RPM) searched around our MPPI's 0.0075 (``control.quad.EXTENDED_MPPI``)."""
 T_RANGE = (8, 32)
 ESS_RANGE = (5.0, 100.0)
 Q_RANGE = (0.25, 4.0)
@@ -117,14 +117,14 @@ def in_space(point: dict[str, Any], k_choices: tuple[int, ...] = K_CHOICES, t_ra
 
 
 SEARCHED_FIELDS = ("K", "T", "sigma", "ess")
-"""The ``MPPIConfig`` fields a search varies (with Q); the others it holds at ``OURS``' values."""
+"""The ``MPPIConfig`` fields a search varies (with Q); the others it holds at ``EXTENDED_MPPI``'s values."""
 
 
 def fixed_settings() -> dict[str, Any]:
-    """The ``MPPIConfig`` fields a search holds fixed, at ``OURS``' values (recorded in its result as ``fixed``)."""
+    """The ``MPPIConfig`` fields a search holds fixed, at ``EXTENDED_MPPI``'s values (recorded as ``fixed``)."""
     from dataclasses import asdict
 
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(OURS).items()
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(EXTENDED_MPPI).items()
             if k not in SEARCHED_FIELDS and k != "seed"}
 
 
@@ -153,8 +153,8 @@ def _same(config: dict[str, Any], point: dict[str, Any]) -> bool:
 
 
 def hand_point(K: int = 512, T: int = 16) -> dict[str, Any]:
-    """The hand-tuned setting as a point of the search space: notebook 03's K, T with ``OURS``' σ, ESS, Q as is."""
-    return {"K": K, "T": T, "sigma": OURS.sigma, "ess": OURS.ess, **{f"q_{b}": 1.0 for b in BLOCKS}}
+    """The hand-tuned setting as a point of the search space: K, T with ``EXTENDED_MPPI``'s σ, ESS, Q."""
+    return {"K": K, "T": T, "sigma": EXTENDED_MPPI.sigma, "ess": EXTENDED_MPPI.ess, **{f"q_{b}": 1.0 for b in BLOCKS}}
 
 
 def q_diagonal(config: dict[str, Any], base: str = "controlled") -> list[float]:
@@ -216,7 +216,7 @@ def trial(config: dict[str, Any], physics: str, model_name: str, load_model: Cal
         report(out)
         return out
     # our MPPI (warm start, coloured noise, rate cost, model-error estimate) with the searched K, T, σ, ESS
-    cfg = replace(OURS, K=K, T=T, sigma=float(config["sigma"]), ess=float(config["ess"]))
+    cfg = replace(EXTENDED_MPPI, K=K, T=T, sigma=float(config["sigma"]), ess=float(config["ess"]))
     tasks = eval_tasks(n_episodes, TUNE_SEED, low_altitude=get_physics(physics).low_altitude)
     trajs = [t.trajectory() for t in tasks]
     model = load_model(physics, model_name)
@@ -268,7 +268,7 @@ def _provenance() -> dict[str, Any]:
 def tune_mppi(physics: str, model: str, load_model: Callable[[str, str], DynamicsModel] | None = None,
               n_trials: int = 16, n_episodes: int = 8, max_duration_s: float | None = None, rot_weight: float = 0.1,
               budget: int = 16384, base: str = "controlled", seed: int = 0,
-              out_dir: str | Path | None = "docs/measurements/tuned",
+              out_dir: str | Path | None = "experiments/recorded/searched",
               k_choices: tuple[int, ...] = K_CHOICES, t_range: tuple[int, int] = T_RANGE,
               num_cpus: int | None = None, address: str | None = None, models_dir: str = "models",
               data_dir: str = "data", compile: bool = True, trim: float = 0.0,
@@ -441,8 +441,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-compile", action="store_true", help="fly the trials eagerly (default: compiled, as Table 1)")
     ap.add_argument("--start-from", default=None,
                     help="a previous search result of this physics × model × base: its best is the second trial")
-    ap.add_argument("--out-dir", default="docs/measurements/tuned",
-                    help="where <physics>-<model>.json goes (notebook 03 flies the ones in docs/measurements/tuned)")
+    ap.add_argument("--out-dir", default="experiments/recorded/searched",
+                    help="where <physics>-<model>.json goes (notebook 03 flies those in experiments/recorded/searched)")
     a = ap.parse_args(argv)
     r = tune_mppi(a.physics, a.model, n_trials=a.trials, n_episodes=a.episodes,
                   max_duration_s=a.seconds or None, rot_weight=a.rot_weight, budget=a.budget, seed=a.seed, base=a.base,

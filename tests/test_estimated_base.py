@@ -1,4 +1,5 @@
-"""The identified base (``MLPConfig.identified``): the analytical model of the drone the estimate ĉ describes, against
+"""The estimated base (``MLPConfig.estimated_base``): the analytical model of the drone the estimate ĉ describes,
+against
 the exact lagged, late model of that drone (``models.history.MotorLagModel``), its fractional latency, its state
 (built from a log = carried by MPPI) and its residual targets."""
 
@@ -17,12 +18,12 @@ from quadmppi.sim.effects import ParamSpread
 
 P = cf2x()
 C = len(DRAWS)
-CFG = MLPConfig(kind="mlp-residual", batch_norm=False, history=2, estimate_drone=True, identified=True)
+CFG = MLPConfig(kind="mlp-residual", batch_norm=False, history=2, estimate_drone=True, estimated_base=True)
 DRONE = {"tau": 0.06, "mass": 1.1, "ixx": 0.9, "izz": 1.05, "kf": 0.95, "wind": (0.5, -0.3)}
 
 
 def _model(zero_net: bool = True):
-    """The identified network; with ``zero_net`` its residual is 0 (the base alone)."""
+    """The estimated-base network; with ``zero_net`` its residual is 0 (the base alone)."""
     torch.manual_seed(0)
     m = build_learned("mlp-residual", CFG, P).eval()
     if zero_net:
@@ -49,7 +50,7 @@ def _state(m, latency: float, n: int = 3, seed: int = 0) -> tuple[torch.Tensor, 
 
 
 @pytest.mark.parametrize("latency", [0, 3, 7])
-def test_the_identified_base_is_the_exact_model_of_the_drone_its_estimate_describes(latency):
+def test_the_estimated_base_base_is_the_exact_model_of_the_drone_its_estimate_describes(latency):
     d = DRONE
     exact = MotorLagModel(ParamSpread(mass=d["mass"], inertia=(d["ixx"], d["ixx"], d["izz"]), kf=d["kf"]).apply(P),
                           tau_s=d["tau"], latency_substeps=latency, effects=IDENTIFIED_EFFECTS,
@@ -76,7 +77,7 @@ def test_a_fractional_latency_interpolates_the_commands_the_motors_get():
     assert (motors[0] - motors[2]).abs().max() > 10
 
 
-def test_the_identified_state_step_soa_held_extra_and_what_phi_sees():
+def test_the_estimated_base_state_step_soa_held_extra_and_what_phi_sees():
     m = _model(zero_net=False)
     assert m.extra_dim == 8 + 4 + 2 * C and m.n_in == 14 + 8 + 4 + 2 * C and m.n_phi_in == 14 + 8
     x, u = _state(m, 4.2)
@@ -104,18 +105,18 @@ def test_the_residual_targets_are_what_the_identified_base_misses():
         assert m.targets(x, u, nxt)[:, 0].abs().min() > 0.4
 
 
-def test_the_identified_state_mppi_carries_is_the_one_built_from_the_log(carried_and_built):
+def test_the_estimated_base_state_mppi_carries_is_the_one_built_from_the_log(carried_and_built):
     m = _model(zero_net=False)
     carried, built = carried_and_built(m)
     np.testing.assert_allclose(carried, built, rtol=1e-4, atol=1e-2)
     assert np.abs(built[-1, 8:12] - P.hover_rpm).max() > 1.0  # the motor speeds moved
 
 
-def test_identified_needs_the_estimate_two_past_commands_and_240_hz_substeps():
+def test_estimated_base_needs_the_estimate_two_past_commands_and_240_hz_substeps():
     for kw in ({"estimate_drone": False}, {"history": 1}, {"substeps": 2}):
-        with pytest.raises(ConfigError, match="identified=True needs estimate_drone=True, history ≥ 2"):
+        with pytest.raises(ConfigError, match="estimated_base=True needs estimate_drone=True, history ≥ 2"):
             MLPConfig(**{**CFG.as_dict(), **kw})
-    with pytest.raises(ConfigError, match="identified=1 must be True or False"):
-        MLPConfig(kind="mlp-residual", identified=1)
+    with pytest.raises(ConfigError, match="estimated_base=1 must be True or False"):
+        MLPConfig(kind="mlp-residual", estimated_base=1)
     with pytest.raises(ConfigError, match="is for 'mlp-residual' only"):
-        MLPConfig(kind="mlp-paper", identified=True, batch_norm=False)
+        MLPConfig(kind="mlp-paper", estimated_base=True, batch_norm=False)

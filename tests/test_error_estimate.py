@@ -65,7 +65,7 @@ def test_the_estimate_converges_to_a_constant_model_error():
     # the truth is the analytical model; the controller's model adds dv per step, so x − f(x, u) = −dv
     dv = (0.003, -0.002, 0.001)
     beta = 0.5
-    m = quad_mppi(Biased(dv), MPPIConfig(K=8, T=4, ess=None, observer_gain=beta, nominal="plain"), n_episodes=2)
+    m = quad_mppi(Biased(dv), MPPIConfig(K=8, T=4, ess=None, error_gain=beta, nominal="plain"), n_episodes=2)
     truth = AnalyticalModel(P)
     x = torch.tensor([[0, 0, 1, 0, 0, 0, 1, 0.5, 0, 0, 0, 0, 0]] * 2, dtype=torch.float32)
     for _ in range(25):
@@ -76,17 +76,17 @@ def test_the_estimate_converges_to_a_constant_model_error():
     # after n steps the estimate has (1 − β)^n of its start (zero) left
     np.testing.assert_allclose(d[:3].numpy(), -np.asarray(dv)[:, None].repeat(2, 1), atol=2e-5)
     np.testing.assert_allclose(d[3:].numpy(), 0.0, atol=2e-5)
-    m.keep([1])
+    m.retain_episodes([1])
     assert m.d.shape == (len(OBSERVED), 1)
 
 
-def test_observer_options_are_checked():
-    with pytest.raises(ConfigError, match="observer_gain"):
-        MPPIConfig(observer_gain=1.0)
+def test_error_estimate_options_are_checked():
+    with pytest.raises(ConfigError, match="error_gain"):
+        MPPIConfig(error_gain=1.0)
     with pytest.raises(ConfigError, match="observe="):
-        MPPI(AnalyticalModel(P), quad_mppi(AnalyticalModel(P)).cost, MPPIConfig(observer_gain=0.5), 0.0, 1.0,
+        MPPI(AnalyticalModel(P), quad_mppi(AnalyticalModel(P)).cost, MPPIConfig(error_gain=0.5), 0.0, 1.0,
              [0.5] * 4)
-    with pytest.raises(ConfigError, match="observer_gain > 0"):
+    with pytest.raises(ConfigError, match="error_gain > 0"):
         quad_mppi(AnalyticalModel(P)).update_estimate(np.zeros((1, 13)))
 
 
@@ -98,7 +98,7 @@ def test_the_estimate_cancels_a_steady_wind_that_the_model_lacks():
     offset = []
     for beta in (0.0, 0.5):
         cfg = MPPIConfig(K=128, T=16, sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4,
-                         observer_gain=beta)
+                         error_gain=beta)
         res = evaluate(windy, "mppi", tr, model=AnalyticalModel(P), mppi_cfg=cfg, progress=False)
         last = res.flight.t > 2.0  # the last 2 s, after the transient
         offset.append(float(res.flight.pos[last, :, 0].mean()))  # mean downwind position (m)
@@ -114,24 +114,24 @@ def test_rate_weight_is_relative_to_the_position_weights():
 
 
 def test_notebook_03_flies_our_mppi():
-    # the notebook's parameter defaults are the library's OURS (one definition, no drift)
+    # the notebook's parameter defaults are the library's EXTENDED_MPPI (one definition, no drift)
     import ast
     import json
     from pathlib import Path
 
-    from quadmppi.control.quad import OURS
+    from quadmppi.control.quad import EXTENDED_MPPI
 
     nb = json.loads((Path(__file__).parents[1] / "notebooks" / "03_evaluate.ipynb").read_text())
     cell = next(c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", []))
     values = {t.id: ast.literal_eval(n.value) for n in ast.parse("".join(cell["source"])).body
               if isinstance(n, ast.Assign) for t in n.targets}
-    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "observer_gain", "observer_slope"):
-        assert values[name] == getattr(OURS, name), name
+    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "error_gain", "error_slope"):
+        assert values[name] == getattr(EXTENDED_MPPI, name), name
 
 
 def test_error_estimate_of_another_model_per_drone_index():
     # the feed-forward's estimate (against the analytical physics) follows drones by index as a batch shrinks
-    from quadmppi.control.mppi import ErrorEstimate
+    from quadmppi.control.error_estimate import ErrorEstimate
 
     est = ErrorEstimate(Biased((0.002, 0.0, -0.001)), OBSERVED, 0.5, 3)
     truth = AnalyticalModel(P)
@@ -153,7 +153,7 @@ def test_error_estimate_of_another_model_per_drone_index():
 
 
 def test_the_slope_regression_recovers_a_linear_error_and_believes_only_damping():
-    from quadmppi.control.mppi import SLOPE_MIN, SlopeEstimate
+    from quadmppi.control.error_estimate import SLOPE_MIN, SlopeEstimate
 
     z = 10.0 * np.sin(np.arange(400) / 7.0)  # a component swinging ±10: var(z) ≈ 50 ≫ the ridge
     est = SlopeEstimate(0.02, 3, 2)
@@ -186,10 +186,10 @@ def test_the_slope_regression_recovers_a_linear_error_and_believes_only_damping(
 
 
 def test_only_the_velocities_get_a_slope_on_the_quadcopter():
-    from quadmppi.control.mppi import sloped_mask
+    from quadmppi.control.error_estimate import sloped_mask
     from quadmppi.control.quad import SLOPED
 
-    m = quad_mppi(AnalyticalModel(P), MPPIConfig(observer_gain=0.5, observer_slope=0.02))
+    m = quad_mppi(AnalyticalModel(P), MPPIConfig(error_gain=0.5, error_slope=0.02))
     assert SLOPED == (7, 8, 9) and m.slope.active[:, 0].tolist() == [True] * 3 + [False] * 3
     assert sloped_mask(OBSERVED, None) == [True] * 6
     with pytest.raises(ConfigError, match=r"\[3\] are not in observe"):
@@ -211,7 +211,7 @@ class Damped:
 def test_a_sloped_estimate_rolls_out_the_damping_the_model_lacks(compile):
     # d + c·(z − z₀) with d = −k·z₀ and c = −k turns the lacking model's rollout into the damped one's
     k = 0.03
-    cfg = MPPIConfig(K=16, T=6, ess=None, observer_gain=0.5, observer_slope=0.05, nominal="plain")
+    cfg = MPPIConfig(K=16, T=6, ess=None, error_gain=0.5, error_slope=0.05, nominal="plain")
     lacking = quad_mppi(AnalyticalModel(P), cfg, compile=compile)
     exact = quad_mppi(Damped(k), MPPIConfig(K=16, T=6, ess=None, nominal="plain"), compile=compile)
     x0 = torch.tensor([[0.1, -0.2, 1.0, 1, 0, 0, 0, 1.5, -0.8, 0.3, 0.4, -0.2, 0.1]], dtype=torch.float32)
@@ -234,7 +234,7 @@ def test_a_sloped_estimate_rolls_out_the_damping_the_model_lacks(compile):
 def test_the_sloped_estimate_learns_a_damping_in_closed_loop():
     # flown against the damped truth, the estimate's velocity slopes converge to −k
     k = 0.02
-    m = quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=4, ess=None, observer_gain=0.5, observer_slope=0.05,
+    m = quad_mppi(AnalyticalModel(P), MPPIConfig(K=8, T=4, ess=None, error_gain=0.5, error_slope=0.05,
                                                  nominal="plain"), n_episodes=1)
     truth = Damped(k)
     x = torch.tensor([[0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]], dtype=torch.float32)
@@ -249,7 +249,7 @@ def test_the_sloped_estimate_learns_a_damping_in_closed_loop():
         x = torch.stack(nxt, 1)[..., 0]
     np.testing.assert_allclose(m.slope.slope[:3, 0].numpy(), -k, rtol=0.05)
     np.testing.assert_allclose(m.slope.slope[3:, 0].numpy(), 0.0, atol=1e-6)
-    m.keep([0])
+    m.retain_episodes([0])
     assert m.slope.stats.shape == (4, len(OBSERVED), 1)
 
 
@@ -267,10 +267,10 @@ def test_flat_plan_offsets_per_step_equal_constant_offsets_step_by_step():
 
 
 def test_slope_options_are_checked():
-    with pytest.raises(ConfigError, match="observer_slope"):
-        MPPIConfig(observer_gain=0.5, observer_slope=1.0)
-    with pytest.raises(ConfigError, match="needs observer_gain"):
-        MPPIConfig(observer_slope=0.05)
+    with pytest.raises(ConfigError, match="error_slope"):
+        MPPIConfig(error_gain=0.5, error_slope=1.0)
+    with pytest.raises(ConfigError, match="needs error_gain"):
+        MPPIConfig(error_slope=0.05)
 
 
 def test_the_slope_takes_out_the_damping_error_on_pybullet_polygons():
@@ -283,7 +283,7 @@ def test_the_slope_takes_out_the_damping_error_on_pybullet_polygons():
     err = {}
     for slope in (0.0, 0.02):
         cfg = MPPIConfig(K=256, T=16, sigma=0.01, nominal="feedforward", noise_rho=0.8, du_weight=2.4,
-                         observer_gain=0.5, observer_slope=slope)
+                         error_gain=0.5, error_slope=slope)
         res = evaluate("pybullet", "mppi", trs, model=AnalyticalModel(P), mppi_cfg=cfg, progress=False)
         err[slope] = res.episodes.pos_err.to_numpy()
     assert (err[0.02] < 0.8 * err[0.0]).all(), err
