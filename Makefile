@@ -238,7 +238,7 @@ P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
 endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
-	$(RESULTS)/gen_episodes.parquet
+	$(RESULTS)/gen_episodes.parquet $(RESULTS)/plain_episodes.parquet
 # The committed search results (make tune) are flown as Table 1's "searched" rows: a new one reruns the evaluation.
 SEARCHED := $(wildcard experiments/recorded/searched/*.json)
 # What the report reads but `make report` does not rebuild (benchmarks, the search, frozen experiment tables;
@@ -312,18 +312,23 @@ VERIFY_PHYSICS ?= explicit
 verify: $(STAMP)
 	$(PY) -m quadmppi.pipeline.verify --physics "$(VERIFY_PHYSICS)"
 
-# The rendered page in headless Chromium (quadmppi/report/browser.py): fails on console errors, images
-# that do not decode, requests leaving the page's folder, missing sections and pages over 10 MB; saves
-# screenshots. `make check-report PROFILE=smoke` checks smoke/report/index.html. Installs Debian's chromium
-# when /usr/bin/chromium is missing.
+# The rendered page and every appendix page it links (appendix-*.html): first the static check
+# (quadmppi/report/check.py: tables, images, links, network, sections, and the paper's content rules of
+# quadmppi/report/content_checks.py: size, no development history, numbered figure/table captions, no
+# None/nan, a conclusion per section, one source per number), then headless Chromium
+# (quadmppi/report/browser.py): fails on console errors, images that do not decode, requests leaving the
+# page's folder, missing sections and pages over 3 MB (main) / 6 MB (appendix); saves screenshots of each
+# page. `make check-report PROFILE=smoke` checks smoke/report/index.html. Installs Debian's chromium when
+# /usr/bin/chromium is missing.
 REPORT_PAGE ?= $(OUT)/index.html
 SCREENSHOTS ?= $(BUILD)/screenshots
 check-report: $(STAMP)
+	$(PY) -m quadmppi.report check $(REPORT_PAGE)
 	@test -x /usr/bin/chromium || { echo "/usr/bin/chromium is missing: installing Debian's chromium"; \
 		apt-get update -qq && apt-get install -y -qq chromium; } || { printf '%s\n' \
 		"apt-get could not install chromium (it needs root and Debian's package index). Install it yourself," \
 		"  sudo apt-get install -y chromium" "then rerun: make check-report" >&2; exit 1; }
-	$(PY) -m quadmppi.report.browser $(REPORT_PAGE) --screenshots $(SCREENSHOTS)
+	$(PY) -m quadmppi.report.browser $(REPORT_PAGE) --appendices --screenshots $(SCREENSHOTS)
 
 # JupyterLab on notebooks/ with the project's environment (README: 'Rerunning a notebook interactively').
 # Its python3 kernel (build/jupyter, found first through JUPYTER_PATH) is the .venv's ipykernel started in

@@ -70,6 +70,51 @@ def test_page_size_counts_the_html_and_the_local_files_it_references_once(tmp_pa
     assert n2 == n + 7 and len(files2) == 5
 
 
+def test_the_size_limit_is_the_static_checks_rule_3_mb_main_6_mb_appendix(tmp_path):
+    from quadmppi.report import check
+
+    assert (browser.MAX_MAIN_BYTES, browser.MAX_APPENDIX_BYTES) == (check.MAX_MAIN_BYTES, check.MAX_APPENDIX_BYTES) \
+        == (3_000_000, 6_000_000)
+    main, appendix = tmp_path / "index.html", tmp_path / "appendix-videos.html"
+    assert browser.size_problem(main, 3_000_000, 1) is None
+    assert browser.size_problem(main, 4_000_000, 2) == "page too large: 4.0 MB > 3 MB (2 files: the HTML and what " \
+        "it references)"
+    assert browser.size_problem(appendix, 4_000_000, 2) is None
+    assert browser.size_problem(appendix, 6_500_000, 1).startswith("page too large: 6.5 MB > 6 MB (1 file:")
+    assert browser.size_problem(appendix, 20, 1, max_bytes=10).startswith("page too large")
+
+
+def test_with_appendices_the_command_line_opens_every_linked_appendix_page(tmp_path, monkeypatch, capsys):
+    (tmp_path / "appendix-a.html").write_text(GOOD)
+    (tmp_path / "appendix-b.html").write_text(GOOD)
+    page = tmp_path / "index.html"
+    page.write_text(GOOD + '<a href="appendix-a.html">A</a><a href="appendix-b.html#x">B</a>'
+                    '<a href="./appendix-a.html">again</a><a href="other.html">o</a>'
+                    '<a href="https://example.com/appendix-c.html">c</a>')
+    calls = []
+
+    def fake(p, screenshots=None, required=None, serve=False, max_bytes=None, executable=browser.CHROMIUM):
+        calls.append((Path(p).name, required, max_bytes))
+        shot = Path(screenshots) / f"{Path(p).stem}.png"
+        problems = ["console error: x"] if Path(p).name == "appendix-b.html" else []
+        return browser.BrowserResult(problems=problems, screenshots=[shot], size_bytes=10)
+
+    monkeypatch.setattr(browser, "check_page", fake)
+    shots = tmp_path / "shots"
+    assert browser.main([str(page), "--screenshots", str(shots), "--require", "Table 1"]) == 0
+    assert calls == [("index.html", ["Table 1"], None)]
+    capsys.readouterr()
+    calls.clear()
+    assert browser.main([str(page), "--screenshots", str(shots), "--appendices", "--max-mb", "2"]) == 1
+    assert calls == [("index.html", None, 2_000_000), ("appendix-a.html", [], 2_000_000),
+                     ("appendix-b.html", [], 2_000_000)]
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == [f"{tmp_path / 'appendix-b.html'}: console error: x"]
+    for name in ("index", "appendix-a", "appendix-b"):
+        assert f"screenshot: {shots / name}.png" in out
+    assert f"{tmp_path / 'appendix-a.html'}: ok in Chromium" in out and f"{page}: ok in Chromium" in out
+
+
 def test_missing_sections_and_the_default_from_the_stamps(tmp_path):
     assert browser.missing_sections(["Table 1, extended¶", "Provenance"], ["table 1", "Provenance", "Abstract"]) \
         == ["Abstract"]
@@ -80,7 +125,11 @@ def test_missing_sections_and_the_default_from_the_stamps(tmp_path):
     assert browser.default_sections(report / "index.html") == []
     stamp = {"format": 1, "stage": "03_evaluate", "html": str((report / "03_evaluate.html").resolve())}
     (build / "03_evaluate.done").write_text(json.dumps(stamp))
-    assert browser.default_sections(report / "index.html") == ["Table 1", "Tuning sweep"]
+    from quadmppi.pipeline.stamps import sections_for
+
+    # the evaluation stage's words (stamps.SECTIONS, e.g. "Table 1"), read from its stamp
+    assert "Table 1" in browser.default_sections(report / "index.html")
+    assert browser.default_sections(report / "index.html") == list(sections_for("03_evaluate"))
 
 
 def test_without_playwright_the_module_imports_and_the_check_says_what_to_install(tmp_path, monkeypatch, capsys):

@@ -13,7 +13,7 @@ import pytest  # noqa: E402
 from matplotlib.colors import to_rgba  # noqa: E402
 
 from quadmppi.core.errors import ConfigError  # noqa: E402
-from quadmppi.report import figures  # noqa: E402
+from quadmppi.report import figures, summary_figures  # noqa: E402
 
 UNIT = re.compile(r"\((m|mm|rad|s|RPM|m/s|rad/s|dimensionless)\)$")
 
@@ -44,7 +44,7 @@ def series_lines(ax, names):
 
 # -- figure8_comparison -------------------------------------------------------------------------
 def test_figure8_presets_of_one_model_have_distinct_styles_and_a_full_legend():
-    names = ["analytical controlled", "analytical aggressive", "analytical tuned"]
+    names = ["controlled", "aggressive", "hand-tuned"]  # preset_traces names the series by preset
     traces = {n: trace((0.01 * i, 0.02 * i)) for i, n in enumerate(names)}
     fig = figures.figure8_comparison(traces, "explicit: Q presets")
     xy = fig.axes[0]
@@ -67,6 +67,15 @@ def test_figure8_models_keep_their_colours():
     for n in names:
         assert to_rgba(lines[n].get_color()) == to_rgba(figures.COLORS[n])
     assert len({ln.get_linestyle() for ln in lines.values()}) == 4
+
+
+def test_a_model_has_one_colour_and_line_style_in_every_figure():
+    """The report's one palette: a model's style does not depend on which other series share its figure."""
+    alone = figures.series_styles(["mlp-residual"])
+    crowded = figures.series_styles(["analytical", "pid", "oracle", "mlp-paper", "mlp-residual"])
+    assert alone["mlp-residual"] == crowded["mlp-residual"] == (figures.COLORS["mlp-residual"],
+                                                                 figures.MODEL_LINESTYLES["mlp-residual"])
+    assert len({c for c, _ in crowded.values()}) == 5  # five models, five colours
 
 
 def test_figure8_notes_coinciding_series_and_chatter():
@@ -254,10 +263,10 @@ def test_benchmark_bars_one_panel_per_horizon_and_the_ratio_above_ours():
                          ("pytorch_mppi-compiled", 3.0)):
             rows.append({"impl": impl, "model": "analytical", "K": K, "T": T, "episodes": 1, "ms_per_step": ms,
                          "peer_over_ours": 3.0 if impl == "quadmppi-compiled" else np.nan})
-    fig = figures.benchmark_bars(pd.DataFrame(rows))
+    fig = summary_figures.benchmark_bars(pd.DataFrame(rows))
     assert len(fig.axes) == 2
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert texts == ["3.0×"]
     assert len(fig.axes[0].patches) == 4
     with pytest.raises(ConfigError, match=r"lacks the columns \['peer_over_ours'\]"):
-        figures.benchmark_bars(pd.DataFrame(rows).drop(columns="peer_over_ours"))
+        summary_figures.benchmark_bars(pd.DataFrame(rows).drop(columns="peer_over_ours"))

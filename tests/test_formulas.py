@@ -303,14 +303,14 @@ def test_atomic_write_success_failure_and_suffix(tmp_path):
 
 
 def test_git_commit_forms():
-    from quadmppi.report import tables
+    from quadmppi.report import provenance
 
     plain = git_commit(dirty_check=False)
     assert plain == "unknown" or (len(plain) == 40 and all(c in "0123456789abcdef" for c in plain))
     if plain != "unknown":
         assert git_commit().startswith(plain)
         assert git_commit(short=True, dirty_check=False) == plain[:10]
-        assert tables.git_commit().split(" ")[0] == plain
+        assert provenance.git_commit().split(" ")[0] == plain
 
 
 # -- 9. constants ------------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from quadmppi.core.io import file_hash
 from quadmppi.pipeline import runner as pipeline
 from quadmppi.pipeline import stamps
 from quadmppi.pipeline import verify as verify_mod
-from quadmppi.report import tables as report
+from quadmppi.report import check as report
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
@@ -124,7 +124,7 @@ def test_check_html_finds_problems(tmp_path):
     good = tmp_path / "index.html"
     (tmp_path / "other.html").write_text("x")
     good.write_text('<table></table><img src="data:image/png;base64,AAA"/><a href="other.html">o</a>')
-    assert report.check_html(good) == []
+    assert report.check_html(good, content=False) == []  # the content rules: tests/test_check_report.py
     bad = tmp_path / "bad.html"
     bad.write_text('<p>no table</p><a href="missing.html">m</a><script src="https://cdn.example/x.js"></script>')
     problems = report.check_html(bad)
@@ -325,12 +325,12 @@ def test_check_html_finds_urls_inside_inline_scripts(tmp_path, js):
     assert [p for p in problems if "needs the network" in p and "inline script" in p], problems
     stripped = tmp_path / "stripped.html"
     stripped.write_text(pipeline.strip_remote_scripts(page.read_text()))
-    assert report.check_html(stripped) == []
+    assert report.check_html(stripped, content=False) == []
     page.write_text(base + "<script>var x = 1; // no URL</script>"
                     '<style>a { background: url("https://cdn.example/bg.png") }</style>'
                     '<link rel="stylesheet" href="https://cdn.example/a.css">')
     assert pipeline.strip_remote_scripts(page.read_text()).count("<script>") == 1  # a harmless one stays
-    assert sorted(p.split(": ", 1)[1] for p in report.check_html(page)) == [
+    assert sorted(p.split(": ", 1)[1] for p in report.check_html(page, content=False)) == [
         "https://cdn.example/a.css", "https://cdn.example/bg.png (in a style)"]
 
 
@@ -347,12 +347,14 @@ def test_rendered_page_has_no_network_script(tmp_path):
 def _page(folder: Path, headings: list[str], links: list[str]) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     body = "".join(f'<h2 id="{h.replace(" ", "-")}">{h}<a class="anchor-link" href="#{h}">¶</a></h2>'
-                   for h in headings)
+                   '<p class="conclusion"><strong>Conclusion.</strong> As shown.</p>' for h in headings)
     body += "".join(f'<a href="{n}">{n}</a>' for n in links)
     for n in links:
         (folder / n).write_text("")
     page = folder / "index.html"
-    page.write_text(f'<table></table><img src="data:image/png;base64,AAA"/>{body}')
+    page.write_text('<table><caption>Table 1. Rows.</caption><tr><th>a</th></tr><tr><td>x</td></tr></table>'
+                    '<figure><img alt="a plot" src="data:image/png;base64,AAA"/><figcaption>Figure 1. A plot.'
+                    f'</figcaption></figure>{body}')
     return page
 
 
@@ -366,7 +368,7 @@ def test_check_html_required_sections(tmp_path):
 
 def test_check_html_requires_the_sections_of_the_stages_that_ran(tmp_path):
     report_dir, build = tmp_path / "report", tmp_path / "build"
-    page = _page(report_dir, ["Abstract", "Table 1, extended", "Tuning sweep and timings", "Provenance"],
+    page = _page(report_dir, ["Key results", "2 · Reproduction: Table 1", "6 · Compute", "8 · Provenance"],
                  ["03_evaluate.html"])
     assert report.check_html(page) == []  # no stamps: nothing required
     nb = _tiny_notebook(tmp_path / "tiny.ipynb")
@@ -376,10 +378,10 @@ def test_check_html_requires_the_sections_of_the_stages_that_ran(tmp_path):
             html.write_text("")
         stamps.write_done(build / f"{stage}.done", stage, nb, {}, html=html)
     assert report.check_html(page) == [  # the dataset stage ran, but the page lacks its rows
-        "missing section: no <h2> heading mentions 'Datasets'",
+        "missing section: no <h2> heading mentions 'Setup'",
         "missing stage page: no link to '01_dataset-explicit.html'"]
-    page = _page(report_dir, ["Abstract", "Table 1, extended", "Datasets, training and prediction error",
-                              "Tuning sweep and timings", "Provenance"],
+    page = _page(report_dir, ["Key results", "1 · Setup", "2 · Reproduction: Table 1", "6 · Compute",
+                              "8 · Provenance"],
                  ["01_dataset-explicit.html", "03_evaluate.html"])
     assert report.check_html(page) == []
     assert report.check_html(page, build_dir=tmp_path / "elsewhere") == []
@@ -444,3 +446,19 @@ def test_an_interrupt_the_executor_swallows_still_fails_the_stage(tmp_path, monk
         pipeline.run_stage(nb, tmp_path / "x.ipynb", {"out_dir": str(tmp_path / "out")}, done=done)
     assert not done.exists() and not (tmp_path / "x.ipynb").exists()
     assert signal.getsignal(signal.SIGINT) is before  # the handler was put back
+
+
+def test_rendered_stage_page_has_no_progress_bars_and_no_machine_path(tmp_path):
+    """stderr (tqdm bars, warnings naming the venv's path) stays in the terminal; results keep their stdout."""
+    from quadmppi.pipeline.runner import render_html
+
+    nb = nbformat.v4.new_notebook()
+    cell = nbformat.v4.new_code_cell("x = 1")
+    cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text="100%|##########| 30/30 [00:01<00:00]\n"),
+                    nbformat.v4.new_output("stream", name="stdout", text=f"table written to {Path.cwd()}/results\n")]
+    nb.cells.append(cell)
+    src, html = tmp_path / "e.ipynb", tmp_path / "e.html"
+    nbformat.write(nb, str(src))
+    render_html(src, html)
+    text = html.read_text()
+    assert "30/30" not in text and "table written to ./results" in text and str(Path.cwd()) not in text

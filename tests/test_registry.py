@@ -26,6 +26,18 @@ def test_makefile_reads_the_same_names_as_the_registries():
     assert staged[0].split(":")[1].split() == list(PHYSICS_NAMES + STAGED_PHYSICS_NAMES)
 
 
+def test_make_names_and_make_test_leave_the_build_alone(tmp_path):
+    """Goals that build no stage write no stage parameters: `make names STAGED=1` (which changes notebook 03's
+    physics list) must not make the next `make report` rerun notebook 03."""
+    for goal in (["names", "STAGED=1"], ["names"], ["-n", "lint"]):
+        subprocess.run(["make", "--no-print-directory", *goal, f"ART={tmp_path}"], cwd=ROOT, capture_output=True,
+                       text=True, check=True)
+    assert not (tmp_path / "build").exists()
+    subprocess.run(["make", "--no-print-directory", "-n", "report", f"ART={tmp_path}"], cwd=ROOT, capture_output=True,
+                   text=True, check=True)
+    assert (tmp_path / "build" / "03.params").exists()  # a goal that builds stages does write them
+
+
 def test_each_world_trains_its_recipe():
     """mlp-paper is the paper's everywhere; the residual gets a history where the drone has realistic effects."""
     from dataclasses import replace
@@ -39,8 +51,8 @@ def test_each_world_trains_its_recipe():
     noisy = replace(TrainConfig.default("mlp-residual"), input_noise=True)
     assert recipe("mlp-residual", "realistic") == (noisy, REALISTIC_RESIDUAL)
     assert recipe("mlp-residual", "realistic-random") == (noisy, FAMILY_RESIDUAL)
-    assert REALISTIC_RESIDUAL.motor_taus and not REALISTIC_RESIDUAL.identified
-    assert FAMILY_RESIDUAL.identified and FAMILY_RESIDUAL.estimate_drone and FAMILY_RESIDUAL.history == 4
+    assert REALISTIC_RESIDUAL.motor_taus and not REALISTIC_RESIDUAL.estimated_base
+    assert FAMILY_RESIDUAL.estimated_base and FAMILY_RESIDUAL.estimate_drone and FAMILY_RESIDUAL.history == 4
     with pytest.raises(ConfigError, match="physics='nope' is unknown"):
         recipe("mlp-residual", "nope")
     with pytest.raises(ConfigError, match="model='oracle' is not learned"):

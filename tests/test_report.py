@@ -15,7 +15,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.data.dataset import DatasetConfig, generate_dataset, load_dataset
 from quadmppi.evaluation import demo
 from quadmppi.models import registry
-from quadmppi.report import figures, tables
+from quadmppi.report import provenance, summary_figures, tables
 from quadmppi.report import tables as report
 
 COLS = ["physics", "model", "controller", "q_preset", "n_episodes", "pos_err_mean", "pos_err_std", "rot_err_mean",
@@ -231,7 +231,7 @@ def test_result_tables_skip_missing_and_empty_files(tmp_path):
 def test_stage_links_html(tmp_path):
     for n in ("01_dataset-explicit.html", "00_simulator.html", "index.html"):
         (tmp_path / n).write_text("")
-    html = tables.stage_links_html(tmp_path)
+    html = provenance.stage_links_html(tmp_path)
     assert html == ('<p>Executed notebooks: <a href="00_simulator.html">00_simulator</a> · '
                     '<a href="01_dataset-explicit.html">01_dataset-explicit</a></p>')
 
@@ -310,10 +310,10 @@ def test_generalisation_statements_by_hand():
     assert "ratio 0.50" in line and "PID 25%" in line
     piv = report.generalisation_families(fam)
     assert piv.loc[("explicit", "PID"), ("circle", "moving")] == pytest.approx(0.06)
-    fig = figures.generalisation_bars(fam, "explicit")
+    fig = summary_figures.generalisation_bars(fam, "explicit")
     assert len(fig.axes[0].patches) == 6 and fig.axes[0].get_yscale() == "log"
     with pytest.raises(ConfigError, match="physics='pybullet'"):
-        figures.generalisation_bars(fam, "pybullet")
+        summary_figures.generalisation_bars(fam, "pybullet")
 
 
 def test_smoothness_against_the_pid_counts_all_episodes_and_those_neither_crashed():

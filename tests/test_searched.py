@@ -14,7 +14,7 @@ from quadmppi.control.quad import EXTENDED_MPPI
 from quadmppi.core.errors import ConfigError
 from quadmppi.evaluation.runner import SEARCHED, Setup, eval_tasks, evaluate, run_table, search_bases, searched_settings
 from quadmppi.models.analytical import AnalyticalModel
-from quadmppi.report import figures, tables
+from quadmppi.report import summary_figures, tables
 
 BASE = replace(EXTENDED_MPPI, K=32, T=5)
 Q = [2 * v for v in Q_PRESETS["controlled"]]
@@ -88,7 +88,7 @@ def test_search_tables_and_pareto_figure(tmp_path):
     assert list(res) == ["explicit-analytical"]
     tr = tables.search_trials(res["explicit-analytical"])
     assert len(tr) == 5 and tr.hand.sum() == 1 and tr.stopped_early.sum() == 1
-    fig = figures.search_pareto(tr, "t")
+    fig = summary_figures.search_pareto(tr, "t")
     ax = fig.axes[0]
     front = [ln for ln in ax.lines if ln.get_label() == "Pareto front"][0]
     # (3 ms, 0.03) then (6 ms, 0.015): the 10 ms hand-tuned trial is dominated, the early-stopped one not on it

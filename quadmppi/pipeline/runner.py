@@ -69,6 +69,18 @@ def _coerce(value: str) -> object:
         return value
 
 
+def previous_wall(path: str | Path | None, stage: str) -> float | None:
+    """The wall time (s) ``stage`` took in the build whose ``stage, wall_s`` CSV is at ``path``; None: unknown."""
+    if path is None or not Path(path).exists():
+        return None
+    try:
+        with Path(path).open() as f:
+            rows = {r["stage"]: r["wall_s"] for r in csv.DictReader(f)}
+        return float(rows[stage]) if stage in rows else None
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def record_timing(path: str | Path, stage: str, wall_s: float) -> None:
     """Set the wall time of ``stage`` in a ``stage, wall_s`` CSV (atomic rewrite).
 
@@ -114,8 +126,23 @@ def strip_remote_scripts(html: str) -> str:
     return re.sub(r"<script\b([^>]*)>(.*?)</script\s*>", keep, html, flags=re.S | re.I)
 
 
+def quiet_outputs(nb: object) -> object:
+    """The notebook without what only a terminal needs: stderr streams (progress bars, warnings), in place.
+
+    A stage's progress goes to the terminal as it runs; the rendered page shows results, not the machine it ran on.
+    """
+    for cell in nb.cells:
+        if cell.get("cell_type") == "code":
+            cell.outputs = [o for o in cell.get("outputs", [])
+                            if not (o.get("output_type") == "stream" and o.get("name") == "stderr")]
+    return nb
+
+
 def render_html(executed: str | Path, html: str | Path) -> None:
-    """Render an executed notebook to self-contained HTML with the code cells hidden."""
+    """Render an executed notebook to self-contained HTML with the code cells and stderr outputs hidden.
+
+    The repository's absolute path, where a result still prints it, is written as ``.``.
+    """
     import nbformat
     from nbconvert import HTMLExporter
 
@@ -123,7 +150,8 @@ def render_html(executed: str | Path, html: str | Path) -> None:
     exporter.exclude_input = True
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
-    body, _ = exporter.from_notebook_node(nbformat.read(str(executed), as_version=4))
+    body, _ = exporter.from_notebook_node(quiet_outputs(nbformat.read(str(executed), as_version=4)))
+    body = body.replace(str(Path.cwd().resolve()) + "/", "./")
     atomic_write_text(html, strip_remote_scripts(body))
 
 
@@ -228,6 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-p", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"))
     args = ap.parse_args(argv)
     params = {k: _coerce(v) for k, v in args.p}
+    name = args.stage or Path(args.notebook).stem
+    before = previous_wall(args.timings, name)  # progress for the terminal only: nothing of it reaches a page
+    print(f"{name}: started" + (f" (the last build took {before:.0f} s)" if before is not None else ""), flush=True)
     try:
         wall = run_stage(args.notebook, args.executed, params, args.html, args.stage, args.timings,
                          done=args.done, artifacts=args.artifact)
@@ -237,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # papermill's PapermillExecutionError carries the cell's traceback
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-    print(f"{args.stage or Path(args.notebook).stem}: {wall:.1f} s")
+    print(f"{name}: {wall:.1f} s" + (f" (last build {before:.0f} s)" if before is not None else ""), flush=True)
     return 0
 
 

@@ -26,10 +26,10 @@ FORMAT = 1
 
 SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("00_simulator", ()),
-    ("01_dataset", ("Datasets",)),
-    ("02_train", ("training", "prediction error")),
-    ("03_evaluate", ("Table 1", "Tuning sweep")),
-    ("04_report", ("Abstract", "Provenance")),
+    ("01_dataset", ("Setup",)),
+    ("02_train", ("Setup",)),
+    ("03_evaluate", ("Table 1", "Compute")),
+    ("04_report", ("Key results", "Provenance")),
     ("05_real_flights", ("Real flights",)),
 )
 """Per stage-name prefix, the words that must appear in a section heading (<h2>) of the report page

@@ -1,5 +1,5 @@
 """``python -m quadmppi.report check PAGE.html``: list the problems of a rendered page."""
 
-from quadmppi.report.tables import main
+from quadmppi.report.check import main
 
 raise SystemExit(main())

@@ -1,6 +1,6 @@
-"""``python -m quadmppi.report.browser PAGE.html --screenshots DIR``: check a rendered page in a real browser.
+"""``python -m quadmppi.report.browser PAGE.html --screenshots DIR [--appendices]``: check pages in a real browser.
 
-The static check (:func:`quadmppi.report.tables.check_html`) reads the HTML; this one opens the page in
+The static check (:func:`quadmppi.report.check.check_html`) reads the HTML; this one opens the page in
 headless Chromium (Debian's ``/usr/bin/chromium``, driven by Playwright's sync API) and fails on what only
 a browser sees:
 
@@ -12,11 +12,15 @@ a browser sees:
   route, so nothing is sent;
 - a missing section: an ``<h2>`` heading holding each required word (default: what the stages that ran
   require, :func:`quadmppi.pipeline.stamps.page_requirements`; ``--require WORDS`` replaces that list);
-- a page over :data:`MAX_BYTES` (the HTML plus the local files it references or loads).
+- a page over its limit (the HTML plus the local files it references or loads): 3 MB for the main page
+  (:data:`~quadmppi.report.check.MAX_MAIN_BYTES`), 6 MB for an appendix page ``appendix-*.html``
+  (:data:`~quadmppi.report.check.MAX_APPENDIX_BYTES`), the rule of the static check.
 
 It saves a full-page screenshot ``DIR/<page>.png`` and one of the top of the page (the viewport)
-``DIR/<page>-top.png``, and prints their paths. One line per problem on stderr; exit 1 on problems, 2 when
-the browser cannot be started (no playwright, no chromium) or on bad usage.
+``DIR/<page>-top.png``, and prints their paths. With ``--appendices`` it then opens every appendix page the
+page links (``<a href="appendix-<name>.html">``, same folder) the same way (no sections required of them).
+One line per problem on stderr, ``PAGE: problem``; exit 1 on problems, 2 when the browser cannot be started
+(no playwright, no chromium) or on bad usage.
 
 Playwright is imported inside :func:`check_page`, so the package imports without it.
 """
@@ -34,6 +38,8 @@ from pathlib import Path
 from urllib.parse import unquote, urlsplit
 from urllib.request import url2pathname
 
+from quadmppi.report.check import MAX_APPENDIX_BYTES, MAX_MAIN_BYTES, appendix_pages, page_limit
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = (
     "--headless",
@@ -48,8 +54,6 @@ CHROMIUM_ARGS = (
 )
 """Flags for Chromium. Playwright's ``launch`` gives every browser a fresh, empty temporary profile
 (``--user-data-dir``), removed when the browser closes."""
-MAX_BYTES = 10_000_000
-"""The heaviest page allowed: 10 MB (HTML plus the local files it references)."""
 VIEWPORT = {"width": 1280, "height": 900}
 TIMEOUT_MS = 60_000
 LOCAL_SCHEMES = ("data:", "blob:", "about:")
@@ -227,7 +231,7 @@ def _short(url: str, limit: int = 120) -> str:
 
 
 def check_page(page: str | Path, screenshots: str | Path | None = None, required: Sequence[str] | None = None,
-               serve: bool = False, max_bytes: int = MAX_BYTES, executable: str = CHROMIUM) -> BrowserResult:
+               serve: bool = False, max_bytes: int | None = None, executable: str = CHROMIUM) -> BrowserResult:
     """Open ``page`` in headless Chromium and list its problems (see the module docstring).
 
     Args:
@@ -236,7 +240,8 @@ def check_page(page: str | Path, screenshots: str | Path | None = None, required
         required: words that must each appear in an ``<h2>``; None: :func:`default_sections`.
         serve: load the page from a local ``http.server`` on 127.0.0.1 (bound to the page's folder) instead
             of a ``file://`` URL.
-        max_bytes: the heaviest page allowed.
+        max_bytes: the heaviest page allowed; None: :func:`~quadmppi.report.check.page_limit` (3 MB for the
+            main page, 6 MB for an ``appendix-*.html`` page).
         executable: the Chromium binary.
 
     Returns:
@@ -337,10 +342,27 @@ def check_page(page: str | Path, screenshots: str | Path | None = None, required
     result.problems += [f"uncaught exception: {e}" for e in errors]
     result.problems += [f"missing section: no <h2> heading holds {w!r}" for w in missing_sections(headings, required)]
     result.size_bytes, files = page_size(page, loaded)
-    if result.size_bytes > max_bytes:
-        result.problems.append(f"page too large: {result.size_bytes / 1e6:.1f} MB > {max_bytes / 1e6:.0f} MB "
-                               f"({len(files)} files: the HTML and what it references)")
+    too_large = size_problem(page, result.size_bytes, len(files), max_bytes)
+    if too_large:
+        result.problems.append(too_large)
     return result
+
+
+def size_problem(page: str | Path, size: int, files: int, max_bytes: int | None = None) -> str | None:
+    """The problem of a page weighing ``size`` bytes in ``files`` files (None: within its limit).
+
+    Args:
+        page: the HTML file (its name picks the limit).
+        size: the weight of the HTML plus the local files it references or loads.
+        files: how many files that is.
+        max_bytes: the limit; None: :func:`~quadmppi.report.check.page_limit` (3 MB for the main page, 6 MB for
+            an ``appendix-*.html`` page).
+    """
+    limit = page_limit(page) if max_bytes is None else max_bytes
+    if size <= limit:
+        return None
+    return (f"page too large: {size / 1e6:.1f} MB > {limit / 1e6:g} MB "
+            f"({files} file{'s' if files != 1 else ''}: the HTML and what it references)")
 
 
 @contextmanager
@@ -350,37 +372,49 @@ def _nothing() -> Iterator[None]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The command line: problems on stderr, the screenshots' paths on stdout; exit 1 on problems.
+    """The command line: problems on stderr (``PAGE: problem``), the screenshots' paths on stdout.
 
     Args:
         argv: the arguments (default ``sys.argv[1:]``).
 
     Returns:
-        0 if the page passed, 1 on problems, 2 when the browser could not be run.
+        0 if every page passed, 1 on problems, 2 when the browser could not be run.
     """
     ap = argparse.ArgumentParser(prog="python -m quadmppi.report.browser",
-                                 description="Check a rendered report page in headless Chromium.")
+                                 description="Check a rendered report page (and its appendix pages) in headless "
+                                             "Chromium.")
     ap.add_argument("page", help="the HTML page, e.g. smoke/report/index.html")
-    ap.add_argument("--screenshots", metavar="DIR", help="write <page>.png and <page>-top.png here")
+    ap.add_argument("--screenshots", metavar="DIR", help="write <page>.png and <page>-top.png here (for each page)")
     ap.add_argument("--require", action="append", metavar="WORDS",
-                    help="an <h2> must hold WORDS (repeatable; replaces the default from the build stamps)")
+                    help="an <h2> of the page must hold WORDS (repeatable; replaces the default from the build "
+                         "stamps; appendix pages need none)")
     ap.add_argument("--serve", action="store_true", help="load the page from a 127.0.0.1 http.server, not file://")
-    ap.add_argument("--max-mb", type=float, default=MAX_BYTES / 1e6, help="largest page in MB (default 10)")
+    ap.add_argument("--max-mb", type=float, default=None,
+                    help=f"largest page in MB, for every page (default {MAX_MAIN_BYTES / 1e6:g} for the main page, "
+                         f"{MAX_APPENDIX_BYTES / 1e6:g} for an appendix-*.html page)")
+    ap.add_argument("--appendices", action="store_true",
+                    help="also open every appendix page the page links (appendix-<name>.html in its folder)")
     args = ap.parse_args(sys.argv[1:] if argv is None else list(argv))
-    try:
-        res = check_page(args.page, args.screenshots, args.require, serve=args.serve,
-                         max_bytes=int(args.max_mb * 1e6))
-    except RuntimeError as exc:
-        print(f"{args.page}: {exc}", file=sys.stderr)
-        return 2
-    for shot in res.screenshots:
-        print(f"screenshot: {shot}")
-    for p in res.problems:
-        print(f"{args.page}: {p}", file=sys.stderr)
-    if not res.problems:
-        print(f"{args.page}: ok in Chromium ({res.size_bytes / 1e6:.1f} MB, no console errors, every image "
-              f"decodes, no request leaves its folder)")
-    return 1 if res.problems else 0
+    pages: list[tuple[str, list[str] | None]] = [(args.page, args.require)]
+    if args.appendices and Path(args.page).is_file():
+        pages += [(str(p), []) for p in appendix_pages(args.page)]
+    max_bytes = None if args.max_mb is None else int(args.max_mb * 1e6)
+    failed = False
+    for page, required in pages:
+        try:
+            res = check_page(page, args.screenshots, required, serve=args.serve, max_bytes=max_bytes)
+        except RuntimeError as exc:
+            print(f"{page}: {exc}", file=sys.stderr)
+            return 2
+        for shot in res.screenshots:
+            print(f"screenshot: {shot}")
+        for p in res.problems:
+            print(f"{page}: {p}", file=sys.stderr)
+        if not res.problems:
+            print(f"{page}: ok in Chromium ({res.size_bytes / 1e6:.1f} MB, no console errors, every image "
+                  f"decodes, no request leaves its folder)")
+        failed = failed or bool(res.problems)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

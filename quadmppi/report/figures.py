@@ -1,4 +1,8 @@
-"""Figures for the notebooks and the report (matplotlib; each function returns its Figure)."""
+"""Figures of flights, datasets and training for the notebooks and the report (matplotlib; each returns its Figure).
+
+The report's one palette lives here (``COLORS``, ``MODEL_LINESTYLES``, ``PRESET_COLORS``); the summary figures of the
+main page are in :mod:`quadmppi.report.summary_figures`.
+"""
 
 from __future__ import annotations
 
@@ -20,12 +24,16 @@ if TYPE_CHECKING:  # matplotlib is imported lazily (``_plt``), at first use
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-COLORS = {"pid": "0.5", "analytical": "C0", "mlp-paper": "C3", "mlp-residual": "C2", "oracle": "C1", "none": "0.5"}
-"""The colour of each model (by the first word of a series name)."""
+COLORS = {"pid": "0.45", "none": "0.45", "analytical": "C0", "mlp-paper": "C3", "mlp-residual": "C2", "oracle": "C1"}
+"""The colour of each model (by the first word of a series name), the same in every figure of the report."""
+MODEL_LINESTYLES = {"pid": "-", "none": "-", "analytical": "-", "mlp-paper": "-.", "mlp-residual": "--", "oracle": ":"}
+"""The line style of each model, the same in every figure (``COLORS`` and this: the report's one palette)."""
+PRESET_COLORS = {"controlled": "C4", "aggressive": "C5", "hand-tuned": "C6", "searched": "C9"}
+"""The colour of each Q preset, for figures whose series are presets of one model."""
 LINESTYLES = ("-", "--", "-.", ":")
-"""Line styles of the series of one figure, in order."""
-_SPARE_COLORS = ("C4", "C5", "C6", "C7", "C8", "C9", "C0", "C1", "C2", "C3")
-"""Colours for series whose model colour is taken (the ones no model uses come first)."""
+"""Line styles of series that are neither a model nor a preset, in order."""
+_SPARE_COLORS = ("C7", "C8", "C9", "C4", "C5", "C6")
+"""Colours for series that are neither a model nor a preset."""
 COINCIDE_M = 1e-3
 """Two x–y paths closer than this (m) at every sample are noted as coinciding."""
 
@@ -39,20 +47,26 @@ def _plt() -> ModuleType:
     return plt
 
 
-def series_styles(names: Iterable[str]) -> dict[str, tuple[str, str]]:
-    """A distinct (colour, line style) for each series name.
+def series_styles(names: Iterable[str]) -> dict[str, tuple[str, str | tuple]]:
+    """A (colour, line style) for each series name, the same for a model in every figure.
 
-    The model's colour (``COLORS``, by the name's first word) where no earlier series has it, else
-    an unused spare colour; line styles in order of ``LINESTYLES`` (so, e.g., the Q presets of one
-    model never share a colour).
+    A name whose first word is a model gets that model's ``COLORS`` and ``MODEL_LINESTYLES``; a Q preset its
+    ``PRESET_COLORS`` (line styles in order, so presets of one model also differ in style); anything else a spare
+    colour and line style in order. A model or preset named twice keeps its colour and takes the next line style.
     """
-    out, used = {}, set()
+    out, seen = {}, {}
     for i, name in enumerate(names):
-        c = COLORS.get(str(name).split(" ")[0])
-        if c is None or c in used:
-            c = next((x for x in _SPARE_COLORS if x not in used), f"C{i % 10}")
-        used.add(c)
-        out[name] = (c, LINESTYLES[i % len(LINESTYLES)])
+        word = str(name).split(" ")[0]
+        k = seen.get(word, 0)
+        seen[word] = k + 1
+        if word in COLORS and k == 0:
+            out[name] = (COLORS[word], MODEL_LINESTYLES[word])
+        elif word in COLORS:
+            out[name] = (COLORS[word], LINESTYLES[k % len(LINESTYLES)])
+        elif word in PRESET_COLORS:
+            out[name] = (PRESET_COLORS[word], LINESTYLES[(i + k) % len(LINESTYLES)])
+        else:
+            out[name] = (_SPARE_COLORS[i % len(_SPARE_COLORS)], LINESTYLES[i % len(LINESTYLES)])
     return out
 
 
@@ -483,112 +497,3 @@ def animate_figure8(traces: dict[str, dict], frames: int = 120, title: str = "")
         buf.write(path.read_bytes())
     plt.close(fig)
     return buf.getvalue()
-
-
-def generalisation_bars(families: pd.DataFrame, physics: str) -> Figure:
-    """Mean position error per shape family and start of every setup of one physics (log scale, ✕: crashes).
-
-    From ``results/gen_families.csv``: one group of bars per (family, start), one bar per setup.
-    """
-    d = families[families["physics"] == physics]
-    if d.empty:
-        raise ConfigError(f"no generalisation rows for physics={physics!r}; the frame has "
-                          f"{sorted(families['physics'].unique())}")
-    plt = _plt()
-    groups = list(dict.fromkeys(zip(d["task"], d["start"], strict=True)))
-    setups = list(dict.fromkeys(d["model"]))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(groups) + 2), 3.6))
-    w = 0.8 / len(setups)
-    for j, m in enumerate(setups):
-        rows = d[d["model"] == m].set_index(["task", "start"])
-        x = np.arange(len(groups)) + (j - (len(setups) - 1) / 2) * w
-        y = [rows.loc[g, "pos_err_mean"] if g in rows.index else np.nan for g in groups]
-        ax.bar(x, y, w, color=COLORS.get(m, "0.5"), label="PID" if m == "none" else f"MPPI-{m}")
-        crash = [rows.loc[g, "crash_rate"] if g in rows.index else 0.0 for g in groups]
-        for xi, yi, c in zip(x, y, crash, strict=True):
-            if c > 0 and np.isfinite(yi):
-                ax.text(xi, yi, f"✕{c:.0%}", ha="center", va="bottom", fontsize=7, color="C3")
-    ax.set_xticks(np.arange(len(groups)), [f"{t}\n{s}" for t, s in groups], fontsize=8)
-    ax.set_yscale("log")
-    ax.set_ylabel("mean position error (m)")
-    ax.set_title(f"{physics}: generalisation set (shapes and speeds never in the data; ✕: crash rate)", fontsize=9)
-    ax.legend(fontsize=8, ncol=len(setups))
-    fig.tight_layout()
-    return fig
-
-
-def search_pareto(trials: pd.DataFrame, title: str = "") -> Figure:
-    """A search's trials: objective vs ms per MPPI step, the Pareto front (lower error at no more ms) joined.
-
-    ``trials``: ``report.tables.search_trials``. Trials ASHA stopped early are hollow (their objective is
-    over fewer episodes); over-budget trials are left out; the hand-tuned trial (column ``hand``) is a black star.
-    """
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.6, 3.6))
-    d = trials[~trials.over_budget & trials.objective.notna() & trials.ms_per_step.notna()]
-    full, early = d[~d.stopped_early], d[d.stopped_early]
-    ax.scatter(early.ms_per_step, early.objective, s=26, facecolors="none", edgecolors="0.5",
-               label=f"stopped early by ASHA ({len(early)})")
-    sc = ax.scatter(full.ms_per_step, full.objective, s=30, c=np.log2(full.K.astype(float)), cmap="viridis",
-                    label=f"flew every episode ({len(full)})")
-    if len(full):
-        order = full.sort_values(["ms_per_step", "objective"])
-        front = order[order.objective <= order.objective.cummin()]
-        ax.step(front.ms_per_step, front.objective, where="post", color="C3", lw=1.2, label="Pareto front")
-        best = full.loc[full.objective.idxmin()]
-        ax.scatter([best.ms_per_step], [best.objective], s=120, marker="*", color="C3", zorder=4,
-                   label=f"best: K {int(best.K)}, T {int(best['T'])}")
-        cb = fig.colorbar(sc, ax=ax, pad=0.01)
-        cb.set_label("log2 K")
-    hand = d[d["hand"]] if "hand" in d else d.iloc[:0]
-    if len(hand):
-        ax.scatter(hand.ms_per_step, hand.objective, s=120, marker="*", color="k", zorder=5, label="hand-tuned")
-    if len(d) and d.objective.max() / max(d.objective.min(), 1e-12) > 10:
-        ax.set_yscale("log")
-    ax.set(xlabel="ms per MPPI step (one thread, batch of a trial's chunk)",
-           ylabel="objective: pos (m) + w · rot (rad)", title=title)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-BENCH_IMPLS = ("quadmppi", "quadmppi-compiled", "pytorch_mppi", "pytorch_mppi-compiled")
-"""The benchmark's implementations, in the order of their bars."""
-
-
-def benchmark_bars(bench: pd.DataFrame) -> Figure:
-    """Milliseconds per MPPI step of each implementation: a panel per (K, T), bars per (model, E), log scale.
-
-    From ``experiments/recorded/bench_mppi.csv`` (``bench.mppi``). Above our compiled bar: the ratio against the
-    faster pytorch_mppi of the same row (``peer_over_ours``); rows not timed (too slow) have no bar.
-    """
-    missing = {"impl", "model", "K", "T", "episodes", "ms_per_step", "peer_over_ours"} - set(bench.columns)
-    if missing:
-        raise ConfigError(f"the benchmark table lacks the columns {sorted(missing)}")
-    plt = _plt()
-    kts = list(dict.fromkeys(zip(bench["K"], bench["T"], strict=True)))
-    fig, axes = plt.subplots(1, len(kts), figsize=(6.4 * len(kts), 3.8), squeeze=False)
-    impls = [i for i in BENCH_IMPLS if i in set(bench.impl)]
-    colors = {"quadmppi": "#9ecae1", "quadmppi-compiled": "C0", "pytorch_mppi": "#fdae6b",
-              "pytorch_mppi-compiled": "C1"}
-    w = 0.8 / max(len(impls), 1)
-    for ax, (K, T) in zip(axes[0], kts, strict=True):
-        d = bench[(bench["K"] == K) & (bench["T"] == T)]
-        groups = list(dict.fromkeys(zip(d["model"], d["episodes"], strict=True)))
-        for j, impl in enumerate(impls):
-            rows = d[d.impl == impl].set_index(["model", "episodes"])
-            x = np.arange(len(groups)) + (j - (len(impls) - 1) / 2) * w
-            y = [float(rows.loc[g, "ms_per_step"]) if g in rows.index else np.nan for g in groups]
-            ax.bar(x, y, w, color=colors.get(impl, "0.5"), label=impl)
-            if impl == "quadmppi-compiled":
-                ratio = [float(rows.loc[g, "peer_over_ours"]) if g in rows.index else np.nan for g in groups]
-                for xi, yi, r in zip(x, y, ratio, strict=True):
-                    if np.isfinite(yi) and np.isfinite(r):
-                        ax.text(xi, yi * 1.08, f"{r:.1f}×", ha="center", va="bottom", fontsize=7)
-        ax.set_xticks(np.arange(len(groups)), [f"{m}\nE = {e}" for m, e in groups], fontsize=8)
-        ax.set_yscale("log")
-        ax.set_ylabel("ms per MPPI step (median)")
-        ax.set_title(f"K = {K}, T = {T} (n×: faster pytorch_mppi / ours compiled)", fontsize=9)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return fig

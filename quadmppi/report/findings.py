@@ -1,0 +1,213 @@
+"""The report's findings as numbers read from the build's results: the key results, the headline tables.
+
+Every number the main page's prose states comes from here (or from a table built here), so that the text and the
+tables cannot disagree. Nothing here writes into ``results/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from quadmppi.core.errors import ConfigError
+from quadmppi.evaluation.stats import PairedResult, paired_comparison, paired_from_episodes
+from quadmppi.report.paper import MISSING, fmt_number, fmt_percent
+from quadmppi.report.tables import PAPER_TABLE1, row
+
+PID = "none"
+"""The model name of the PID's rows (it has none)."""
+
+CONTROL_LABELS = {"none": "PID", "analytical": "MPPI · analytical", "mlp-paper": "MPPI · mlp-paper",
+                  "mlp-residual": "MPPI · mlp-residual", "oracle": "MPPI · oracle"}
+"""How a row's controller and model are named in every table."""
+
+
+def setup_label(model: str) -> str:
+    """'PID', 'MPPI · analytical', …: the controller and model of a row in words."""
+    return CONTROL_LABELS.get(model, f"MPPI · {model}")
+
+
+def paired(episodes: pd.DataFrame, physics: str, model_a: str, model_b: str, q: str = "controlled",
+           metric: str = "pos_err") -> PairedResult | None:
+    """Model b against model a over the same episodes of ``physics`` (None where either has no rows)."""
+    try:
+        return paired_from_episodes(episodes, physics, model_a, model_b, q_preset=q, metric=metric)
+    except ConfigError:
+        return None
+
+
+def ratio_text(r: PairedResult | None) -> str:
+    """Mean b / mean a with its 95 % interval, e.g. '0.73× [0.69, 0.76]'; — where there is no comparison."""
+    if r is None or not np.isfinite(r.rel_improvement):
+        return MISSING
+    lo, hi = 1 - r.rel_ci[1], 1 - r.rel_ci[0]
+    return f"{fmt_number(1 - r.rel_improvement)}× [{fmt_number(lo)}, {fmt_number(hi)}]"
+
+
+def reproduction_table(t1: pd.DataFrame) -> pd.DataFrame:
+    """The paper's three setups beside ours (Q 'controlled'): mean position and rotation error, ratio ours/paper."""
+    rows = []
+    for p in PAPER_TABLE1.itertuples():
+        r = row(t1, p.physics, p.model)
+        ours = (r.pos_err_mean, r.rot_err_mean, int(r.n_episodes)) if r is not None else (np.nan, np.nan, 0)
+        rows.append({"world": p.physics, "controller · model": setup_label(p.model), "episodes": ours[2],
+                     "paper: position (m)": p.paper_pos_err_mean, "ours: position (m)": ours[0],
+                     "paper: rotation (rad)": p.paper_rot_err_mean, "ours: rotation (rad)": ours[1],
+                     "ours / paper (position)": ours[0] / p.paper_pos_err_mean})
+    return pd.DataFrame(rows)
+
+
+def world_table(t1: pd.DataFrame, episodes: pd.DataFrame, physics: list[str], q: str = "controlled") -> pd.DataFrame:
+    """Per world and row (PID, MPPI with each model): mean position error, crash rate, mean |Δu|, vs analytical.
+
+    The last column: the row's mean error ÷ MPPI · analytical's, paired over the same episodes (95 % interval).
+    """
+    rows = []
+    for ph in physics:
+        sel = t1[(t1.physics == ph) & ((t1.q_preset == q) | (t1.model == PID))]
+        for r in sel.itertuples():
+            vs = paired(episodes, ph, "analytical", r.model, q) if r.model not in (PID, "analytical") else None
+            rows.append({"world": ph, "controller · model": setup_label(r.model), "episodes": int(r.n_episodes),
+                         "mean position error (m)": r.pos_err_mean, "crash rate": r.crash_rate,
+                         "mean |Δu| (RPM/step)": r.du_mean,
+                         "error / analytical's [95 % CI]": ratio_text(vs) if vs is not None else MISSING})
+    return pd.DataFrame(rows)
+
+
+def realistic_table(t1: pd.DataFrame, episodes: pd.DataFrame, physics: list[str], q: str = "controlled"
+                    ) -> pd.DataFrame:
+    """The realistic worlds' rows with their paired ratios to MPPI · analytical, the oracle and the PID."""
+    rows = []
+    for ph in physics:
+        sel = t1[(t1.physics == ph) & ((t1.q_preset == q) | (t1.model == PID))]
+        for r in sel.itertuples():
+            def vs(ref: str, m: str = r.model, p: str = ph) -> str:
+                return ratio_text(paired(episodes, p, ref, m, q)) if m != ref else MISSING
+            rows.append({"world": ph, "controller · model": setup_label(r.model), "episodes": int(r.n_episodes),
+                         "mean position error (m)": r.pos_err_mean, "crash rate": r.crash_rate,
+                         "mean |Δu| (RPM/step)": r.du_mean,
+                         "÷ analytical": vs("analytical"), "÷ oracle": vs("oracle"), "÷ PID": vs(PID)})
+    return pd.DataFrame(rows)
+
+
+def plain_vs_extended(episodes: pd.DataFrame, plain_episodes: pd.DataFrame) -> pd.DataFrame:
+    """The paper's plain MPPI against ours (EXTENDED_MPPI) paired on the same episodes (the plain run's first n).
+
+    Per world and model: episodes, both mean position errors, ours ÷ plain with its 95 % interval, both mean |Δu|.
+    """
+    rows = []
+    if plain_episodes is None or not len(plain_episodes):
+        return pd.DataFrame(rows)
+    for (ph, m), p in plain_episodes.groupby(["physics", "model"], sort=False):
+        ours = episodes[(episodes.physics == ph) & (episodes.model == m) & (episodes.q_preset == "controlled")]
+        ours = ours.set_index("episode").reindex(p["episode"].to_numpy())
+        if ours["pos_err"].isna().any():
+            continue
+        r = paired_comparison(p["pos_err"].to_numpy(), ours["pos_err"].to_numpy())
+        rows.append({"world": ph, "model": m, "episodes": len(p), "plain: position (m)": p["pos_err"].mean(),
+                     "ours: position (m)": ours["pos_err"].mean(), "ours ÷ plain [95 % CI]": ratio_text(r),
+                     "plain: crash rate": p["crashed"].mean(), "ours: crash rate": ours["crashed"].astype(float).mean(),
+                     "plain: |Δu| (RPM/step)": p["du_mean"].mean(), "ours: |Δu| (RPM/step)": ours["du_mean"].mean()})
+    return pd.DataFrame(rows)
+
+
+def residual_size(physics: str, models_dir: str | Path, data_dir: str | Path) -> dict[str, float]:
+    """How much the residual network of ``physics`` adds to its analytical base, on the test split.
+
+    ``residual_m_s2``/``residual_rad_s2``: mean |residual| of the linear (m/s²) and angular (rad/s²) accelerations
+    the network outputs; ``step_change_max``: the largest difference its step makes to any state component against
+    the base alone; ``target_scale``: the largest scale of the output normaliser (the spread of the training
+    targets). Empty where the model or dataset is missing.
+    """
+    import torch
+
+    from quadmppi.data.dataset import load_dataset
+    from quadmppi.learning.checkpoints import get_model
+    from quadmppi.learning.training import transitions
+
+    ck, data = Path(models_dir) / f"{physics}-mlp-residual.pt", Path(data_dir) / f"{physics}.parquet"
+    if not ck.exists() or not data.exists():
+        return {}
+    model = get_model(physics, "mlp-residual", models_dir, data_dir)
+    x, u, _ = transitions(load_dataset(data).split("test"), model)
+    with torch.no_grad():
+        out = model.predict(x, u)
+        change = (model.step(x, u) - model.integrate(x, u, torch.zeros_like(out))).abs().max()
+    return {"residual_m_s2": float(out[:, :3].abs().mean()), "residual_rad_s2": float(out[:, 3:].abs().mean()),
+            "step_change_max": float(change), "target_scale": float(model.out_norm.scale.max()),
+            "samples": int(len(x))}
+
+
+def generalisation_ratios(gen_table: pd.DataFrame, model: str = "analytical") -> pd.DataFrame:
+    """Per world: the generalisation set's mean position error of MPPI · ``model`` and the PID's, their ratio.
+
+    With both crash rates.
+    """
+    rows = []
+    for ph, g in gen_table.groupby("physics", sort=False):
+        g = g.set_index("model")
+        if PID not in g.index or model not in g.index:
+            continue
+        rows.append({"world": ph, f"{setup_label(model)} (m)": g.loc[model, "pos_err_mean"],
+                     "PID (m)": g.loc[PID, "pos_err_mean"],
+                     "MPPI ÷ PID": g.loc[model, "pos_err_mean"] / g.loc[PID, "pos_err_mean"],
+                     "MPPI crash rate": g.loc[model, "crash_rate"], "PID crash rate": g.loc[PID, "crash_rate"]})
+    return pd.DataFrame(rows)
+
+
+def peer_speedup(bench: pd.DataFrame | None, model: str, episodes: int = 1) -> tuple[float, float]:
+    """The range of (fastest peer's ms per step) ÷ (our compiled MPPI's) over the benchmark's K × T rows."""
+    if bench is None or not len(bench):
+        return (np.nan, np.nan)
+    sel = bench[(bench.impl == "quadmppi-compiled") & (bench.model == model) & (bench.episodes == episodes)]
+    r = sel["peer_over_ours"].dropna()
+    return (float(r.min()), float(r.max())) if len(r) else (np.nan, np.nan)
+
+
+def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFrame | None,
+                targets: pd.DataFrame | None, bench: pd.DataFrame | None) -> list[str]:
+    """The key results as short markdown sentences, every number from the build's results."""
+    out = []
+    rep = reproduction_table(t1)
+    if rep["ours: position (m)"].notna().any():
+        parts = [f"{r['controller · model'].replace('MPPI · ', '')} on {r['world']} "
+                 f"{fmt_number(r['ours: position (m)'])} m (paper {fmt_number(r['paper: position (m)'])} m)"
+                 for _, r in rep.iterrows()]
+        out.append("**The paper's three setups**, flown by our MPPI with the paper's Q: " + "; ".join(parts) + ".")
+    aero = paired(episodes, "pybullet-aero", "analytical", "mlp-residual")
+    oracle = row(t1, "pybullet-aero", "oracle")
+    if aero is not None:
+        out.append(f"**With drag and ground effect** (pybullet-aero) the residual network's error is "
+                   f"{ratio_text(aero)} the analytical model's, paired over {aero.n} episodes"
+                   + (f"; the exact model reaches {fmt_number(oracle.pos_err_mean)} m." if oracle is not None else "."))
+    for ph in ("realistic", "realistic-random"):
+        a, res, o = (row(t1, ph, m) for m in ("analytical", "mlp-residual", "oracle"))
+        if a is None or res is None:
+            continue
+        vs_o = paired(episodes, ph, "oracle", "mlp-residual")
+        out.append(f"**In `{ph}`** (motor lag, latency, battery sag, wind, estimate noise"
+                   + (", a new drone every episode" if ph.endswith("random") else "")
+                   + f") MPPI with the analytical model crashes on {fmt_percent(a.crash_rate)} of the episodes; "
+                   f"with the residual network it flies {fmt_number(res.pos_err_mean)} m with "
+                   f"{fmt_percent(res.crash_rate)} crashed, {ratio_text(vs_o)} the exact model's error.")
+    if targets is not None and len(targets) and "all" in set(targets["family"]):
+        allrow = targets.set_index("family").loc["all"]
+        met = [f for f, ok in zip(targets["family"], targets["target_50pct_met"], strict=True) if ok and f != "all"]
+        out.append(f"**On 55 real Crazyflie flights** (open loop) the residual network's position error at 0.5 s is "
+                   f"{fmt_percent(allrow['reduction_vs_fitted'])} below the fitted physics'; the 50 % target is met on "
+                   + (", ".join(met) if met else "no family") + ".")
+    if gen_table is not None and len(gen_table):
+        g = generalisation_ratios(gen_table)
+        if len(g):
+            ideal = g[~g.world.str.startswith("realistic")]
+            if len(ideal):
+                out.append(f"**On shapes no tuning saw**, MPPI · analytical's mean error is "
+                           f"{fmt_number(ideal['MPPI ÷ PID'].min())}–{fmt_number(ideal['MPPI ÷ PID'].max())}× the "
+                           "PID's in the ideal worlds.")
+    lo, hi = peer_speedup(bench, "analytical")
+    if np.isfinite(lo):
+        out.append(f"**Speed**: one compiled MPPI step with the analytical model is {fmt_number(lo, 2)}–"
+                   f"{fmt_number(hi, 2)}× faster than pytorch_mppi's compiled step (one drone, same K and T).")
+    return out
