@@ -163,7 +163,7 @@ names:
 venv: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 tests
+	$(PY) -m pytest -n 2 tests experiments
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check quadmppi tests notebooks experiments

@@ -1,4 +1,4 @@
-"""An ensemble of residual networks: one analytical step with the members' mean residual (issue 13)."""
+"""An ensemble of residual networks: one analytical step with the members' mean residual (the realistic-gap issue)."""
 
 from __future__ import annotations
 

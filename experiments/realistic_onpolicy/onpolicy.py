@@ -1,11 +1,11 @@
 """On-policy data: MPPI's own flights with a learned model, added to the bootstrap dataset (data aggregation).
 
 The PID bootstrap flights (:mod:`quadmppi.data.dataset`) seldom reach the tilts and rates that MPPI flies with a
-learned model; where the model is wrong there, MPPI can crash (docs/DESIGN.md §5.9). Flying MPPI with the model on
-training tasks and training again on the union puts those states into the data — the aggregation step of DAgger
-(Ross et al. 2011) as model-based RL uses it (Nagabandi et al. 2018). The tasks and the simulated drones come
-from seeds of their own (``ONPOLICY_SEED``), disjoint from the dataset's drones (seed 0, episodes 0 … n − 1) and
-from the evaluation's (seed 0, episode 0) and tasks (``EVAL_SEED``, the tuning seeds).
+learned model; where the model is wrong there, MPPI can crash (docs/decisions.md, "On-policy data: not adopted").
+Flying MPPI with the model on training tasks and training again on the union puts those states into the data — the
+aggregation step of DAgger (Ross et al. 2011) as model-based RL uses it (Nagabandi et al. 2018). The tasks and the
+simulated drones come from seeds of their own (``ONPOLICY_SEED``), disjoint from the dataset's drones (seed 0,
+episodes 0 … n − 1) and from the evaluation's (seed 0, episode 0) and tasks (``EVAL_SEED``, the tuning seeds).
 """
 
 from __future__ import annotations

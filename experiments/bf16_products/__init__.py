@@ -1,0 +1,1 @@
+"""The experiment bf16_products (see its README.md)."""

@@ -1,0 +1,1 @@
+"""The experiment build_budget (see its README.md)."""

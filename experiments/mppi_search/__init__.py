@@ -1,0 +1,1 @@
+"""The experiment mppi_search (see its README.md)."""

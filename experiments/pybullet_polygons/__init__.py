@@ -1,0 +1,1 @@
+"""The experiment pybullet_polygons (see its README.md)."""

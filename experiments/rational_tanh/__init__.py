@@ -1,0 +1,1 @@
+"""The experiment rational_tanh (see its README.md)."""

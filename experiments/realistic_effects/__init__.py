@@ -1,0 +1,1 @@
+"""The experiment realistic_effects (see its README.md)."""

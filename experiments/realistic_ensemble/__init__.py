@@ -1,0 +1,1 @@
+"""The experiment realistic_ensemble (see its README.md)."""

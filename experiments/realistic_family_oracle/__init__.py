@@ -1,0 +1,1 @@
+"""The experiment realistic_family_oracle (see its README.md)."""

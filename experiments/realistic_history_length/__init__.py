@@ -1,0 +1,1 @@
+"""The experiment realistic_history_length (see its README.md)."""

@@ -1,0 +1,1 @@
+"""The experiment realistic_motor_estimates (see its README.md)."""

@@ -1,0 +1,1 @@
+"""The experiment realistic_onpolicy (see its README.md)."""

@@ -1,0 +1,1 @@
+"""The experiment realistic_pipeline (see its README.md)."""

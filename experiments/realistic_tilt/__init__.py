@@ -1,0 +1,1 @@
+"""The experiment realistic_tilt (see its README.md)."""

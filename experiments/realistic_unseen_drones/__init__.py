@@ -1,0 +1,1 @@
+"""The experiment realistic_unseen_drones (see its README.md)."""

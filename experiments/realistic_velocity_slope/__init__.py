@@ -1,0 +1,1 @@
+"""The experiment realistic_velocity_slope (see its README.md)."""

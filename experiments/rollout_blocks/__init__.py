@@ -1,0 +1,1 @@
+"""The experiment rollout_blocks (see its README.md)."""

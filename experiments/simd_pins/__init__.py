@@ -1,0 +1,1 @@
+"""The experiment simd_pins (see its README.md)."""

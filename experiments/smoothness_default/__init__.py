@@ -1,0 +1,1 @@
+"""The experiment smoothness_default (see its README.md)."""

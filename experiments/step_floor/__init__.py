@@ -1,0 +1,1 @@
+"""The experiment step_floor (see its README.md)."""
