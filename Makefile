@@ -84,7 +84,8 @@ RUN = $(ENVVARS) $(PY) -m quadmppi.pipeline
 # glibc malloc settings for steady timings (docs/decisions.md): no mmap/trim churn on the large tensors.
 # OMP_WAIT_POLICY=PASSIVE: OpenMP's idle threads sleep instead of spinning, so a stage does not slow
 # down ~40x when another process holds one of its cores. QUADMPPI_THREADS (make QUADMPPI_THREADS=1)
-# sets torch's thread count; unset, it is the number of cores this process may use (core/threads.py).
+# sets torch's thread count; unset, the stages whose numbers are reported use RESULT_THREADS = 2 on every
+# machine and the benchmarks the cores this process may use (core/threads.py).
 OMP_WAIT_POLICY ?= PASSIVE
 ENVVARS := MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=17179869184 MALLOC_TOP_PAD_=268435456 \
 	OMP_WAIT_POLICY=$(OMP_WAIT_POLICY) $(if $(QUADMPPI_THREADS),QUADMPPI_THREADS=$(QUADMPPI_THREADS))
@@ -150,7 +151,7 @@ $(STAMP): environment.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet -r environment.lock || { printf '%s\n' \
 		"pip install -r environment.lock failed. If torch 2.13.0+cpu was not found: that wheel comes from" \
-		"the PyTorch CPU index, not PyPI. Install it from there, then rerun make (README: 'The torch wheel'):" \
+		"the PyTorch CPU index, not PyPI. Install it from there, then rerun make (README: 'Troubleshooting: the torch wheel'):" \
 		"  $(VENV)/bin/pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" >&2; exit 1; }
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
@@ -169,18 +170,19 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check quadmppi tests notebooks experiments
 
 lock: $(STAMP)
+	$(VENV)/bin/pip install --quiet pip-tools
 	$(VENV)/bin/pip-compile --strip-extras --no-emit-index-url --no-emit-find-links -q -o environment.lock requirements.in
 
 # Benchmarks run on an otherwise idle machine with OpenMP's spinning workers (BENCH_OMP_WAIT_POLICY): with
-# PASSIVE each parallel region waits for its sleeping threads to wake, and the MLP MPPI step at E = 1 took
+# PASSIVE each parallel region waits for its sleeping threads to wake, and the MLP MPPI step at E = 1 takes
 # 11–14 ms instead of 7.2 (measured side by side, docs/decisions.md).
 BENCH_OMP_WAIT_POLICY ?= ACTIVE
 bench: $(STAMP)
 	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench sim
 	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) $(PY) -m quadmppi.bench mppi --out experiments/recorded/bench_mppi.csv
 
-# The GPU benchmark (README 'GPU'): our MPPI (CUDA graphs) beside pytorch_mppi eager and compiled on one GPU,
-# K 1k…65k × T 30/50, E 1/100; needs a CUDA build of torch (the lock's is CPU-only). Bounded to 9 minutes.
+# The GPU benchmark (docs/operations.md, 'GPU'): our MPPI (CUDA graphs) beside pytorch_mppi eager and compiled on
+# one GPU, K 1k…65k × T 30/50, E 1/100; needs a CUDA build of torch (the lock's is CPU-only). Bounded to 9 minutes.
 bench-cuda: $(STAMP)
 	$(ENVVARS) OMP_WAIT_POLICY=$(BENCH_OMP_WAIT_POLICY) timeout 540 $(PY) -m quadmppi.bench mppi --grid cuda --device cuda --repeats 10 \
 		--out experiments/recorded/bench_mppi_cuda.csv
@@ -192,9 +194,9 @@ $(BUILD)/00_simulator.done: notebooks/00_simulator.ipynb $(SIM_SRC) $(call stamp
 	$(RUN) $< $(BUILD)/00_simulator.ipynb --html $(OUT)/00_simulator.html --stage 00_simulator $(TIMINGS) \
 		--done $@ $(P00)
 
-# Where the datasets' episodes and the evaluation's setups run (README: 'Running on a cluster'): `make report
-# EXECUTOR=ray` on a local Ray, plus RAY_ADDRESS=host:port for a running cluster, or EXECUTOR=serial; passed
-# as notebooks 01 and 03's parameter `executor` (unset: the notebooks' default, forked worker processes).
+# Where the datasets' episodes and the evaluation's setups run (docs/operations.md, 'Running on a cluster (Ray)'):
+# `make report EXECUTOR=ray` on a local Ray, plus RAY_ADDRESS=host:port for a running cluster, or EXECUTOR=serial;
+# passed as notebooks 01 and 03's parameter `executor` (unset: the notebooks' default, forked worker processes).
 # Not part of the stages' stamps: the numbers are the same either way.
 EXECUTOR ?=
 RAY_ADDRESS ?=
@@ -268,22 +270,23 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 	$(RUN) $< $(BUILD)/05_real_flights.ipynb --html $(OUT)/05_real_flights.html --stage 05_real_flights $(TIMINGS) \
 		--done $@ $(call artifacts,$(A05)) $(P05)
 
-# ---- MPPI tuned by search (README: 'Tuning MPPI'): not part of `make report`, which flies the committed results.
+# ---- MPPI tuned by search (docs/operations.md, 'Tuning MPPI (`make tune`)'): not part of `make report`, which
+# flies the committed results.
 # Each TUNE_TARGETS entry physics:model is searched on the tuning task set (seed 54321) with Ray Tune + Optuna,
 # K·T ≤ TUNE_BUDGET (8192 = the hand-tuned K 512 × T 16: no more work per step), into experiments/recorded/searched/.
 TUNE_TARGETS ?= pybullet-aero:mlp-residual
 TUNE_TRIALS ?= 32
 TUNE_EPISODES ?= 100
 TUNE_BUDGET ?= 8192
-# episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). A first search capped
-# at 4 s tuned the start from hover and lost on the whole evaluation episodes (docs/decisions.md).
+# episode length cap of a trial (s; 0: whole trajectories, as the evaluation flies them). Whole trajectories,
+# because a search capped at 4 s tunes only the start from hover and loses on the whole evaluation episodes.
 TUNE_SECONDS ?= 0
 # the Q preset whose blocks the search scales; Table 1 pairs the searched row with it. The committed search
 # (experiments/recorded/searched/) is these defaults: 32 trials × 100 whole tuning episodes around "hand-tuned"
 TUNE_BASE ?= hand-tuned
 # the objective's robustness: the share of worst tuning episodes left out of its mean (5 %: the 3 tuning
-# episodes that crash under almost every setting no longer decide the search), and the crash rate above which a
-# trial is penalised (1: none — a limit judged on ASHA's partial rungs stopped the hand-tuned trial; docs/decisions.md)
+# episodes that crash under almost every setting do not decide the search), and the crash rate above which a
+# trial is penalised (1: none — a limit judged on ASHA's partial rungs stops the hand-tuned trial; docs/decisions.md)
 TUNE_TRIM ?= 0.05
 TUNE_MAX_CRASH ?= 1
 # the space around the hand-tuned point: K, T, σ, ESS and Q's block factors (quadmppi.tune --help)
@@ -330,7 +333,7 @@ check-report: $(STAMP)
 		"  sudo apt-get install -y chromium" "then rerun: make check-report" >&2; exit 1; }
 	$(PY) -m quadmppi.report.browser $(REPORT_PAGE) --appendices --screenshots $(SCREENSHOTS)
 
-# JupyterLab on notebooks/ with the project's environment (README: 'Rerunning a notebook interactively').
+# JupyterLab on notebooks/ with the project's environment (docs/operations.md, 'JupyterLab').
 # Its python3 kernel (build/jupyter, found first through JUPYTER_PATH) is the .venv's ipykernel started in
 # the repository root, as papermill runs the stages, so the parameters' relative paths (data, results)
 # mean the same; the kernels get the stages' environment variables ($(ENVVARS)) and SIMD pins ($(PINNED)). As root

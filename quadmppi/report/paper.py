@@ -37,6 +37,8 @@ caption { caption-side: top; }
 table.qm-table { border-collapse: collapse; font-size: 0.88em; margin: 0.8em 0; }
 table.qm-table th, table.qm-table td { border-bottom: 1px solid #ddd; padding: 0.25em 0.6em; text-align: right; }
 table.qm-table th { background: #f4f4f4; }
+table.qm-table td { white-space: nowrap; }
+div.qm-scroll { overflow-x: auto; max-width: 100%; }
 table.qm-table td:first-child, table.qm-table th:first-child { text-align: left; }
 p.conclusion { background: #f3f7fb; border-left: 3px solid #4a7fb5; padding: 0.4em 0.8em; }
 """
@@ -175,7 +177,7 @@ class Page:
         body = shown.to_html(index=False, escape=True, border=0, classes="qm-table", na_rep=MISSING)
         cap = f"<caption><strong>{label}.</strong> {markdown_html(caption, inline=True)}</caption>"
         body = body.replace(">", ">" + cap, 1) if body.startswith("<table") else body
-        self._out(body)
+        self._out(f'<div class="qm-scroll">{body}</div>')
         return label
 
     def raw(self, block: str) -> None:
