@@ -31,6 +31,7 @@ from quadmppi.sim import (
     make_sim,
 )
 from quadmppi.sim import effects as fx
+from quadmppi.sim import effects_state as fxs
 from quadmppi.sim.env import HoverEnv
 from quadmppi.sim.rollout import fly
 
@@ -229,7 +230,7 @@ def test_five_minute_hover_sags_to_3_5_volts_and_needs_10_percent_more_command(p
 
 def test_the_battery_state_integrates_300_s_of_hover(params):
     b = Battery()
-    state = fx.EffectState([Effects(battery=b)], params, np.random.default_rng(0), np.random.default_rng(1))
+    state = fxs.EffectState([Effects(battery=b)], params, np.random.default_rng(0), np.random.default_rng(1))
     hover_speed = np.full((1, 4), params.hover_rpm)
     state.reset(hover_speed)
     volts = [state.voltage[0]]
@@ -320,7 +321,7 @@ def test_dryden_gust_statistics_match_the_spectrum():
     """
     gust = DrydenGust(sigma=(0.4, 0.3, 0.2), length=(7.5, 6.0, 1.5), airspeed=5.0)
     n, steps = 64, 300 * 240
-    field = fx.GustField([gust] * n, np.tile(np.eye(3), (n, 1, 1)), np.random.default_rng(7))
+    field = fxs.GustField([gust] * n, np.tile(np.eye(3), (n, 1, 1)), np.random.default_rng(7))
     series = np.empty((steps, n, 3))
     for k in range(steps):
         series[k] = field.step()
@@ -605,7 +606,7 @@ def test_aero_drag_formula_is_what_the_wind_uses(params):
     v, w = rng.standard_normal((5, 3)), rng.standard_normal((5, 3))
     body = lambda x: np.einsum("nji,nj->ni", rot, x)  # noqa: E731
     np.testing.assert_allclose(aero.drag_body(params, rpm, body(v - w)),
-                               aero.drag_body(params, rpm, body(v)) + fx.wind_force_body(params, rpm, rot, w),
+                               aero.drag_body(params, rpm, body(v)) + fxs.wind_force_body(params, rpm, rot, w),
                                rtol=1e-12, atol=1e-18)
 
 

@@ -194,7 +194,7 @@ def test_batched_equals_separate_runs(model):
         np.testing.assert_allclose(batched.nominal[e].numpy(), c.nominal[0].numpy(), rtol=1e-5, atol=1e-2)
 
 
-def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
+def test_retain_episodes_drops_episodes_and_the_rest_go_on_as_if_alone(model):
     T, seeds = 5, [3, 4, 5]
     cfg = MPPIConfig(K=48, T=T)
     x = torch.stack([_state(), _state(pos=(0.3, 0.1, 0.7), vel=(0.3, 0, -0.1)), _state(pos=(-0.2, 0.4, 1.3))])
@@ -211,7 +211,7 @@ def test_keep_drops_episodes_and_the_rest_go_on_as_if_alone(model):
         x = model.step(x, torch.as_tensor(ub, dtype=torch.float32))
     assert batched.E == 2 and batched.nominal.shape == (2, T, 4)
     for bad in ([], [0, 0], [2], [-1]):
-        with pytest.raises(ConfigError, match="keep"):
+        with pytest.raises(ConfigError, match="retain_episodes"):
             batched.retain_episodes(bad)
 
 
@@ -530,9 +530,14 @@ def test_blocked_rollout_gives_the_same_costs_bit_for_bit():
 
 @pytest.mark.slow
 def test_compiled_blocked_rollout_gives_the_same_costs_in_one_graph():
-    """Compiled, blocks of 2 and 3 episodes share the one symbolic graph, and cost what the whole batch does."""
+    """Compiled, blocks of 2 and 3 episodes share the one symbolic graph, and cost what the whole batch does.
+
+    From a fresh Dynamo cache, as a notebook-03 worker starts: graphs other tests compiled in this process (another
+    model, other guards) are not what this property is about.
+    """
     from torch._dynamo.utils import counters
 
+    torch._dynamo.reset()
     whole, blocked, args = _blocked_pair(compile=True)
     a = whole.rollout_costs(*args)
     before = counters["stats"]["unique_graphs"]

@@ -145,7 +145,7 @@ def test_load_traces_takes_the_model_names_from_the_registry(tmp_path, monkeypat
     tr = tmp_path / "traces"
     for m in ("oracle", "analytical", "mlp-residual"):
         _trace(tr / f"explicit-{m}-mppi-controlled.npz")
-    _trace(tr / "explicit-analytical-mppi-tuned.npz", offset=1.0)
+    _trace(tr / "explicit-analytical-mppi-hand-tuned.npz", offset=1.0)
     _trace(tr / "explicit-none-pid-none.npz")
     _trace(tr / "pybullet-analytical-mppi-controlled.npz")
     before = _files(tmp_path)
@@ -274,7 +274,7 @@ def test_paired_statements_compare_the_same_episodes_and_say_not_significant():
 
 
 def test_section_comparison_of_two_pages(tmp_path):
-    from quadmppi.report.tables import compare_sections, main, section_headings
+    from quadmppi.report.check import compare_sections, main, section_headings
 
     a, b = tmp_path / "a.html", tmp_path / "b.html"
     a.write_text('<h1>T</h1><h2 id="x">1 · Table 1<a href="#x">¶</a></h2><p>..</p><h2>2 · Figure-8</h2>')
