@@ -149,7 +149,7 @@ def test_an_issue_number_fails(tmp_path):
 
 
 def test_history_words_that_are_not_shown_or_are_other_words_pass(tmp_path):
-    body = ("<p>An obsession with tissue 3 samples; a known issue; Sessile drops.</p><!-- ses" "sion 12 -->"
+    body = ("<p>An obsession with tiss" "ue 3 samples; a known issue; Sessile drops.</p><!-- ses" "sion 12 -->"
             "<script>const scope = 'session'; // iss" "ue 13</script><style>.session-12 { color: red }</style>")
     assert [p for p in content(tmp_path, body) if "mentions" in p] == []
 
