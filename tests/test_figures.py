@@ -270,3 +270,13 @@ def test_benchmark_bars_one_panel_per_horizon_and_the_ratio_above_ours():
     assert len(fig.axes[0].patches) == 4
     with pytest.raises(ConfigError, match=r"lacks the columns \['peer_over_ours'\]"):
         summary_figures.benchmark_bars(pd.DataFrame(rows).drop(columns="peer_over_ours"))
+
+
+def test_prediction_error_draws_every_world_with_its_line_style():
+    """Five worlds × two models: a line per pair, the world's style (a dash tuple for the family), one legend."""
+    rows = [{"physics": ph, "model": m, "horizon_s": h, "pos_err_m": 0.01 * h, "att_err_rad": 0.02 * h, "n_episodes": 3}
+            for ph in figures.WORLD_LINESTYLES for m in ("mlp-paper", "mlp-residual") for h in (0.1, 0.5, 1.0)]
+    fig = figures.prediction_error(pd.DataFrame(rows))
+    lines = [ln for ln in fig.axes[0].get_lines() if not ln.get_label().startswith("_")]
+    assert len(lines) == 10 and len({ln.get_label() for ln in lines}) == 10
+    assert fig.axes[1].get_legend() is not None and fig.axes[0].get_legend() is None  # outside, beside the data

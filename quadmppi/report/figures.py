@@ -30,6 +30,9 @@ MODEL_LINESTYLES = {"pid": "-", "none": "-", "analytical": "-", "mlp-paper": "-.
 """The line style of each model, the same in every figure (``COLORS`` and this: the report's one palette)."""
 PRESET_COLORS = {"controlled": "C4", "aggressive": "C5", "hand-tuned": "C6", "searched": "C9"}
 """The colour of each Q preset, for figures whose series are presets of one model."""
+WORLD_LINESTYLES = {"explicit": "-", "pybullet": "--", "pybullet-aero": ":", "realistic": "-.",
+                    "realistic-random": (0, (5, 1, 1, 1, 1, 1))}
+"""The line style of each world where one figure holds several worlds (the model keeps its colour)."""
 LINESTYLES = ("-", "--", "-.", ":")
 """Line styles of series that are neither a model nor a preset, in order."""
 _SPARE_COLORS = ("C7", "C8", "C9", "C4", "C5", "C6")
@@ -233,12 +236,12 @@ def prediction_error(pred: pd.DataFrame, title: str = "") -> Figure:
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
     for (ph, m), g in pred.groupby(["physics", "model"], sort=False):
         lbl = f"{ph} · {m}" if pred["physics"].nunique() > 1 else m
-        ls = {"explicit": "-", "pybullet": "--", "pybullet-aero": ":"}.get(ph, "-")
-        a.loglog(g["horizon_s"], g["pos_err_m"], "o" + ls, color=COLORS.get(m), label=lbl)
-        b.loglog(g["horizon_s"], g["att_err_rad"], "o" + ls, color=COLORS.get(m), label=lbl)
+        ls = WORLD_LINESTYLES.get(ph, "-")
+        a.loglog(g["horizon_s"], g["pos_err_m"], marker="o", linestyle=ls, color=COLORS.get(m), label=lbl)
+        b.loglog(g["horizon_s"], g["att_err_rad"], marker="o", linestyle=ls, color=COLORS.get(m), label=lbl)
     a.set(title=f"{title} open-loop position error", xlabel="horizon (s)", ylabel="mean ‖p − p_true‖ (m)")
     b.set(title="attitude error", xlabel="horizon (s)", ylabel="mean angle (rad)")
-    a.legend(fontsize=7)
+    b.legend(*a.get_legend_handles_labels(), fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     fig.tight_layout()
     return fig
 

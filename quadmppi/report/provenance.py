@@ -70,7 +70,13 @@ def stage_parameters(build_dir: str | Path) -> pd.DataFrame:
             params = json.loads(nb.read_text())["metadata"].get("papermill", {}).get("parameters", {})
         except (OSError, json.JSONDecodeError):
             continue
-        rows.append({"stage": nb.stem, "parameters": ", ".join(f"{k}={v!r}" for k, v in params.items())})
+        shown = []
+        for k, v in params.items():
+            text = f"{k}={v!r}"
+            if k == "epochs" and v == 0:  # the Makefile's 0 means the model's own budget
+                text += " (the model's default: TrainConfig.default)"
+            shown.append(text)
+        rows.append({"stage": nb.stem, "parameters": ", ".join(shown)})
     return pd.DataFrame(rows)
 
 
