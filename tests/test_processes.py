@@ -177,3 +177,57 @@ def test_the_costliest_tasks_start_first_and_results_keep_item_order(tmp_path):
     assert ProcessExecutor(1).map(stamp, [0, 1, 2], cost=[1, 5, 3]) == [0, 1, 2]
     started = sorted(range(3), key=lambda i: int((tmp_path / f"{i}").read_text()))
     assert started == [1, 2, 0]
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie waiting to be reaped."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to see the processes")
+def test_a_stage_killed_hard_takes_its_kernel_and_workers_with_it(tmp_path):
+    """kill -9 of the stage runner's process group during a ProcessExecutor map: no kernel or worker outlives it."""
+    import subprocess
+    import sys
+
+    import nbformat
+
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("x = 1", metadata={"tags": ["parameters"]}),
+                nbformat.v4.new_code_cell(
+                    "import os, time\nfrom quadmppi.core.executor import ProcessExecutor\n"
+                    f"open({str(pids / 'kernel')!r}, 'w').write(str(os.getpid()))\n"
+                    f"def work(i):\n    open(os.path.join({str(pids)!r}, f'w{{i}}'), 'w').write(str(os.getpid()))\n"
+                    "    time.sleep(120)\n    return i\n"
+                    "ProcessExecutor(workers=2).map(work, [0, 1])")]
+    nbformat.write(nb, str(tmp_path / "nb.ipynb"))
+    runner = subprocess.Popen([sys.executable, "-m", "quadmppi.pipeline", str(tmp_path / "nb.ipynb"),
+                               str(tmp_path / "out.ipynb")], start_new_session=True,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(pids.iterdir())) < 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        started = {p.name: int(p.read_text()) for p in pids.iterdir() if p.read_text()}
+        assert set(started) == {"kernel", "w0", "w1"}, started
+        assert all(_running(p) for p in started.values())
+        os.killpg(runner.pid, signal.SIGKILL)
+        runner.wait(10)
+        deadline = time.monotonic() + 15
+        while any(_running(p) for p in started.values()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        alive = [name for name, p in started.items() if _running(p)]
+        assert alive == [], f"left running after the stage was killed: {alive}"
+    finally:
+        for p in pids.iterdir():
+            try:
+                os.kill(int(p.read_text()), signal.SIGKILL)
+            except (OSError, ValueError):
+                pass

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -231,6 +232,29 @@ def _forked_task(index: int) -> object:
     return fn(items[index])
 
 
+def die_with_parent(parent: int) -> None:
+    """A forked worker's initializer: the kernel kills it when the process that forked it dies (Linux).
+
+    A stage killed hard (``kill -9`` of ``make report``'s process group) takes its notebook's kernel with it; without
+    this its evaluation workers would run on as orphans, both cores busy, with nobody to receive their results. A worker
+    whose parent is already gone exits at once. Elsewhere than Linux it only checks the parent.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
+        except (OSError, AttributeError):  # no prctl in this libc: the check below still runs
+            pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+PR_SET_PDEATHSIG = 1
+"""Linux's prctl option: the signal a process gets when the thread that forked it exits."""
+
+
 class ProcessExecutor(Executor):
     """Each item a task in a pool of ``workers`` forked processes with ``threads_per_task`` torch threads.
 
@@ -274,7 +298,8 @@ class ProcessExecutor(Executor):
         settings["threads"] = self.threads_per_task
         n = min(self.workers or available_cores(), len(items))
         _FORKED = (fn, list(items), settings)
-        pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
+        pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"), initializer=die_with_parent,
+                                   initargs=(os.getpid(),))
         results: list[Any] = [None] * len(items)
         failures = []
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
