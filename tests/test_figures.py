@@ -142,24 +142,6 @@ def episodes():
     return pd.DataFrame(rows)
 
 
-def test_versus_reference_pairs_each_episode_with_the_reference():
-    rng = np.random.default_rng(1)
-    ora = rng.uniform(0.05, 0.2, 20)
-    rows = [{"physics": "realistic-random", "model": m, "episode": e, "pos_err": v * f, "rot_err": 0.1,
-             "crashed": (m != "oracle" and e in (3, 7)) or (m == "oracle" and e == 3)}
-            for m, f in (("oracle", 1.0), ("net", 2.0), ("other", 3.0)) for e, v in enumerate(ora)]
-    df = pd.DataFrame(rows).sample(frac=1.0, random_state=0)  # any row order: paired by episode
-    fig = figures.versus_reference(df, "realistic-random", "oracle", ["net", "other"])
-    ax = fig.axes[0]
-    pts = [c.get_offsets() for c in ax.collections]
-    assert [len(p) for p in pts] == [18, 2, 1, 18, 2, 1]  # flown, crashed, both crashed; per model
-    np.testing.assert_allclose(sorted(pts[0][:, 1] / pts[0][:, 0]), [2.0] * 18)  # y = the same episode's error
-    np.testing.assert_allclose(pts[2][0], [ora[3], 2 * ora[3]])  # the ring: oracle and net crashed in episode 3
-    assert ax.get_xscale() == ax.get_yscale() == "log" and UNIT.search(ax.get_ylabel())
-    with pytest.raises(ConfigError, match=r"model\(s\) \['nope'\]"):
-        figures.versus_reference(df, "realistic-random", "oracle", ["nope"])
-
-
 def test_error_distributions_readable_and_non_negative():
     df = episodes()
     fig = figures.error_distributions(pd.concat([df, df.assign(physics="pybullet")]), "explicit")

@@ -45,48 +45,6 @@ def _files(root) -> dict[str, tuple[int, int]]:
 
 
 # -- the abstract ---------------------------------------------------------------------------------
-def test_abstract_takes_our_numbers_from_table1_and_the_papers_from_paper_table1():
-    text = tables.abstract_markdown(_table1(), "smoke", "abc123")
-    assert "`abc123`" in text and "smoke profile" in text
-    assert "**0.111 m / 0.222 rad**" in text and "(paper: 0.325 m / 0.88 rad)" in text
-    assert "0.333 m / 0.444 rad (paper: 0.605 m / 1.49 rad)" in text
-    assert "0.151 m on PyBullet (analytical: 0.141 m; paper: 0.385 m)" in text
-    # without per-episode rows no "x % lower" claim is made (every such claim is a paired comparison)
-    assert "% lower" not in text.split("tightest")[0] and "no paired interval" in text
-    assert "closing 67 % of the gap" in text and "(0.050 m)" in text
-    assert "**0.0123 m**" in text and "26× tighter than the paper's best 0.325 m (explicit, analytical)" in text
-    assert "**0.0234 m / 0.0456 rad**" in text  # the best with the attitude held
-    assert tables.abstract_lines(_table1(), "smoke", "abc123")[0].startswith("# quadmppi")
-
-
-def test_abstract_follows_paper_table1(monkeypatch):
-    paper = tables.PAPER_TABLE1.copy()
-    paper.loc[paper.model == "mlp-paper", ["paper_pos_err_mean", "paper_rot_err_mean"]] = [0.7777, 2.2222]
-    paper.loc[(paper.physics == "explicit") & (paper.model == "analytical"), "paper_pos_err_mean"] = 0.0123 * 10
-    monkeypatch.setattr(tables, "PAPER_TABLE1", paper)
-    text = tables.abstract_markdown(_table1(), "full", "c")
-    assert "(paper: 0.778 m / 2.22 rad)" in text and "0.605" not in text and "1.49" not in text
-    assert "10× tighter than the paper's best 0.123 m (explicit, analytical)" in text
-    # a setup the paper does not report gets no "(paper: …)"; without any paper row, no ratio
-    monkeypatch.setattr(tables, "PAPER_TABLE1", paper[paper.model != "mlp-paper"])
-    assert "0.333 m / 0.444 rad." in tables.abstract_markdown(_table1(), "full", "c")
-    monkeypatch.setattr(tables, "PAPER_TABLE1", paper.iloc[:0])
-    text = tables.abstract_markdown(_table1(), "full", "c")
-    assert "paper:" not in text and "tighter" not in text and "**0.0123 m**" in text
-
-
-def test_abstract_leaves_out_the_sentences_of_missing_setups():
-    t1 = _table1([("explicit", "analytical", "mppi", "controlled", 0.111, 0.222)])
-    lines = tables.abstract_lines(t1, "smoke", "c")
-    text = "\n".join(lines)
-    assert "mlp-paper" not in text and "mlp-residual" not in text and "ground effect" not in text
-    assert "**0.111 m / 0.222 rad**" in text
-    assert "0.325 m / 0.88 rad" in text  # the paper's number beside ours
-    assert "attitude held" not in text  # no setup with rotation error < 0.1
-    none = tables.abstract_lines(_table1([("explicit", "none", "pid", "none", 0.05, 0.02)]), "smoke", "c")
-    assert none[-1].startswith("We reproduce")
-
-
 def test_paper_row():
     assert tables.paper_row("explicit", "mlp-paper").paper_pos_err_mean == pytest.approx(0.6054)
     assert tables.paper_row("pybullet-aero", "oracle") is None
@@ -300,14 +258,8 @@ def _gen_families():
     return pd.DataFrame(rows)
 
 
-def test_generalisation_statements_by_hand():
+def test_generalisation_per_family_by_hand():
     fam = _gen_families()
-    gen = pd.DataFrame({"physics": ["explicit"] * 2, "model": ["none", "analytical"], "pos_err_mean": [0.04, 0.02],
-                        "crash_rate": [0.25, 0.0]})
-    (line,) = report.generalisation_statements(fam, gen)
-    # circle: (0.01 + 0.03)/2 = 0.02 vs (0.02 + 0.06)/2 = 0.04; polygon 0.02 vs 0.04
-    assert "≤ PID on 2 of 2 families" in line and "circle 0.02 vs 0.04 m" in line and "polygon 0.02 vs 0.04 m" in line
-    assert "ratio 0.50" in line and "PID 25%" in line
     piv = report.generalisation_families(fam)
     assert piv.loc[("explicit", "PID"), ("circle", "moving")] == pytest.approx(0.06)
     fig = summary_figures.generalisation_bars(fam, "explicit")
@@ -333,11 +285,3 @@ def test_smoothness_against_the_pid_counts_all_episodes_and_those_neither_crashe
     assert list(out.index) == ["controlled", "hand-tuned"]
 
 
-def test_plain_vs_ours_pairs_rows():
-    cols = dict(controller="mppi", q_preset="controlled", n_episodes=20, rot_err_mean=0.1, crash_rate=0.0)
-    key = {"physics": "explicit", "model": "analytical"}
-    t1 = pd.DataFrame([{**key, "pos_err_mean": 0.004, "du_mean": 40.0, **cols}])
-    plain = pd.DataFrame([{**key, "pos_err_mean": 0.03, "du_mean": 560.0, **cols}])
-    out = report.plain_vs_ours(t1, plain)
-    assert out.loc[("explicit", "analytical"), "pos_err_mean plain"] == 0.03
-    assert out.loc[("explicit", "analytical"), "du_mean ours"] == 40.0

@@ -13,7 +13,7 @@ from quadmppi.evaluation.stats import (
     paired_comparison,
     paired_from_episodes,
 )
-from quadmppi.report.tables import display_table, fmt_pm, fmt_sig, sig_table, table1_vs_paper
+from quadmppi.report.tables import display_table, fmt_pm, fmt_sig, table1_vs_paper
 
 
 # -- bootstrap_ci -------------------------------------------------------------------------------
@@ -185,12 +185,7 @@ def test_fmt_sig():
     assert fmt_pm(np.nan, np.nan) == "—"
 
 
-def test_sig_table_and_display_table():
-    df = pd.DataFrame({"model": ["a", "b"], "n": [3, 4], "err": [1e-7, 0.02678]}).set_index("model")
-    out = sig_table(df)
-    assert list(out["err"]) == ["1.00e-07", "0.0268"]
-    assert list(out["n"]) == [3, 4] and list(out.index) == ["a", "b"]
-    assert "0.00000" not in out.to_string()
+def test_display_table():
     t = table1_vs_paper(summarize(_episodes()))
     shown = display_table(t)
     assert "pos. 95 % CI of mean (m)" in shown.columns and "rot. 95 % CI of mean (rad)" in shown.columns

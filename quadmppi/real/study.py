@@ -144,7 +144,7 @@ def run_study(cfg: StudyConfig | None = None, progress: bool = True) -> tuple[St
 
 
 def targets(errors: pd.DataFrame) -> pd.DataFrame:
-    """The issue's targets per family ('all' included) at 0.5 s and per horizon vs the paper's network.
+    """The study's targets per family ('all' included) at 0.5 s and per horizon vs the paper's network.
 
     Columns ``family, residual_0.5s_m, fitted_0.5s_m, reduction_vs_fitted, target_50pct_met,
     beats_paper_every_horizon``.

@@ -6,7 +6,7 @@ main page are in :mod:`quadmppi.report.summary_figures`.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -411,45 +411,6 @@ def error_distributions(episodes_df: pd.DataFrame, physics: str) -> Figure:
     each = f"{n_ep.iloc[0]} episodes each" if n_ep.nunique() == 1 else "episodes per setup differ"
     axes[0].set_title(f"{physics}: per-episode errors ({each})\nbox: quartiles · whiskers: 1.5 IQR · "
                       "◆ mean (Table 1) · × crashed", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def versus_reference(episodes_df: pd.DataFrame, physics: str, ref: str, models: Sequence[str],
-                     metric: str = "pos_err") -> Figure:
-    """Each episode's ``metric`` of every model in ``models`` against the same episode's with model ``ref`` (log–log).
-
-    Points above the diagonal are episodes the model flies worse than ``ref`` (e.g. an oracle), × where the model's
-    flight crashed, ringed ○ where the reference's flight of that episode crashed. Rows: ``results/episodes.parquet``'s
-    columns.
-    """
-    d = episodes_df[episodes_df["physics"] == physics]
-    have = sorted(d["model"].unique())
-    missing = [m for m in (ref, *models) if m not in have]
-    if missing:
-        raise ConfigError(f"no {physics!r} episodes of model(s) {missing}; the frame has {have}")
-    plt = _plt()
-    base = d[d["model"] == ref].set_index("episode")
-    fig, ax = plt.subplots(figsize=(5.6, 5.0))
-    lo, hi = np.inf, 0.0
-    for i, m in enumerate(models):
-        r = d[d["model"] == m].set_index("episode").join(
-            base[[metric, "crashed"]].add_suffix("_ref"), how="inner")
-        x, y = r[f"{metric}_ref"].to_numpy(float), r[metric].to_numpy(float)
-        c, crashed, both = f"C{i}", r["crashed"].to_numpy(bool), r["crashed_ref"].to_numpy(bool)
-        ax.scatter(x[~crashed], y[~crashed], s=12, color=c, alpha=0.7, lw=0, label=f"{m} ({len(r)} episodes)")
-        ax.scatter(x[crashed], y[crashed], s=40, marker="x", color=c, label=f"{m}: crashed ({crashed.sum()})")
-        if both.any():
-            ax.scatter(x[both], y[both], s=110, facecolors="none", edgecolors="k", lw=0.8)
-        lo, hi = min(lo, x.min(), y.min()), max(hi, x.max(), y.max())
-    ax.plot([lo, hi], [lo, hi], color="0.4", lw=0.8, ls="--", label="equal")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    what = {"pos_err": "position error (m)", "rot_err": "rotation error (rad)"}.get(metric, metric)
-    ax.set_xlabel(f"{ref}: {what}")
-    ax.set_ylabel(what)
-    ax.set_title(f"{physics}: each episode against {ref} (○: {ref} crashed)", fontsize=9)
-    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return fig
 

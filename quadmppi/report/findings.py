@@ -13,11 +13,9 @@ import pandas as pd
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.evaluation.stats import PairedResult, paired_comparison, paired_from_episodes
+from quadmppi.models.registry import NO_MODEL as PID  # the PID's rows have no model
 from quadmppi.report.paper import MISSING, fmt_number, fmt_percent
 from quadmppi.report.tables import PAPER_TABLE1, row
-
-PID = "none"
-"""The model name of the PID's rows (it has none)."""
 
 CONTROL_LABELS = {"none": "PID", "analytical": "MPPI · analytical", "mlp-paper": "MPPI · mlp-paper",
                   "mlp-residual": "MPPI · mlp-residual", "oracle": "MPPI · oracle"}
@@ -59,36 +57,35 @@ def reproduction_table(t1: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _world_rows(t1: pd.DataFrame, physics: list[str], q: str) -> list[tuple[str, tuple, dict]]:
+    """(world, Table 1 row, the columns every world table shows) of the PID and the MPPI rows under Q ``q``."""
+    out = []
+    for ph in physics:
+        for r in t1[(t1.physics == ph) & ((t1.q_preset == q) | (t1.model == PID))].itertuples():
+            out.append((ph, r, {"world": ph, "controller · model": setup_label(r.model), "episodes": int(r.n_episodes),
+                                "mean position error (m)": r.pos_err_mean, "crash rate": r.crash_rate,
+                                "mean |Δu| (RPM/step)": r.du_mean}))
+    return out
+
+
 def world_table(t1: pd.DataFrame, episodes: pd.DataFrame, physics: list[str], q: str = "controlled") -> pd.DataFrame:
     """Per world and row (PID, MPPI with each model): mean position error, crash rate, mean |Δu|, vs analytical.
 
     The last column: the row's mean error ÷ MPPI · analytical's, paired over the same episodes (95 % interval).
     """
-    rows = []
-    for ph in physics:
-        sel = t1[(t1.physics == ph) & ((t1.q_preset == q) | (t1.model == PID))]
-        for r in sel.itertuples():
-            vs = paired(episodes, ph, "analytical", r.model, q) if r.model not in (PID, "analytical") else None
-            rows.append({"world": ph, "controller · model": setup_label(r.model), "episodes": int(r.n_episodes),
-                         "mean position error (m)": r.pos_err_mean, "crash rate": r.crash_rate,
-                         "mean |Δu| (RPM/step)": r.du_mean,
-                         "error / analytical's [95 % CI]": ratio_text(vs) if vs is not None else MISSING})
-    return pd.DataFrame(rows)
+    return pd.DataFrame([{**cols, "error / analytical's [95 % CI]": MISSING if r.model in (PID, "analytical")
+                          else ratio_text(paired(episodes, ph, "analytical", r.model, q))}
+                         for ph, r, cols in _world_rows(t1, physics, q)])
 
 
 def realistic_table(t1: pd.DataFrame, episodes: pd.DataFrame, physics: list[str], q: str = "controlled"
                     ) -> pd.DataFrame:
     """The realistic worlds' rows with their paired ratios to MPPI · analytical, the oracle and the PID."""
+    refs = {"÷ analytical": "analytical", "÷ oracle": "oracle", "÷ PID": PID}
     rows = []
-    for ph in physics:
-        sel = t1[(t1.physics == ph) & ((t1.q_preset == q) | (t1.model == PID))]
-        for r in sel.itertuples():
-            def vs(ref: str, m: str = r.model, p: str = ph) -> str:
-                return ratio_text(paired(episodes, p, ref, m, q)) if m != ref else MISSING
-            rows.append({"world": ph, "controller · model": setup_label(r.model), "episodes": int(r.n_episodes),
-                         "mean position error (m)": r.pos_err_mean, "crash rate": r.crash_rate,
-                         "mean |Δu| (RPM/step)": r.du_mean,
-                         "÷ analytical": vs("analytical"), "÷ oracle": vs("oracle"), "÷ PID": vs(PID)})
+    for ph, r, cols in _world_rows(t1, physics, q):
+        rows.append({**cols, **{name: MISSING if r.model == ref else ratio_text(paired(episodes, ph, ref, r.model, q))
+                                for name, ref in refs.items()}})
     return pd.DataFrame(rows)
 
 
@@ -209,5 +206,6 @@ def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFram
     lo, hi = peer_speedup(bench, "analytical")
     if np.isfinite(lo):
         out.append(f"**Speed**: one compiled MPPI step with the analytical model is {fmt_number(lo, 2)}–"
-                   f"{fmt_number(hi, 2)}× faster than pytorch_mppi's compiled step (one drone, same K and T).")
+                   f"{fmt_number(hi, 2)}× faster than the faster of pytorch_mppi's eager and compiled steps (one "
+                   "drone, same K, T and cost).")
     return out

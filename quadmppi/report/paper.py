@@ -21,6 +21,7 @@ import pandas as pd
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write_text
+from quadmppi.report.tables import fmt_sig
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -61,30 +62,28 @@ def markdown_html(text: str, inline: bool = False) -> str:
 
 
 def fmt_number(value: object, digits: int = 3) -> str:
-    """A number to ``digits`` significant figures (integers as they are); :data:`MISSING` for None/NaN."""
-    if value is None or (isinstance(value, float | np.floating) and not np.isfinite(value)):
-        return MISSING
+    """A table cell's text: a number as ``fmt_sig`` writes it everywhere in the report, a boolean as yes / no.
+
+    A missing value (None, NaN, 'nan') is :data:`MISSING`.
+    """
     if isinstance(value, bool | np.bool_):
         return "yes" if value else "no"
-    if isinstance(value, int | np.integer):
-        return str(int(value))
-    if isinstance(value, float | np.floating):
-        v = float(value)
-        if v == 0:
-            return "0"
-        if v.is_integer() and abs(v) < 1e6:
-            return str(int(v))
-        return f"{v:.{digits}g}" if 1e-4 <= abs(v) < 1e6 else f"{v:.{digits - 1}e}"
-    text = str(value)
-    return MISSING if text.lower() in ("nan", "none", "") else text
+    if isinstance(value, str):
+        return MISSING if value.lower() in ("nan", "none", "") else value
+    return fmt_sig(value, digits)
 
 
 def fmt_percent(value: object, digits: int = 3) -> str:
-    """A fraction as a percentage ('12.5 %'); :data:`MISSING` for None/NaN."""
+    """A fraction as a percentage to ``digits`` significant figures, without trailing zeros ('12.5 %', '6 %').
+
+    :data:`MISSING` for None/NaN.
+    """
     if value is None or not np.isfinite(float(value)):
         return MISSING
-    v = 100.0 * float(value)
-    return "0 %" if v == 0 else f"{fmt_number(v, digits)} %"
+    text = fmt_sig(100.0 * float(value), digits)
+    if "." in text and "e" not in text:
+        text = text.rstrip("0").rstrip(".")
+    return f"{text} %"
 
 
 def format_table(df: pd.DataFrame, percent: Iterable[str] = (), digits: int = 3,

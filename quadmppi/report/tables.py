@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import json
 from collections.abc import Iterable
 from pathlib import Path
@@ -102,36 +101,10 @@ def display_table(t: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame({k: v for k, v in cols.items() if v is not None})
 
 
-def sig_table(df: pd.DataFrame, digits: int = 3) -> pd.DataFrame:
-    """``df`` with every float column as ``fmt_sig`` strings (index and other columns unchanged).
-
-    For notebook display: errors of 1e-7 m read 1.00e-07, not 0.00000.
-    """
-    out = df.copy()
-    for c in out.columns:
-        if pd.api.types.is_float_dtype(out[c]):
-            out[c] = out[c].map(lambda v: fmt_sig(v, digits))
-    return out
-
-
 def row(table1: pd.DataFrame, physics: str, model: str, q: str = "controlled") -> pd.Series | None:
     """The first row of ``table1`` for ``physics``, ``model`` and Q preset ``q``, or None where it has none."""
     sel = table1[(table1.physics == physics) & (table1.model == model) & (table1.q_preset == q)]
     return None if sel.empty else sel.iloc[0]
-
-
-def aero_gap(table1: pd.DataFrame, q: str = "controlled") -> dict[str, float]:
-    """On pybullet-aero: learned vs analytical improvement and the fraction of the analytical→oracle gap closed."""
-    a, learned, o = (row(table1, "pybullet-aero", m, q) for m in ("analytical", "mlp-residual", "oracle"))
-    if a is None or learned is None:
-        return {}
-    out = {"analytical": a.pos_err_mean, "mlp-residual": learned.pos_err_mean,
-           "improvement": 1 - learned.pos_err_mean / a.pos_err_mean}
-    if o is not None:
-        out["oracle"] = o.pos_err_mean
-        gap = a.pos_err_mean - o.pos_err_mean
-        out["gap_closed"] = (a.pos_err_mean - learned.pos_err_mean) / gap if gap > 0 else float("nan")
-    return out
 
 
 def load_trace(results_dir: str | Path, physics: str, model: str, controller: str = "mppi",
@@ -158,86 +131,6 @@ def paper_row(physics: str, model: str) -> pd.Series | None:
     p = PAPER_TABLE1
     sel = p[(p.physics == physics) & (p.model == model)]
     return None if sel.empty else sel.iloc[0]
-
-
-def _paper_says(physics: str, model: str, rot: bool = True) -> str:
-    p = paper_row(physics, model)
-    if p is None:
-        return ""
-    return f"paper: {p.paper_pos_err_mean:.3f} m" + (f" / {p.paper_rot_err_mean:.2f} rad" if rot else "")
-
-
-def abstract_lines(table1: pd.DataFrame, profile: str, commit: str,
-                   episodes: pd.DataFrame | None = None) -> list[str]:
-    """The report's title and abstract as Markdown paragraphs.
-
-    Our numbers from ``table1``, the paper's from :data:`PAPER_TABLE1` (a sentence is left out where
-    its setup has no row in ``table1``). With ``episodes`` (results/episodes.parquet) every "x % lower"
-    claim is a paired comparison over the same episodes with its 95 % interval
-    (:func:`quadmppi.evaluation.stats.paired_from_episodes`).
-    """
-    ea, ep, er = (row(table1, "explicit", m) for m in ("analytical", "mlp-paper", "mlp-residual"))
-    pa, pr = (row(table1, "pybullet", m) for m in ("analytical", "mlp-residual"))
-    gap = aero_gap(table1)
-    lines = ["# quadmppi: MPPI with learned dynamics for a Crazyflie 2.x — reproduction report",
-             f"*Built from commit `{commit}` ({profile} profile).*", "",
-             "## Abstract", "",
-             "We reproduce *Model Predictive Path Integral Control for Learned Dynamics of Quadcopters*: its PID "
-             "bootstrap dataset, its analytical and neural dynamics models, its MPPI controller, Table 1 and the "
-             "figure-8 plots — on our own simulator (explicit physics and PyBullet, 240 Hz physics, 48 Hz control)."]
-
-    def paren(physics: str, model: str, rot: bool = True) -> str:
-        s = _paper_says(physics, model, rot)
-        return f" ({s})" if s else ""
-
-    if ea is not None:
-        lines.append(f"With the paper's \"controlled\" gains, our MPPI (sampling around a flatness feed-forward, "
-                     f"with an online estimate of the model's error; §4, where the paper's plain form "
-                     f"is too) with the analytical model tracks with "
-                     f"**{ea.pos_err_mean:.3f} m / {ea.rot_err_mean:.3f} rad** mean error on the explicit physics"
-                     f"{paren('explicit', 'analytical')}.")
-    if ep is not None:
-        lines.append(f"The paper's network (`mlp-paper`) gives {ep.pos_err_mean:.3f} m / {ep.rot_err_mean:.3f} rad"
-                     f"{paren('explicit', 'mlp-paper')}.")
-    if er is not None and pr is not None and pa is not None:
-        pb = _paper_says("pybullet", "analytical", rot=False)
-        lines.append(f"Our residual network (`mlp-residual`) gives {er.pos_err_mean:.3f} m on the explicit physics and "
-                     f"{pr.pos_err_mean:.3f} m on PyBullet (analytical: {pa.pos_err_mean:.3f} m"
-                     f"{'; ' + pb if pb else ''}), where the paper's network failed.")
-    if gap:
-        txt = (f"With drag and ground effect on (PyBullet, 5–30 cm altitude) the learned model reaches "
-               f"{gap['mlp-residual']:.3f} m against the analytical model's {gap['analytical']:.3f} m")
-        if episodes is not None:
-            txt += ": " + paired_from_episodes(episodes, "pybullet-aero", "analytical", "mlp-residual").describe(
-                "analytical", "mlp-residual")
-        else:
-            txt += " (no per-episode results, so no paired interval)"
-        if "gap_closed" in gap:
-            txt += (f", closing {100 * gap['gap_closed']:.0f} % of the gap to the exact-physics oracle "
-                    f"({gap['oracle']:.3f} m)")
-        lines.append(txt + ".")
-    best = table1[table1.controller == "mppi"].sort_values("pos_err_mean")
-    if len(best):
-        b = best.iloc[0]
-        txt = (f"The tightest tracking of any setup: **{b.pos_err_mean:.4f} m** ({b.physics}, {b.model}, "
-               f"Q = {b.q_preset}, {b.n_episodes} episodes)")
-        if len(PAPER_TABLE1):
-            pbest = PAPER_TABLE1.sort_values("paper_pos_err_mean").iloc[0]
-            txt += (f", {pbest.paper_pos_err_mean / b.pos_err_mean:.0f}× tighter than the paper's best "
-                    f"{pbest.paper_pos_err_mean:.3f} m ({pbest.physics}, {pbest.model})")
-        lines.append(txt + f" — at a rotation error of {b.rot_err_mean:.2f} rad where Q leaves the attitude free.")
-        sane = best[best.rot_err_mean < 0.1]
-        if len(sane):
-            c = sane.iloc[0]
-            lines.append(f"With the attitude held as well (rotation error < 0.1 rad): **{c.pos_err_mean:.4f} m / "
-                         f"{c.rot_err_mean:.4f} rad** ({c.physics}, {c.model}, Q = {c.q_preset}, "
-                         f"{c.n_episodes} episodes).")
-    return lines
-
-
-def abstract_markdown(table1: pd.DataFrame, profile: str, commit: str, episodes: pd.DataFrame | None = None) -> str:
-    """:func:`abstract_lines` as one Markdown text."""
-    return "\n\n".join(abstract_lines(table1, profile, commit, episodes))
 
 
 def _row_label(model: str) -> str:
@@ -393,27 +286,7 @@ def result_tables(results_dir: str | Path, names: Iterable[str] = RESULT_TABLES)
     return out
 
 
-def gif_html(gif: bytes, caption: str) -> str:
-    """An <img> with the GIF embedded (works offline)."""
-    b64 = base64.b64encode(gif).decode()
-    return (f'<figure style="display:inline-block;margin:4px"><img src="data:image/gif;base64,{b64}"/>'
-            f'<figcaption style="font-size:80%">{caption}</figcaption></figure>')
-
-
-# -- the generalisation set and the paper's plain MPPI (issue: MPPI that beats a tuned PID) ---------------
-
-
-def plain_vs_ours(table1: pd.DataFrame, plain: pd.DataFrame) -> pd.DataFrame:
-    """The paper's plain MPPI beside ours on the same episodes: errors, crash rate and mean |Δu| per row.
-
-    ``plain`` is ``results/table1_plain.csv`` (its rows fly the first ``n_episodes`` of Table 1's episodes;
-    ours are Table 1's rows, over all of its episodes).
-    """
-    keys = ["physics", "model"]
-    cols = ["n_episodes", "pos_err_mean", "rot_err_mean", "crash_rate", "du_mean"]
-    ours = table1[(table1.controller == "mppi") & (table1.q_preset == "controlled")][keys + cols]
-    out = plain[keys + cols].merge(ours, on=keys, suffixes=(" plain", " ours"))
-    return out.set_index(keys)
+# -- control quality against the PID, the generalisation set --------------------------------------------------
 
 
 def smoothness_vs_pid(episodes: pd.DataFrame, limit: float = 2.0) -> pd.DataFrame:
@@ -449,36 +322,7 @@ def generalisation_families(families: pd.DataFrame, metric: str = "pos_err_mean"
     return f.pivot_table(index=["physics", "setup"], columns=["task", "start"], values=metric, sort=False)
 
 
-def generalisation_statements(families: pd.DataFrame, gen_table: pd.DataFrame, model: str = "analytical") -> list[str]:
-    """Per physics: MPPI-``model`` against the PID on every shape family, and the ratio of their set means.
-
-    A family's mean is over its episodes (both starts); a crash keeps its error counting (the drone
-    is frozen where it crashed), so it shows in the means.
-    """
-    from quadmppi.models.registry import NO_MODEL
-
-    out = []
-    for ph in gen_table["physics"].unique():
-        g = gen_table[gen_table.physics == ph].set_index("model")
-        if NO_MODEL not in g.index or model not in g.index:
-            continue
-        fam = families[families.physics == ph]
-        n = fam.groupby(["model", "task"])["n_episodes"].sum()
-        mean = (fam.assign(w=fam.pos_err_mean * fam.n_episodes).groupby(["model", "task"])["w"].sum() / n)
-        tasks = list(dict.fromkeys(fam["task"]))
-        wins = [t for t in tasks if mean[(model, t)] <= mean[(NO_MODEL, t)]]
-        ratio = g.loc[model, "pos_err_mean"] / g.loc[NO_MODEL, "pos_err_mean"]
-        crash = {m: g.loc[m, "crash_rate"] for m in g.index}
-        per = ", ".join(f"{t} {mean[(model, t)]:.3g} vs {mean[(NO_MODEL, t)]:.3g} m" for t in tasks)
-        out.append(
-            f"**{ph}**: MPPI-{model} ≤ PID on {len(wins)} of {len(tasks)} families ({per}); "
-            f"set mean {g.loc[model, 'pos_err_mean']:.3g} vs {g.loc[NO_MODEL, 'pos_err_mean']:.3g} m "
-            f"(ratio {ratio:.2f}); crash rate "
-            + ", ".join(f"{_row_label(m)} {c:.0%}" for m, c in crash.items()))
-    return out
-
-
-# -- MPPI tuned by search (quadmppi.tune; issue: scale-out on Ray, MPPI tuned by search) --------------------------
+# -- MPPI tuned by search (quadmppi.tune) ------------------------------------------------------------------------
 def search_results(searched_dir: str | Path) -> dict[str, dict]:
     """The search results (``quadmppi.tune``'s JSON) in ``searched_dir`` by ``<physics>-<model>``; none: {}."""
     out = {}

@@ -379,7 +379,7 @@ class RandomEffects:
     kf: tuple[float, float] = (0.9, 1.1)
     """Thrust-coefficient factor."""
     km: tuple[float, float] = (1.0, 1.0)
-    """Torque-coefficient factor (nominal: not in the issue's list)."""
+    """Torque-coefficient factor (nominal: the family does not draw it)."""
     wind_speed: tuple[float, float] = (0.0, 2.0)
     """Steady horizontal wind speed (m/s)."""
     gust_height: float = 1.0
