@@ -1,4 +1,8 @@
-"""Controllers: PID baseline and MPPI (``quad_mppi`` builds MPPI for the quadcopter)."""
+"""Controllers: PID baseline and MPPI.
+
+``PIDTracker`` and ``MPPITracker`` (``control.tracker``) are the controllers a user flies in any loop
+(``reset`` / ``command``); ``quad_mppi`` builds the bare MPPI optimiser for the quadcopter.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +14,17 @@ if TYPE_CHECKING:
     from quadmppi.control.mppi import MPPI
 
 
-def __getattr__(name: str) -> Callable[..., MPPI]:
+def __getattr__(name: str) -> Callable[..., MPPI] | type:
     # lazy, so that importing the PID controller does not import torch
     if name == "quad_mppi":
         from quadmppi.control.quad import quad_mppi
 
         return quad_mppi
+    if name in ("Controller", "MPPITracker", "PIDTracker", "make_controller"):
+        from quadmppi.control import tracker
+
+        return getattr(tracker, name)
     raise AttributeError(f"module 'quadmppi.control' has no attribute {name!r}")
 
 
-__all__ = ["quad_mppi"]
+__all__ = ["Controller", "MPPITracker", "PIDTracker", "make_controller", "quad_mppi"]

@@ -503,7 +503,8 @@ class MPPI:
         feedforward = self.cfg.nominal == "feedforward"
         if feedforward != (u_ff is not None):
             raise ConfigError(f"u_ff {'is required' if feedforward else 'is only used'} with "
-                              f"MPPIConfig.nominal='feedforward' (this controller's nominal is {self.cfg.nominal!r})")
+                              f"MPPIConfig.nominal='feedforward' (this controller's nominal is {self.cfg.nominal!r}); "
+                              "quadmppi.control.MPPITracker does the feed-forward, the plan and the estimates itself")
         base = None  # the feed-forward (T, n_u, E); None in the plain form
         if feedforward:
             u_ff = torch.as_tensor(u_ff, dtype=self.dtype, device=self.device)

@@ -43,7 +43,10 @@ def quad_mppi(
     terminal_weight: float = 1.0,
     **kw: int | float | str | torch.device | Sequence[float] | np.ndarray | torch.Tensor | None,
 ) -> MPPI:
-    """:class:`MPPI` over a quadcopter dynamics model with :class:`TrackingCost`.
+    """:class:`MPPI` over a quadcopter dynamics model with :class:`TrackingCost`: the optimiser alone.
+
+    To fly it along trajectories use :class:`~quadmppi.control.tracker.MPPITracker`, which builds it and does the
+    per-step work of :data:`EXTENDED_MPPI` (the feed-forward, the re-solved plan, the error estimates).
 
     The cost has Q ``q`` (a preset name, a 12-vector diagonal or a 12×12 matrix), ``crash_cost`` and
     ``terminal_weight``; motor speeds are clamped to [0, params.max_rpm], the nominal filled with

@@ -14,17 +14,14 @@ import pandas as pd
 import torch
 
 from quadmppi.control.cost import Q_PRESETS
-from quadmppi.control.error_estimate import ErrorEstimate, ReferencePlusTransient
-from quadmppi.control.feedforward import FlatPlan, feedforward_rpm
 from quadmppi.control.mppi import MPPIConfig
-from quadmppi.control.pid import PIDController, PIDGains, default_gains
-from quadmppi.control.quad import OBSERVED, SLOPED, quad_mppi
+from quadmppi.control.pid import PIDGains, default_gains
+from quadmppi.control.tracker import Controller, MPPITracker, PIDTracker
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
-from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.registry import LEARNED_NAMES, NO_MODEL, models_for
 from quadmppi.sim import get_physics, make_sim
@@ -158,104 +155,44 @@ def evaluate(
         durations = np.minimum(durations, max_duration_s)
     n_steps = int(np.ceil(durations.max() / DT_CTRL))
     cfg = mppi_cfg or MPPIConfig()
-    horizon = cfg.T if controller == "mppi" else 0
-    times = np.arange(n_steps + 1 + horizon) * DT_CTRL
-    ref = np.stack([reference(tr, times) for tr in trajectories], axis=1)  # (S+1+T, E, 12)
-    first = stack_samples(trajectories, times[:1])  # (1, E, ·)
+    first = stack_samples(trajectories, np.zeros(1))  # (1, E, ·)
     start = DroneState.hover(first.pos[0], first.yaw[0])
     sim = make_sim(physics, E, drone_ids=drone_ids, seed=sim_seed)
-    step_ms: list[float] = []
-    inner = None
+    ctrl: Controller
     if controller == "pid":
         ph = get_physics(physics)
-        pid = PIDController(E, sim.params, pid_gains or default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
-        inner = pid.inner_loop
-        full = stack_samples(trajectories, times)  # (S+1+T, E, ·)
-        pos_d, vel_d, acc_d, yaw_d = full.pos, full.vel, full.acc, full.yaw
-
-        def policy(k: int, state: DroneState) -> np.ndarray:
-            return pid.compute(state, pos_d[k], vel_d[k], acc_d[k], yaw_d[k])
+        ctrl = PIDTracker(sim.params, pid_gains or default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
     else:
-        model = model.for_drones(sim.drone_effects)  # a model of each drone (the oracle of a random family) binds
-        # episode e of the batch draws MPPI's noise from cfg.seed + its drone id: a drone flown alone (drone_ids=[i])
-        # gets the noise of episode i of the batch, as it gets its draws, gusts and estimate noise
-        mppi = quad_mppi(model, cfg, q=q, params=sim.params, n_episodes=E, device=device, compile=compile,
-                         seeds=[cfg.seed + i for i in sim.drone_ids])
-        ref_t = torch.as_tensor(np.swapaxes(ref, 0, 1), dtype=torch.float32, device=device)  # (E, S+1+T, 12)
-        ff_t = None  # feed-forward RPM of every control step (E, S+T, 4), for cfg.nominal='feedforward'
-        plan = None  # with the model-error estimate on: reference attitude and feed-forward re-solved per step
-        if cfg.nominal == "feedforward" and cfg.error_gain:
-            plan = FlatPlan(trajectories, times, sim.params)
-            # the feed-forward inverts the analytical physics, so its correction is the world's departure from
-            # *that* model (for MPPI's own model, e.g. an oracle, MPPI keeps its own estimate for the rollouts)
-            # (a model with a history predicts the motors' transient, which the lag-free feed-forward must not
-            # take for a disturbance: ReferencePlusTransient)
-            ff_ref = AnalyticalModel(sim.params)
-            ff_est = ErrorEstimate(ReferencePlusTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref, OBSERVED,
-                                   cfg.error_gain, E, slope=cfg.error_slope, sloped=SLOPED)
-            obs_ref = [i - 1 for i in OBSERVED]  # the observed state components' columns of the reference rows
-        elif cfg.nominal == "feedforward":
-            ff = feedforward_rpm(trajectories, times[:-1], sim.params)
-            ff_t = torch.as_tensor(np.swapaxes(ff, 0, 1), dtype=torch.float32, device=device)
-        hover = np.full((E, 4), sim.params.hover_rpm)
-        active = np.arange(E)  # the episodes MPPI still controls, in batch order
-        nonfinite = np.zeros(E, dtype=np.int64)  # rollout samples with a NaN/inf cost, per episode
+        # a model of each drone (the oracle of a random family) binds; episode e of the batch draws MPPI's noise
+        # from cfg.seed + its drone id: a drone flown alone (drone_ids=[i]) gets the noise of episode i of the
+        # batch, as it gets its draws, gusts and estimate noise
+        ctrl = MPPITracker(model.for_drones(sim.drone_effects), cfg, q=q, params=sim.params, device=device,
+                           compile=compile, seeds=[cfg.seed + i for i in sim.drone_ids])
+    ctrl.reset(start, trajectories, durations)
 
-        def policy(k: int, state: DroneState) -> np.ndarray:
-            nonlocal active
-            # step k moves the state to t_{k+1}; an episode whose window ended before that hovers on
-            # outside the metrics, and MPPI drops it from its batch, as it drops a crashed one (frozen by the
-            # simulator, whatever it is sent)
-            keep = (durations[active] >= (k + 1) * DT_CTRL - 1e-9) & ~state.crashed[active]
-            if not keep.all():
-                nonfinite[active[~keep]] = mppi.nonfinite[torch.as_tensor(~keep)].numpy()
-                active = active[keep]
-                if len(active):
-                    mppi.retain_episodes(np.flatnonzero(keep))
-            rpm = hover.copy()
-            if len(active):
-                t0 = time.perf_counter()
-                now = state.as_array()[active]  # (n, 13)
-                x = torch.as_tensor(now, dtype=torch.float32)
-                sel = torch.as_tensor(active)
-                if plan is not None:
-                    mppi.update_estimate(x)
-                    d = ff_est.update(x, active).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
-                    if cfg.error_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
-                        c = ff_est.slopes(active).T.numpy().astype(np.float64) / DT_CTRL
-                        z_ref = np.swapaxes(ref[k:k + horizon, active][..., obs_ref], 0, 1)
-                        z_now = now[:, OBSERVED]
-                        d = d[:, None] + c[:, None] * (z_ref - z_now[:, None])
-                    r_np, ff_np = plan.window(k, horizon, active, d[..., :3], d[..., 3:])
-                    r_k, u_ff = (torch.as_tensor(a, dtype=torch.float32, device=device) for a in (r_np, ff_np))
-                else:
-                    r_k = ref_t[sel, k + 1:k + 1 + horizon]
-                    u_ff = None if ff_t is None else ff_t[sel, k:k + horizon]
-                rpm[active] = mppi.command(x, r_k, u_ff)
-                if plan is not None:
-                    ff_est.applied(mppi.last_state if mppi.extra_dim else x, rpm[active], active)
-                if len(active) == E:
-                    step_ms.append((time.perf_counter() - t0) * 1e3)
-            return rpm
+    def policy(k: int, state: DroneState) -> np.ndarray:
+        return ctrl.command(state, k * DT_CTRL)
 
     t0 = time.perf_counter()
     with torch.inference_mode():
         try:
-            flight = fly(sim, start, policy, n_steps, progress=progress, inner=inner)
+            flight = fly(sim, start, policy, n_steps, progress=progress, inner=ctrl.inner_loop)
         finally:
             sim.close()
     wall = time.perf_counter() - t0
-    ref = ref[: n_steps + 1]
+    # the metrics' references, sampled as the controllers sample theirs (on the grid that reaches MPPI's horizon)
+    times = np.arange(n_steps + 1 + (cfg.T if controller == "mppi" else 0)) * DT_CTRL
+    ref = np.stack([reference(tr, times) for tr in trajectories], axis=1)[: n_steps + 1]  # (S+1, E, 12)
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
     m = tracking_metrics(flight.pos, rot, ref, mask)
     m |= control_quality(flight.rpm, rot, mask, sim.params.max_rpm, flight.crashed)
     crashed = (flight.crashed & mask).any(0)
     df = pd.DataFrame({"episode": np.arange(E), **m, "crashed": crashed, "duration_s": durations})
-    if controller == "mppi":
-        if len(active):
-            nonfinite[active] = mppi.nonfinite.numpy()
-        df["nonfinite_samples"] = nonfinite
+    step_ms: list[float] = []
+    if isinstance(ctrl, MPPITracker):
+        df["nonfinite_samples"] = ctrl.nonfinite
+        step_ms = ctrl.step_ms
     df["ms_per_step"] = float(np.median(step_ms)) / E if step_ms else np.nan
     return EvalResult(df, flight, ref, wall)
 
