@@ -6,15 +6,16 @@ Outer loop (48 Hz, world frame): a PID on position and velocity error gives the 
     F_d = P_pos·e_p + I_pos·∫e_p dt + D_pos·e_v + m·a_d + m·g·e_z,    e_p = p_d − p,  e_v = v_d − v,
 
 whose projection on the current body z axis is the collective thrust, converted to a PWM value
-by the Crazyflie's motor map RPM = 0.2685·PWM + 4070.3. The desired attitude R_d has its z axis
-along F_d and its x axis in the plane spanned by z_d and the heading (cos ψ_d, sin ψ_d, 0).
+by the drone's motor map (``QuadParams.pwm_to_rpm``; the Crazyflie's RPM = 0.2685·PWM + 4070.3).
+The desired attitude R_d has its z axis along F_d and its x axis in the plane spanned by z_d and
+the heading (cos ψ_d, sin ψ_d, 0).
 
 Inner loop (48 Hz, body frame): with the attitude error e_R = vee(R_dᵀR − RᵀR_d) (upstream's
 convention, without the ½ of Lee et al.: e_R ≈ 2× the rotation vector from R_d to R for small
 errors, so upstream's gains and integral clips apply unchanged) and the body-rate error
 e_ω = ω − ω_d (ω the **body** rates of the state, not finite differences of Euler angles), the
 torque command in PWM units is τ = −P_att·e_R − D_att·e_ω + I_att·∫(−e_R) dt, clipped to ±3200.
-Motor i gets PWM_i = thrust_pwm + mix_i·τ, clipped to [20000, 65535], then mapped to RPM and
+Motor i gets PWM_i = thrust_pwm + mix_i·τ, clipped to [20000, 65535], then mapped to RPM by the same map and
 clipped to [0, MAX_RPM].
 
 All gains are upstream's except the rate (D) gains of the attitude loop: upstream's
@@ -36,13 +37,14 @@ import numpy as np
 import numpy.typing as npt
 
 from quadmppi.core.errors import ConfigError
-from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
+from quadmppi.core.params import CF_PWM_TO_RPM_OFFSET, CF_PWM_TO_RPM_SLOPE, DT_CTRL, QuadParams, cf2x
 from quadmppi.core.state import DroneState
 from quadmppi.core.validation import check_fields
 
-PWM2RPM_SCALE: float = 0.2685
-"""Slope of the Crazyflie motor map RPM = PWM2RPM_SCALE·PWM + PWM2RPM_CONST (RPM/PWM)."""
-PWM2RPM_CONST: float = 4070.3
+PWM2RPM_SCALE: float = CF_PWM_TO_RPM_SLOPE
+"""Slope of the Crazyflie motor map RPM = PWM2RPM_SCALE·PWM + PWM2RPM_CONST (RPM/PWM); the PID uses its drone's
+``QuadParams.pwm_to_rpm``, whose default this is."""
+PWM2RPM_CONST: float = CF_PWM_TO_RPM_OFFSET
 """Offset of the Crazyflie motor map (RPM)."""
 PWM_MIN: float = 20000.0
 """Lowest motor PWM the controller commands (PWM units; 9440 RPM)."""
@@ -297,7 +299,8 @@ class PIDController:
         """
         g, rot, rot_d = self.gains, st.rotation, self.desired_rotation
         thrust = np.maximum(0.0, np.einsum("ni,ni->n", self._force, rot[:, :, 2]))  # along current body z (N)
-        thrust_pwm = (np.sqrt(thrust / (4.0 * self.params.kf)) - PWM2RPM_CONST) / PWM2RPM_SCALE
+        slope, offset = self.params.pwm_to_rpm
+        thrust_pwm = (np.sqrt(thrust / (4.0 * self.params.kf)) - offset) / slope
         rot_t = rot.swapaxes(-1, -2)
         e_r = _vee_skew_part(rot_d.swapaxes(-1, -2) @ rot - rot_t @ rot_d)
         e_w = st.ang_vel - self._ang_vel_d
@@ -306,4 +309,4 @@ class PIDController:
         torque = np.clip(torque, -g.torque_clip, g.torque_clip)
 
         pwm = np.clip(thrust_pwm[:, None] + torque @ self.mixer.T, PWM_MIN, PWM_MAX)
-        return np.clip(PWM2RPM_SCALE * pwm + PWM2RPM_CONST, 0.0, self.params.max_rpm)
+        return np.clip(slope * pwm + offset, 0.0, self.params.max_rpm)

@@ -31,6 +31,15 @@ DT_PHYSICS: float = 1.0 / PHYSICS_HZ
 DT_CTRL: float = 1.0 / CTRL_HZ
 """Control time step (s)."""
 
+RAD_S_PER_RPM: float = 2.0 * math.pi / 60.0
+"""One RPM in rad/s."""
+PWM_FULL: float = 65535.0
+"""Full-scale motor PWM of the Crazyflie's 16-bit motor driver (PWM units)."""
+CF_PWM_TO_RPM_SLOPE: float = 0.2685
+"""Slope of the Crazyflie 2.x motor map RPM = a·PWM + b (RPM per PWM unit)."""
+CF_PWM_TO_RPM_OFFSET: float = 4070.3
+"""Offset b of the Crazyflie 2.x motor map (RPM)."""
+
 _PROPERTIES = {
     "arm": "arm",
     "kf": "kf",
@@ -88,7 +97,11 @@ class QuadParams:
     motor_positions: np.ndarray = field(repr=False)
     """Motor positions in the body frame, shape (4, 3) (m), rows in motor order 0..3."""
     yaw_signs: tuple[float, float, float, float] = (-1.0, 1.0, -1.0, 1.0)
-    """Sign of each motor's reaction torque about body z: τz = km·Σ s_i·ω_i²."""
+    """Sign of each motor's reaction torque about body z: τz = km·Σ s_i·ω_i² (−1: the rotor spins
+    counter-clockwise seen from above, so its drag turns the body clockwise; two of each)."""
+    pwm_to_rpm: tuple[float, float] = (CF_PWM_TO_RPM_SLOPE, CF_PWM_TO_RPM_OFFSET)
+    """The motor driver's map RPM = a·PWM + b for PWM in [0, PWM_FULL] ((RPM per PWM unit, RPM)): what the PID
+    commands through (its ceiling is min(a·PWM_FULL + b, :attr:`max_rpm`)). Default: the Crazyflie 2.x map."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # every number finite (and a number)
@@ -101,6 +114,14 @@ class QuadParams:
         if len(self.inertia) != 3 or not all(v > 0 for v in self.inertia):
             raise ConfigError(f"QuadParams.inertia={self.inertia!r} must be 3 finite numbers > 0 "
                               "(Ixx, Iyy, Izz) (kg·m²)")
+        signs = tuple(self.yaw_signs)
+        if len(signs) != 4 or sorted(signs) != [-1.0, -1.0, 1.0, 1.0]:
+            raise ConfigError(f"QuadParams.yaw_signs={self.yaw_signs!r} must be four of ±1, two of each (motor order "
+                              "0..3; −1: spins counter-clockwise seen from above)")
+        a, b = (tuple(self.pwm_to_rpm) + (None, None))[:2] if len(self.pwm_to_rpm) == 2 else (None, None)
+        if a is None or not a > 0 or not b >= 0:
+            raise ConfigError(f"QuadParams.pwm_to_rpm={self.pwm_to_rpm!r} must be (a > 0 RPM per PWM unit, b ≥ 0 RPM): "
+                              "the motor map RPM = a·PWM + b")
         motors = self.motor_positions
         try:
             motors = np.asarray(motors, dtype=float)
@@ -131,6 +152,66 @@ class QuadParams:
     def max_rpm(self) -> float:
         """Maximum motor speed √(t2w·mg / 4kf) (RPM)."""
         return math.sqrt(self.thrust2weight * self.weight / (4.0 * self.kf))
+
+    @property
+    def kf_si(self) -> float:
+        """Thrust coefficient per (rad/s)²: F_i = kf_si·Ω_i² (N/(rad/s)²)."""
+        return self.kf / RAD_S_PER_RPM**2
+
+    @property
+    def km_si(self) -> float:
+        """Reaction-torque coefficient per (rad/s)²: M_i = km_si·Ω_i² (N·m/(rad/s)²)."""
+        return self.km / RAD_S_PER_RPM**2
+
+    @property
+    def max_speed(self) -> float:
+        """Maximum motor speed in rad/s (:attr:`max_rpm` · 2π/60)."""
+        return self.max_rpm * RAD_S_PER_RPM
+
+    @classmethod
+    def from_si(cls, mass: float, inertia: tuple[float, float, float], kf: float, km: float, max_speed: float,
+                arm: float, motor_positions: np.ndarray | None = None, **kw: object) -> QuadParams:
+        """A quadcopter from SI coefficients.
+
+        Args:
+            mass: m (kg).
+            inertia: (Ixx, Iyy, Izz) (kg·m²).
+            kf: thrust coefficient F_i = kf·Ω_i² (N/(rad/s)²).
+            km: reaction-torque coefficient M_i = km·Ω_i² (N·m/(rad/s)²).
+            max_speed: the motors' maximum speed Ω_max (rad/s): it sets ``thrust2weight`` = 4·kf·Ω_max² / (m·g).
+            arm: centre-to-motor distance L (m).
+            motor_positions: (4, 3) body-frame motor positions (m); default (±L/√2, ±L/√2, 0), the X layout in the
+                Crazyflie's order 0 (+,−), 1 (−,−), 2 (−,+), 3 (+,+).
+            kw: any other field (``gravity``, ``yaw_signs``, ``pwm_to_rpm``, ``prop_radius``, the aerodynamic and
+                collision fields); those not given are the CF2X's, except ``pwm_to_rpm``, which defaults to the
+                Crazyflie map scaled so that full PWM gives ``max_speed``.
+        """
+        names = {f.name for f in fields(cls)}
+        derived = {"kf", "km", "thrust2weight", "mass", "inertia", "arm", "motor_positions"}
+        bad = sorted(set(kw) - (names - derived))
+        if bad:
+            raise ConfigError(f"QuadParams.from_si: unknown or derived field(s) {bad}; allowed: "
+                              f"{sorted(names - derived)}")
+        for name, v in (("mass", mass), ("kf", kf), ("km", km), ("max_speed", max_speed), ("arm", arm)):
+            if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"QuadParams.from_si: {name}={v!r} must be a finite number > 0")
+        base = cf2x()
+        g = float(kw.get("gravity", base.gravity))  # type: ignore[arg-type]
+        t2w = 4.0 * kf * max_speed**2 / (mass * g)
+        if not t2w > 1:
+            hover = math.sqrt(mass * g / (4.0 * kf))
+            raise ConfigError(f"QuadParams.from_si: max_speed={max_speed!r} rad/s must exceed the hover speed "
+                              f"√(m·g / 4kf) = {hover:.1f} rad/s (else the motors cannot carry the weight)")
+        if motor_positions is None:
+            c = arm / math.sqrt(2.0)
+            motor_positions = np.array([[c, -c, 0.0], [-c, -c, 0.0], [-c, c, 0.0], [c, c, 0.0]])
+        if "pwm_to_rpm" not in kw:
+            scale = max_speed / RAD_S_PER_RPM / (CF_PWM_TO_RPM_SLOPE * PWM_FULL + CF_PWM_TO_RPM_OFFSET)
+            kw["pwm_to_rpm"] = (CF_PWM_TO_RPM_SLOPE * scale, CF_PWM_TO_RPM_OFFSET * scale)
+        rest = {f.name: getattr(base, f.name) for f in fields(cls) if f.name not in derived}
+        return cls(mass=float(mass), inertia=tuple(float(v) for v in inertia), arm=float(arm),  # type: ignore[arg-type]
+                   kf=kf * RAD_S_PER_RPM**2, km=km * RAD_S_PER_RPM**2, thrust2weight=t2w,
+                   motor_positions=np.asarray(motor_positions, dtype=float), **{**rest, **kw})
 
     @property
     def max_thrust(self) -> float:
