@@ -102,9 +102,6 @@ def test_a_new_physics_is_one_entry(monkeypatch):
     reg = {**PHYSICS, new.name: new}
     monkeypatch.setattr(physics_mod, "PHYSICS", reg)
     monkeypatch.setattr(physics_mod, "PHYSICS_NAMES", tuple(reg))
-    import quadmppi.data.dataset as dataset
-
-    monkeypatch.setattr(dataset, "PHYSICS_NAMES", tuple(reg))
     assert isinstance(make_sim("explicit-low", 2), ExplicitSim)
     assert DatasetConfig(physics="explicit-low", n_episodes=1, n_drones=1).low_altitude_fraction == 0.5
     setups = table_setups(["explicit-low"], ["controlled"])

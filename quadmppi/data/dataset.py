@@ -25,7 +25,7 @@ from quadmppi.core.io import atomic_write, atomic_write_text, file_hash, git_com
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
 from quadmppi.core.validation import check_fields
-from quadmppi.sim import PHYSICS_NAMES, STAGED_PHYSICS_NAMES, Simulator, get_physics, make_sim
+from quadmppi.sim import Simulator, get_physics, make_sim
 from quadmppi.sim.rollout import Flight, fly
 from quadmppi.tasks.families import TaskSpec, sample_tasks
 from quadmppi.tasks.trajectories import stack_samples
@@ -47,7 +47,8 @@ class DatasetConfig:
     """How a dataset is generated; stored in its metadata."""
 
     physics: str = "explicit"
-    """A registered physics name (``quadmppi.sim.PHYSICS_NAMES``, or a staged one: ``STAGED_PHYSICS_NAMES``)."""
+    """A registered physics name (``quadmppi.sim.PHYSICS_NAMES``, or a staged one: ``STAGED_PHYSICS``, where
+    ``register_physics`` puts a world plug-in)."""
     n_episodes: int = 100
     """Episodes (one task each)."""
     n_drones: int = 27
@@ -69,9 +70,9 @@ class DatasetConfig:
     test_fraction: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.physics not in PHYSICS_NAMES + STAGED_PHYSICS_NAMES:
-            raise ConfigError(f"physics={self.physics!r} unknown; allowed: {PHYSICS_NAMES} and the staged "
-                              f"{STAGED_PHYSICS_NAMES}")
+        if not isinstance(self.physics, str):
+            raise ConfigError(f"physics={self.physics!r} must be a registered physics name")
+        get_physics(self.physics)  # the registries as they are now (register_physics adds to them); names the allowed
         if self.low_altitude_fraction is None:
             object.__setattr__(self, "low_altitude_fraction", get_physics(self.physics).dataset_low_altitude_fraction)
         for name in ("n_episodes", "n_drones"):

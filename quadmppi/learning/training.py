@@ -138,7 +138,8 @@ def recipe(kind: str, physics: str) -> tuple[TrainConfig, MLPConfig | None]:
     """The training recipe and network config (None: the kind's default) of a learned model on a physics.
 
     What notebook 02 trains. 'mlp-paper' is the paper's everywhere (no history: that is the point); 'mlp-residual'
-    the Markov residual on the ideal worlds, :data:`REALISTIC_RESIDUAL` where the drone has realistic effects and
+    the Markov residual on the ideal worlds, :data:`REALISTIC_RESIDUAL` where the drone has realistic effects (or
+    motor dynamics of its own, ``Physics.motor_dynamics``, trained on the exact states) and
     :data:`FAMILY_RESIDUAL` where they are drawn per drone, both trained on the noisy view MPPI gives them
     (``input_noise``).
     """
@@ -146,9 +147,12 @@ def recipe(kind: str, physics: str) -> tuple[TrainConfig, MLPConfig | None]:
 
     from quadmppi.sim import RandomEffects, get_physics
 
-    cfg, effects = TrainConfig.default(kind), get_physics(physics).effects
-    if kind != "mlp-residual" or effects is None:
+    ph = get_physics(physics)
+    cfg, effects = TrainConfig.default(kind), ph.effects
+    if kind != "mlp-residual" or (effects is None and not ph.motor_dynamics):
         return cfg, None
+    if effects is None:  # a world whose motors lag unannounced (an external simulator): the history, exact states
+        return cfg, REALISTIC_RESIDUAL
     return replace(cfg, input_noise=True), FAMILY_RESIDUAL if isinstance(effects, RandomEffects) else REALISTIC_RESIDUAL
 
 

@@ -92,8 +92,8 @@ def physical_model(name: str, physics: str | Physics, device: str | torch.device
 
         return exact_model(ph.effects, aero=aero, damping=damping, device=device)
     if spec.oracle:
-        return AnalyticalModel(effects=ph.oracle_effects, device=device, name="oracle")
-    return AnalyticalModel(device=device)
+        return AnalyticalModel(ph.params, effects=ph.oracle_effects, device=device, name="oracle")
+    return AnalyticalModel(ph.params, device=device)  # the drone as its physics entry gives it (None: the CF2X)
 
 
 def _oracle_physics() -> list[str]:

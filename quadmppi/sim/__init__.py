@@ -15,12 +15,14 @@ from quadmppi.sim.effects import (
 from quadmppi.sim.explicit import ExplicitSim
 from quadmppi.sim.physics import (
     AERO_EFFECTS,
+    BACKENDS,
     PHYSICS,
     PHYSICS_NAMES,
     STAGED_PHYSICS,
     STAGED_PHYSICS_NAMES,
     Physics,
     get_physics,
+    register_physics,
 )
 
 
@@ -33,6 +35,12 @@ def make_sim(physics: str | Physics, n_drones: int, **kwargs: object) -> Simulat
     spec = get_physics(physics)
     if spec.effects is not None:
         kwargs.setdefault("effects", spec.effects)
+    if spec.backend not in BACKENDS:  # a world nobody here wrote (sim/world.py)
+        from quadmppi.sim.world import WorldSim
+
+        return WorldSim(n_drones, spec.backend, **kwargs)  # type: ignore[arg-type]
+    if spec.params is not None:
+        kwargs.setdefault("params", spec.params)
     if spec.backend == "explicit":
         return ExplicitSim(n_drones, **kwargs)
     from quadmppi.sim.pybullet import PyBulletSim
@@ -43,4 +51,4 @@ def make_sim(physics: str | Physics, n_drones: int, **kwargs: object) -> Simulat
 
 __all__ = ["AERO_EFFECTS", "PHYSICS", "PHYSICS_NAMES", "STAGED_PHYSICS", "STAGED_PHYSICS_NAMES", "Battery",
            "DrydenGust", "Effects", "EstimateNoise", "ExplicitSim", "Latency", "MotorLag", "ParamSpread", "Physics",
-           "RandomEffects", "Simulator", "Wind", "get_physics", "make_sim"]
+           "RandomEffects", "Simulator", "Wind", "get_physics", "make_sim", "register_physics"]

@@ -14,10 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import QuadParams
+from quadmppi.sim.crazyflow import crazyflow_params
 from quadmppi.sim.effects import Effects, RandomEffects
+from quadmppi.sim.world import WORLD_BACKENDS
 
 BACKENDS = ("explicit", "pybullet")
-"""Simulator backends: the paper's explicit physics (numpy) and the PyBullet rigid-body world."""
+"""Our simulator backends: the paper's explicit physics (numpy) and the PyBullet rigid-body world. A physics may also
+name a world backend of ``quadmppi.sim.world.WORLD_BACKENDS`` (a simulator nobody here wrote, e.g. 'crazyflow')."""
 AERO_EFFECTS = ("ground_effect", "drag", "downwash")
 """Aerodynamic extras the PyBullet backend can switch on."""
 LOW_ALTITUDE_DATA_FRACTION = 0.5
@@ -31,7 +35,7 @@ class Physics:
     name: str
     """The name used in file names, tables and parameters (e.g. 'pybullet-aero')."""
     backend: str
-    """Simulator backend, one of :data:`BACKENDS`."""
+    """Simulator backend, one of :data:`BACKENDS` or a registered world backend (``sim.world.WORLD_BACKENDS``)."""
     aero: tuple[str, ...] = ()
     """Aerodynamic extras switched on, a subset of :data:`AERO_EFFECTS` (PyBullet backend only)."""
     low_altitude: bool = False
@@ -46,10 +50,19 @@ class Physics:
     pid_inner_hz: float | None = None
     """Rate of the PID's attitude loop (Hz): None, the paper's 48 Hz cascade; 240, the physics rate, as the
     Crazyflie's firmware runs it (a lagged, late motor defeats a 48 Hz attitude loop)."""
+    params: QuadParams | None = None
+    """The drone as the controllers and the analytical model know it (None: the project's CF2X); a world backend's
+    entry gives its world's ``params``."""
+    motor_dynamics: bool = False
+    """True where the world's motors have dynamics (lag) that no entry in ``effects`` describes, as an external
+    simulator's may: the residual network then gets a history (``learning.training.recipe``)."""
 
     def __post_init__(self) -> None:
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"Physics {self.name!r}: backend={self.backend!r} unknown; allowed: {BACKENDS}")
+        if self.backend not in BACKENDS and self.backend not in WORLD_BACKENDS:
+            raise ConfigError(f"Physics {self.name!r}: backend={self.backend!r} unknown; allowed: {BACKENDS} or a "
+                              f"registered world backend {tuple(WORLD_BACKENDS)}")
+        if self.params is not None and not isinstance(self.params, QuadParams):
+            raise ConfigError(f"Physics {self.name!r}: params={self.params!r:.80} must be a QuadParams or None")
         bad = [a for a in self.aero if a not in AERO_EFFECTS]
         if bad:
             raise ConfigError(f"Physics {self.name!r}: aero effect(s) {bad} unknown; allowed: {AERO_EFFECTS}")
@@ -98,11 +111,32 @@ PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
 # Staged worlds: simulated, not yet in the default pipeline. Written ``Physics(name=...)`` so that the Makefile's
 # grep (`^ +Physics."name"`) skips them (`make report STAGED=1` adds them to every stage); tests/test_registry.py
 # checks that `make names` = PHYSICS_NAMES. Move an entry up into PHYSICS (as ``Physics("name", ...)``) when its
-# stages fit the build. Empty today: every simulated world is in the pipeline.
-STAGED_PHYSICS: dict[str, Physics] = {}
+# stages fit the build.
+STAGED_PHYSICS: dict[str, Physics] = {
+    p.name: p
+    for p in (
+        Physics(name="crazyflow", backend="crazyflow", params=crazyflow_params(), pid_inner_hz=240.0,
+                motor_dynamics=True,
+                description="crazyflow's first-principles Crazyflie (JAX): rotor dynamics (≈ 0.1 s), drag, its own "
+                            "parameters (quadmppi.sim.crazyflow; pip install -e '.[crazyflow]')"),
+    )
+}
 """Physics simulated but not yet in the default pipeline, by name."""
 STAGED_PHYSICS_NAMES: tuple[str, ...] = tuple(STAGED_PHYSICS)
 """The staged physics names."""
+
+
+def register_physics(physics: Physics) -> None:
+    """Add a physics (e.g. of a world plug-in) to :data:`STAGED_PHYSICS`.
+
+    ``make_sim``, ``evaluate``, the dataset and training then take its name; the pipeline's stages list it (with
+    ``STAGED=1``) only where its entry is written in this file.
+    """
+    if not isinstance(physics, Physics):
+        raise ConfigError(f"physics={physics!r:.80} must be a Physics")
+    if physics.name in PHYSICS or physics.name in STAGED_PHYSICS:
+        raise ConfigError(f"physics {physics.name!r} is already registered")
+    STAGED_PHYSICS[physics.name] = physics
 
 
 def get_physics(name: str | Physics) -> Physics:
