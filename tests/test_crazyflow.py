@@ -98,14 +98,14 @@ def test_its_rotors_lag_the_command_as_its_parameters_say():
 
 def test_its_own_controller_tracks_our_reference():
     from quadmppi.evaluation.runner import eval_tasks
-
-    trajectories = [t.trajectory() for t in eval_tasks(2)]
-    states, rotors = cf.fly_own_controller(trajectories, [1.0, 1.0])
-    assert states.shape == (49, 2, 13) and rotors.shape == (49, 2, 4)
     from quadmppi.tasks.trajectories import stack_samples
 
-    ref = stack_samples(trajectories, np.arange(49) * DT_CTRL)
+    ref = stack_samples([t.trajectory() for t in eval_tasks(2)], np.arange(49) * DT_CTRL)
+    states, rotors = cf.fly_own_controller(ref.pos, ref.vel, ref.acc, ref.yaw)
+    assert states.shape == (49, 2, 13) and rotors.shape == (49, 2, 4)
     assert np.linalg.norm(states[..., :3] - ref.pos, axis=-1).mean() < 0.1
+    with pytest.raises(ConfigError, match="must be"):
+        cf.fly_own_controller(ref.pos, ref.vel, ref.acc, ref.yaw[:, :1])
 
 
 def test_a_world_registry_names_what_is_wrong():

@@ -645,6 +645,7 @@ def test_bad_sampler_arguments_are_rejected(kw, match):
 # -- 11. callers ------------------------------------------------------------------------------------
 def test_run_table_gives_each_setup_its_q_preset(monkeypatch):
     """The evaluation passes a setup's Q preset to the quadcopter MPPI (the sampler config stays one)."""
+    from quadmppi.control import tracker
     from quadmppi.evaluation import runner
 
     seen = []
@@ -653,7 +654,7 @@ def test_run_table_gives_each_setup_its_q_preset(monkeypatch):
         seen.append((q, cfg))
         return quad_mppi(model, cfg, q=q, **kw)
 
-    monkeypatch.setattr(runner, "quad_mppi", spy)
+    monkeypatch.setattr(tracker, "quad_mppi", spy)
     cfg = MPPIConfig(K=8, T=2, ess=None)
     setups = [runner.Setup("explicit", "analytical", "mppi", q) for q in ("aggressive", "hand-tuned")]
     eps, _ = runner.run_table(setups, lambda ph, name: AnalyticalModel(), n_episodes=1, mppi_cfg=cfg,

@@ -16,7 +16,6 @@ package by the tests.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -126,32 +125,29 @@ class CrazyflowWorld:
         self.sim.close()
 
 
-def fly_own_controller(trajectories: Sequence[object], end_s: Sequence[float] | np.ndarray, seed: int = 0
+def fly_own_controller(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, yaw: np.ndarray, seed: int = 0
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Crazyflow's own position controller (its Mellinger state controller at 100 Hz) along our trajectories.
+    """Crazyflie's own position controller in crazyflow (its Mellinger state controller at 100 Hz) on a reference.
 
-    Each drone starts hovering at its trajectory's start; every 48 Hz step the controller gets the reference's
-    position, velocity, acceleration and yaw at that step, as our controllers do. Returns the states
-    (S+1, E, 13) at the control steps and the rotor speeds (S+1, E, 4) (RPM), S = ceil(max(end_s)·48).
+    ``pos``, ``vel``, ``acc`` (S+1, E, 3) (m, m/s, m/s², world) and ``yaw`` (S+1, E) (rad) are the reference at the
+    48 Hz control steps (``tasks.trajectories.stack_samples``). Each drone starts hovering at pos[0]; every step
+    the controller gets that step's position, velocity, acceleration and yaw, as our controllers do. Returns the
+    states (S+1, E, 13) at the control steps and the rotor speeds (S+1, E, 4) (RPM).
     """
-    from quadmppi.tasks.trajectories import stack_samples
-
-    end = np.asarray(end_s, dtype=float)
-    n_steps = int(np.ceil(end.max() / DT_CTRL))
-    times = np.arange(n_steps + 1) * DT_CTRL
-    ref = stack_samples(list(trajectories), times)  # (S+1, E, ·)
-    E = len(trajectories)
+    pos, vel, acc, yaw = (np.asarray(a, dtype=float) for a in (pos, vel, acc, yaw))
+    if pos.ndim != 3 or pos.shape[-1] != 3 or vel.shape != pos.shape or acc.shape != pos.shape \
+            or yaw.shape != pos.shape[:2]:
+        raise ConfigError(f"pos/vel/acc {pos.shape}/{vel.shape}/{acc.shape} must be (S+1, E, 3) and yaw {yaw.shape} "
+                          "(S+1, E)")
+    E = pos.shape[1]
     world = CrazyflowWorld(E, seed, control="state")
-    start = DroneState.hover(ref.pos[0], ref.yaw[0])
-    hover = np.full((E, 4), curve_rpm(MASS * GRAVITY / 4.0))
-    world.set_state(start.as_array(), hover)
+    world.set_state(DroneState.hover(pos[0], yaw[0]).as_array(), np.full((E, 4), curve_rpm(MASS * GRAVITY / 4.0)))
     per_step = round(DT_CTRL * INTEGRATION_HZ)
     states, rotors = [world.get_state()], [world.rotor_rpm]
-    for k in range(n_steps):
+    for k in range(pos.shape[0] - 1):
         cmd = np.zeros((E, 1, 16), dtype=np.float32)
-        cmd[:, 0, 0:3], cmd[:, 0, 3:6], cmd[:, 0, 6:9] = ref.pos[k], ref.vel[k], ref.acc[k]
-        half = 0.5 * ref.yaw[k]
-        cmd[:, 0, 11], cmd[:, 0, 12] = np.sin(half), np.cos(half)  # the yaw as a quaternion (x, y, z, w)
+        cmd[:, 0, 0:3], cmd[:, 0, 3:6], cmd[:, 0, 6:9] = pos[k], vel[k], acc[k]
+        cmd[:, 0, 11], cmd[:, 0, 12] = np.sin(0.5 * yaw[k]), np.cos(0.5 * yaw[k])  # yaw as a quaternion (x, y, z, w)
         world.sim.state_control(cmd)
         world.sim.step(per_step)
         states.append(world.get_state())

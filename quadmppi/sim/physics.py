@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import QuadParams
 from quadmppi.sim.crazyflow import crazyflow_params
-from quadmppi.sim.effects import Effects, RandomEffects
+from quadmppi.sim.effects import MOTOR_TAU_S, Effects, MotorLag, RandomEffects
 from quadmppi.sim.world import WORLD_BACKENDS
 
 BACKENDS = ("explicit", "pybullet")
@@ -115,6 +115,8 @@ PHYSICS_NAMES: tuple[str, ...] = tuple(PHYSICS)
 STAGED_PHYSICS: dict[str, Physics] = {
     p.name: p
     for p in (
+        Physics(name="pybullet-lag", backend="pybullet", effects=Effects(motor=MotorLag(MOTOR_TAU_S)),
+                pid_inner_hz=240.0, description="PyBullet with the Crazyflie's 72 ms first-order motor lag alone"),
         Physics(name="crazyflow", backend="crazyflow", params=crazyflow_params(), pid_inner_hz=240.0,
                 motor_dynamics=True,
                 description="crazyflow's first-principles Crazyflie (JAX): rotor dynamics (≈ 0.1 s), drag, its own "

@@ -1,0 +1,1 @@
+"""The experiment lag_survival (see its README.md)."""
