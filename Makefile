@@ -240,7 +240,7 @@ P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
 endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
-	$(RESULTS)/gen_episodes.parquet $(RESULTS)/plain_episodes.parquet
+	$(RESULTS)/gen_episodes.parquet $(RESULTS)/plain_episodes.parquet $(RESULTS)/actuators.csv
 # The committed search results (make tune) are flown as Table 1's "searched" rows: a new one reruns the evaluation.
 SEARCHED := $(wildcard experiments/recorded/searched/*.json)
 # What the report reads but `make report` does not rebuild (benchmarks, the search, frozen experiment tables;

@@ -8,9 +8,9 @@ import pytest
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.data.dataset import DatasetConfig, fly_episode
+from quadmppi.learning.identify import identified_model, identify_actuator
 from quadmppi.models.analytical import AnalyticalModel
 from quadmppi.models.history import MotorLagModel
-from quadmppi.learning.identify import identified_model, identify_actuator
 from quadmppi.sim import Effects, Latency, MotorLag, Physics, physics
 from quadmppi.tasks.families import sample_tasks
 
@@ -49,3 +49,20 @@ def test_identification_names_what_is_wrong() -> None:
         identify_actuator(pd.DataFrame(), taus=(0.05,))
     with pytest.raises(ConfigError, match="lack column"):
         identify_actuator(pd.DataFrame({"episode": [0]}))
+
+
+def test_get_model_gives_the_analytical_model_its_worlds_actuator(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    from quadmppi.data.dataset import generate_dataset
+    from quadmppi.learning.checkpoints import get_model
+    from quadmppi.learning.identify import world_actuator
+
+    monkeypatch.setitem(physics.STAGED_PHYSICS, "lag-test",
+                        Physics("lag-test", "explicit", effects=Effects(motor=MotorLag(0.06), latency=Latency(3))))
+    generate_dataset(DatasetConfig("lag-test", n_episodes=4, n_drones=4), tmp_path, progress=False, workers=1)
+    world_actuator.cache_clear()
+    model = get_model("lag-test", "analytical", tmp_path / "models", tmp_path)
+    assert isinstance(model, MotorLagModel) and model.name == "analytical"
+    assert (model.tau_s, model.latency) == (0.06, 3)
+    # without its dataset the analytical model is the nominal one
+    assert type(get_model("explicit", "analytical", tmp_path / "models", tmp_path / "none")) is AnalyticalModel
+    world_actuator.cache_clear()

@@ -125,3 +125,22 @@ def test_the_pid_commands_through_its_drones_motor_map(params):
         rpm = PIDController(1, p).compute(far_below, [0.0, 0.0, 50.0])  # 49.5 m below its target: full thrust
         assert rpm == pytest.approx(np.full((1, 4), top), rel=1e-9)
     assert fast.max_rpm > CF_PWM_TO_RPM_SLOPE * PWM_FULL + CF_PWM_TO_RPM_OFFSET  # beyond the Crazyflie's ceiling
+
+
+def test_the_lowest_motor_speed_is_a_parameter_every_controller_respects(params):
+    from quadmppi.control.pid import PIDController
+    from quadmppi.control.quad import quad_mppi
+    from quadmppi.core.state import DroneState
+    from quadmppi.models.analytical import AnalyticalModel
+    from quadmppi.sim import ExplicitSim
+
+    idle = QuadParams.from_si(params.mass, params.inertia, params.kf_si, params.km_si, params.max_speed, params.arm,
+                              min_speed=1100.0)  # 10 504 RPM, above the PID's PWM floor (9456 RPM)
+    assert idle.min_rpm == pytest.approx(1100.0 * 60 / (2 * math.pi), rel=1e-12) and params.min_rpm == 0.0
+    far_above = DroneState.hover(np.array([[0.0, 0.0, 50.0]]))
+    assert PIDController(1, idle).compute(far_above, [0.0, 0.0, 0.5]) == pytest.approx(np.full((1, 4), idle.min_rpm))
+    assert ExplicitSim(1, params=idle).check_rpm(np.zeros((1, 4))) == pytest.approx(np.full((1, 4), idle.min_rpm))
+    mppi = quad_mppi(AnalyticalModel(idle), params=idle)
+    assert float(mppi.u_min.min()) == pytest.approx(idle.min_rpm, rel=1e-6)
+    with pytest.raises(ConfigError, match="min_rpm"):
+        replace(params, min_rpm=params.hover_rpm)

@@ -45,7 +45,7 @@ def mix(thrust: np.ndarray, torque: np.ndarray, params: QuadParams | None = None
     p = params or cf2x()
     wrench = np.concatenate([np.asarray(thrust, dtype=float)[..., None], np.asarray(torque, dtype=float)], -1)
     w2 = wrench @ np.linalg.inv(wrench_matrix(p)).T
-    return np.sqrt(np.clip(w2, 0.0, p.max_rpm**2))
+    return np.sqrt(np.clip(w2, p.min_rpm**2, p.max_rpm**2))
 
 
 def _wrench_rpm(mid: TrajectorySample, start: TrajectorySample, end: TrajectorySample, p: QuadParams,

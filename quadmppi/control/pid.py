@@ -309,4 +309,4 @@ class PIDController:
         torque = np.clip(torque, -g.torque_clip, g.torque_clip)
 
         pwm = np.clip(thrust_pwm[:, None] + torque @ self.mixer.T, PWM_MIN, PWM_MAX)
-        return np.clip(slope * pwm + offset, 0.0, self.params.max_rpm)
+        return np.clip(slope * pwm + offset, self.params.min_rpm, self.params.max_rpm)

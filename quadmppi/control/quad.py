@@ -49,7 +49,7 @@ def quad_mppi(
     per-step work of :data:`EXTENDED_MPPI` (the feed-forward, the re-solved plan, the error estimates).
 
     The cost has Q ``q`` (a preset name, a 12-vector diagonal or a 12×12 matrix), ``crash_cost`` and
-    ``terminal_weight``; motor speeds are clamped to [0, params.max_rpm], the nominal filled with
+    ``terminal_weight``; motor speeds are clamped to [params.min_rpm, params.max_rpm], the nominal filled with
     params.hover_rpm on all 4 motors (so ``cfg.sigma`` is a fraction of HOVER_RPM) and the crash
     height is params.collision_height / 2.
 
@@ -67,4 +67,4 @@ def quad_mppi(
                         device=kw.get("device", "cpu"))
     kw.setdefault("observe", OBSERVED)
     kw.setdefault("sloped", SLOPED)
-    return MPPI(model, cost, cfg, 0.0, p.max_rpm, np.full(4, p.hover_rpm), **kw)
+    return MPPI(model, cost, cfg, p.min_rpm, p.max_rpm, np.full(4, p.hover_rpm), **kw)

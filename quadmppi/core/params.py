@@ -99,6 +99,9 @@ class QuadParams:
     yaw_signs: tuple[float, float, float, float] = (-1.0, 1.0, -1.0, 1.0)
     """Sign of each motor's reaction torque about body z: τz = km·Σ s_i·ω_i² (−1: the rotor spins
     counter-clockwise seen from above, so its drag turns the body clockwise; two of each)."""
+    min_rpm: float = 0.0
+    """The lowest speed the motors are commanded to (RPM): an idle speed, or the speed of a minimum thrust; 0 for
+    the CF2X. MPPI's samples, the PID and the simulators clip to [min_rpm, :attr:`max_rpm`]."""
     pwm_to_rpm: tuple[float, float] = (CF_PWM_TO_RPM_SLOPE, CF_PWM_TO_RPM_OFFSET)
     """The motor driver's map RPM = a·PWM + b for PWM in [0, PWM_FULL] ((RPM per PWM unit, RPM)): what the PID
     commands through (its ceiling is min(a·PWM_FULL + b, :attr:`max_rpm`)). Default: the Crazyflie 2.x map."""
@@ -122,6 +125,9 @@ class QuadParams:
         if a is None or not a > 0 or not b >= 0:
             raise ConfigError(f"QuadParams.pwm_to_rpm={self.pwm_to_rpm!r} must be (a > 0 RPM per PWM unit, b ≥ 0 RPM): "
                               "the motor map RPM = a·PWM + b")
+        if not 0.0 <= self.min_rpm < self.hover_rpm:
+            raise ConfigError(f"QuadParams.min_rpm={self.min_rpm!r} must be in [0, hover speed {self.hover_rpm:.1f}) "
+                              "(RPM): the motors must be able to go below hover")
         motors = self.motor_positions
         try:
             motors = np.asarray(motors, dtype=float)
@@ -170,7 +176,8 @@ class QuadParams:
 
     @classmethod
     def from_si(cls, mass: float, inertia: tuple[float, float, float], kf: float, km: float, max_speed: float,
-                arm: float, motor_positions: np.ndarray | None = None, **kw: object) -> QuadParams:
+                arm: float, motor_positions: np.ndarray | None = None, min_speed: float = 0.0,
+                **kw: object) -> QuadParams:
         """A quadcopter from SI coefficients.
 
         Args:
@@ -182,12 +189,13 @@ class QuadParams:
             arm: centre-to-motor distance L (m).
             motor_positions: (4, 3) body-frame motor positions (m); default (±L/√2, ±L/√2, 0), the X layout in the
                 Crazyflie's order 0 (+,−), 1 (−,−), 2 (−,+), 3 (+,+).
+            min_speed: the motors' lowest commanded speed (rad/s), 0 by default (sets ``min_rpm``).
             kw: any other field (``gravity``, ``yaw_signs``, ``pwm_to_rpm``, ``prop_radius``, the aerodynamic and
                 collision fields); those not given are the CF2X's, except ``pwm_to_rpm``, which defaults to the
                 Crazyflie map scaled so that full PWM gives ``max_speed``.
         """
         names = {f.name for f in fields(cls)}
-        derived = {"kf", "km", "thrust2weight", "mass", "inertia", "arm", "motor_positions"}
+        derived = {"kf", "km", "thrust2weight", "mass", "inertia", "arm", "motor_positions", "min_rpm"}
         bad = sorted(set(kw) - (names - derived))
         if bad:
             raise ConfigError(f"QuadParams.from_si: unknown or derived field(s) {bad}; allowed: "
@@ -211,7 +219,8 @@ class QuadParams:
         rest = {f.name: getattr(base, f.name) for f in fields(cls) if f.name not in derived}
         return cls(mass=float(mass), inertia=tuple(float(v) for v in inertia), arm=float(arm),  # type: ignore[arg-type]
                    kf=kf * RAD_S_PER_RPM**2, km=km * RAD_S_PER_RPM**2, thrust2weight=t2w,
-                   motor_positions=np.asarray(motor_positions, dtype=float), **{**rest, **kw})
+                   motor_positions=np.asarray(motor_positions, dtype=float), min_rpm=min_speed / RAD_S_PER_RPM,
+                   **{**rest, **kw})
 
     @property
     def max_thrust(self) -> float:

@@ -162,14 +162,21 @@ def get_model(physics: str, name: str, models_dir: str | Path = "models", data_d
               device: str | torch.device = "cpu") -> AnalyticalModel | LearnedModel:
     """Any registered model for a physics.
 
-    'analytical' and 'oracle' are built from the physics, a learned one is loaded from
-    ``models_dir/<physics>-<name>.pt`` and checked against the hash in ``data_dir/<physics>.json``
-    (a missing metadata file is refused: the checkpoint could not be verified).
+    'oracle' is built from the physics; 'analytical' too, with its actuator (motor time constant and latency)
+    identified from the physics' dataset ``data_dir/<physics>.parquet`` (``learning.identify.world_actuator``: none
+    on the ideal worlds, where it is the plain analytical model); without that dataset it is the nominal one. A
+    learned one is loaded from ``models_dir/<physics>-<name>.pt`` and checked against the hash in
+    ``data_dir/<physics>.json`` (a missing metadata file is refused: the checkpoint could not be verified).
     """
     import json
 
     from quadmppi.models.registry import get_model_spec, physical_model
 
+    if name == "analytical" and (Path(data_dir) / f"{physics}.parquet").exists():
+        from quadmppi.learning.identify import identified_model, world_actuator
+        from quadmppi.sim import get_physics
+
+        return identified_model(world_actuator(physics, str(data_dir)), get_physics(physics).params, device)
     if not get_model_spec(name).learned:
         return physical_model(name, physics, device=device)
     meta = Path(data_dir) / f"{physics}.json"

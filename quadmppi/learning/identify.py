@@ -13,6 +13,8 @@ bit for bit). :func:`identified_model` builds the model MPPI flies.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -28,6 +30,8 @@ LATENCY_GRID: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6)
 """Candidate command latencies (240 Hz substeps: 0–25 ms)."""
 MIN_GAIN = 0.2
 """A lag is kept only where it lowers the lag-free model's one-step error by at least this fraction."""
+IDENTIFY_EPISODES = 10
+"""Training episodes of a world's dataset that :func:`world_actuator` fits on (27 drones each in the pipeline's)."""
 OBSERVED = slice(7, 13)
 """The predicted components that are scored: velocity (m/s) and body rates (rad/s)."""
 
@@ -145,3 +149,18 @@ def identified_model(fit: ActuatorFit, params: QuadParams | None = None, device:
     from quadmppi.models.history import MotorLagModel
 
     return MotorLagModel(params, tau_s=fit.tau_s, latency_substeps=fit.latency_substeps, device=device, name=name)
+
+
+@cache
+def world_actuator(physics: str, data_dir: str) -> ActuatorFit:
+    """The actuator of ``physics``, identified from its dataset ``data_dir/<physics>.parquet``.
+
+    Fitted on the first :data:`IDENTIFY_EPISODES` training episodes; cached per process; ConfigError names a
+    missing dataset.
+    """
+    from quadmppi.data.dataset import load_dataset
+    from quadmppi.sim import get_physics
+
+    train = load_dataset(Path(data_dir) / f"{physics}.parquet").split("train")
+    train = train[train["episode"].isin(sorted(train["episode"].unique())[:IDENTIFY_EPISODES])]
+    return identify_actuator(train, get_physics(physics).params)

@@ -250,12 +250,12 @@ class Simulator(ABC):
         return DroneState(x[:, 0:3], x[:, 3:7], x[:, 7:10], x[:, 10:13], self._crashed.copy())
 
     def check_rpm(self, rpm: npt.ArrayLike) -> np.ndarray:
-        """Validated motor speeds (N, 4) clipped to [0, MAX_RPM]; text, NaN or inf raise ConfigError."""
+        """Validated motor speeds (N, 4) clipped to [params.min_rpm, MAX_RPM]; text, NaN or inf raise ConfigError."""
         try:
             arr = np.asarray(rpm, dtype=float)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"rpm={rpm!r:.80} is not an array of numbers ({exc}); expected ({self.n_drones}, 4) "
-                              f"motor speeds in [0, {self.params.max_rpm:.1f}] RPM") from None
+                              f"motor speeds in [{self.params.min_rpm:.1f}, {self.params.max_rpm:.1f}] RPM") from None
         if arr.shape == (4,) and self.n_drones == 1:
             arr = arr[None]
         if arr.shape != (self.n_drones, 4):
@@ -263,8 +263,8 @@ class Simulator(ABC):
         if not np.all(np.isfinite(arr)):
             bad = np.argwhere(~np.isfinite(arr))[0]
             raise ConfigError(f"rpm[{bad[0]}, {bad[1]}]={arr[tuple(bad)]} is not finite; "
-                              f"RPM must be in [0, {self.params.max_rpm:.1f}]")
-        return np.clip(arr, 0.0, self.params.max_rpm)
+                              f"RPM must be in [{self.params.min_rpm:.1f}, {self.params.max_rpm:.1f}]")
+        return np.clip(arr, self.params.min_rpm, self.params.max_rpm)
 
     def close(self) -> None:  # noqa: B027 (optional hook, not abstract)
         """Release backend resources (no-op by default)."""

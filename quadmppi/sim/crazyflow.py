@@ -58,7 +58,7 @@ def crazyflow_params() -> QuadParams:
     """Crazyflow's CF2X (``cf2x_L250``) in quadmppi's units: what our PID and analytical model are told.
 
     Our models' thrust is kf·ω²: kf (and km) are its curves' values at hover divided by ω_hover², exact at hover
-    and ≈ 2 % off at the speed limits (its curve has a linear term); the maximum speed is its thrust limit's.
+    and ≈ 2 % off at the speed limits (its curve has a linear term); the speed limits are its thrust limits'.
     Its rotor dynamics and drag are what our analytical model does not know.
     """
     hover = curve_rpm(MASS * GRAVITY / 4.0)
@@ -66,8 +66,9 @@ def crazyflow_params() -> QuadParams:
     km = (TORQUE_CURVE[1] * hover + TORQUE_CURVE[2] * hover**2) / hover**2  # N·m/RPM²
     rpm_si = (2.0 * math.pi / 60.0) ** 2
     top = curve_rpm(THRUST_LIMITS[1]) * 2.0 * math.pi / 60.0
+    idle = curve_rpm(THRUST_LIMITS[0]) * 2.0 * math.pi / 60.0
     return QuadParams.from_si(MASS, INERTIA, kf / rpm_si, km / rpm_si, top, ARM_TO_AXIS * math.sqrt(2.0),
-                              gravity=GRAVITY)
+                              min_speed=idle, gravity=GRAVITY)
 
 
 class CrazyflowWorld:
@@ -82,6 +83,9 @@ class CrazyflowWorld:
         except ImportError as exc:
             raise ConfigError(f"the crazyflow world needs crazyflow ({exc}); install: pip install -e '.[crazyflow]'"
                               ) from exc
+        except RuntimeError as exc:  # scipy imported before quadmppi without SCIPY_ARRAY_API=1
+            raise ConfigError("crazyflow needs scipy's array-API mode: import quadmppi before scipy, or set "
+                              f"SCIPY_ARRAY_API=1 in the environment ({exc})") from exc
         if control not in ("rotor_vel", "state"):
             raise ConfigError(f"control={control!r} unknown; allowed: ('rotor_vel', 'state')")
         self._jnp = jnp
