@@ -136,3 +136,19 @@ def test_the_readmes_own_loop_runs_as_written() -> None:
            "my_simulator": lambda state, rpm: sim.step(rpm)}
     exec(code, env)  # noqa: S102 - the README's own example
     assert env["rpm"].shape == (2, 4) and sim.time == pytest.approx(3 * DT_CTRL)
+
+
+def test_mppi_reads_its_own_estimate_only_where_the_models_compute_the_same() -> None:
+    from quadmppi.control.tracker import same_physics
+    from quadmppi.core.params import cf2x
+    from quadmppi.models.history import MotorLagModel
+
+    ref = AnalyticalModel(cf2x())
+    assert same_physics(AnalyticalModel(), ref)
+    assert not same_physics(AnalyticalModel(effects=("drag",)), ref)
+    assert not same_physics(AnalyticalModel(replace(cf2x(), mass=0.03)), ref)
+    assert not same_physics(MotorLagModel(), ref)
+    ctrl = MPPITracker(AnalyticalModel(), replace(EXTENDED_MPPI, K=32))
+    trajectories = _trajectories(1)
+    ctrl.reset(_start(trajectories), trajectories)
+    assert ctrl._shared

@@ -199,6 +199,8 @@ class MPPITracker:
             ff_ref = AnalyticalModel(p)
             self._ff_est = ErrorEstimate(ReferencePlusTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref,
                                          OBSERVED, cfg.error_gain, E, slope=cfg.error_slope, sloped=SLOPED)
+            # where MPPI's own model is that analytical model, its estimate is the same numbers: read it, once
+            self._shared = same_physics(mppi.model, ff_ref)
             self._obs_ref = [i - 1 for i in OBSERVED]  # the observed state components' columns of the reference rows
         elif cfg.nominal == "feedforward":
             ff = feedforward_rpm(ep.trajectories, times[:-1], p)
@@ -245,10 +247,12 @@ class MPPITracker:
         now = state.as_array()[active]  # (n, 13)
         x = torch.as_tensor(now, dtype=torch.float32)
         if self._plan is not None:
-            mppi.update_estimate(x)
-            d = self._ff_est.update(x, active).T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
+            own = mppi.update_estimate(x)
+            est = own if self._shared else self._ff_est.update(x, active)
+            d = est.T.numpy().astype(np.float64) / DT_CTRL  # (n, 6) m/s², rad/s²
             if cfg.error_slope:  # along the reference: d + c·(z_ref(t) − z now), (n, T, 6)
-                c = self._ff_est.slopes(active).T.numpy().astype(np.float64) / DT_CTRL
+                c = (mppi.slope.slope if self._shared else self._ff_est.slopes(active)).T.numpy().astype(np.float64)
+                c = c / DT_CTRL
                 z_ref = np.swapaxes(self._ref[k:k + horizon, active][..., self._obs_ref], 0, 1)
                 z_now = now[:, OBSERVED]
                 d = d[:, None] + c[:, None] * (z_ref - z_now[:, None])
@@ -259,11 +263,25 @@ class MPPITracker:
             r_k = self._ref_t[sel, k + 1:k + 1 + horizon]
             u_ff = None if self._ff_t is None else self._ff_t[sel, k:k + horizon]
         rpm[active] = mppi.command(x, r_k, u_ff)
-        if self._plan is not None:
+        if self._plan is not None and not self._shared:
             self._ff_est.applied(mppi.last_state if mppi.extra_dim else x, rpm[active], active)
         if len(active) == ep.E:
             self.step_ms.append((time.perf_counter() - t0) * 1e3)
         return rpm
+
+
+def same_physics(model: object, reference: object) -> bool:
+    """Whether ``model`` computes exactly what the plain analytical ``reference`` does.
+
+    Same class, drone and substeps; no effects, wind or history: then their one-step predictions, and so their error
+    estimates, are the same bits.
+    """
+    from quadmppi.models.analytical import AnalyticalModel
+
+    return (type(model) is AnalyticalModel and type(reference) is AnalyticalModel
+            and model.params == reference.params and model.substeps == reference.substeps
+            and model.effects == reference.effects == () and model.wind is None and reference.wind is None
+            and not getattr(model, "extra_dim", 0))
 
 
 def make_controller(controller: str, model: RolloutModel | None = None, **kw: object) -> PIDTracker | MPPITracker:

@@ -164,8 +164,12 @@ def peer_speedup(bench: pd.DataFrame | None, model: str, episodes: int = 1) -> t
 
 
 def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFrame | None,
-                targets: pd.DataFrame | None, bench: pd.DataFrame | None) -> list[str]:
-    """The key results as short markdown sentences, every number from the build's results."""
+                targets: pd.DataFrame | None, bench: pd.DataFrame | None,
+                actuators: pd.DataFrame | None = None) -> list[str]:
+    """The key results as short markdown sentences, every number from the build's results.
+
+    ``actuators``: results/actuators.csv (the identified actuator of each world), named where a world has one.
+    """
     out = []
     rep = reproduction_table(t1)
     if rep["ours: position (m)"].notna().any():
@@ -186,9 +190,11 @@ def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFram
         vs_o = paired(episodes, ph, "oracle", "mlp-residual")
         out.append(f"**In `{ph}`** (motor lag, latency, battery sag, wind, estimate noise"
                    + (", a new drone every episode" if ph.endswith("random") else "")
-                   + f") MPPI with the analytical model crashes on {fmt_percent(a.crash_rate)} of the episodes; "
-                   f"with the residual network it flies {fmt_number(res.pos_err_mean)} m with "
-                   f"{fmt_percent(res.crash_rate)} crashed, {ratio_text(vs_o)} the exact model's error.")
+                   + ") MPPI with the analytical model, its actuator identified from the world's dataset"
+                   + (f" ({_actuator(actuators, ph)})" if _actuator(actuators, ph) else "")
+                   + f", flies {fmt_number(a.pos_err_mean)} m with {fmt_percent(a.crash_rate)} crashed; with the "
+                   f"residual network {fmt_number(res.pos_err_mean)} m with {fmt_percent(res.crash_rate)} crashed, "
+                   f"{ratio_text(vs_o)} the exact model's error.")
     if targets is not None and len(targets) and "all" in set(targets["family"]):
         allrow = targets.set_index("family").loc["all"]
         met = [f for f, ok in zip(targets["family"], targets["target_50pct_met"], strict=True) if ok and f != "all"]
@@ -209,3 +215,106 @@ def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFram
                    f"{fmt_number(hi, 2)}× faster than the faster of pytorch_mppi's eager and compiled steps (one "
                    "drone, same K, T and cost).")
     return out
+
+
+# -- the physical model's actuator and the worlds whose motors lag ---------------------------------------------
+
+LAG_ROWS = {"pid": "PID", "mppi-analytical": "MPPI · analytical, nominal",
+            "mppi-identified": "MPPI · analytical, identified actuator", "mppi-mlp-residual": "MPPI · mlp-residual",
+            "crazyflow-mellinger": "crazyflow's own Mellinger"}
+"""The rows of ``experiments/lag_survival``'s table in words."""
+
+
+def _actuator(actuators: pd.DataFrame | None, physics: str) -> str:
+    """'τ_m 72 ms, latency 4 substeps (17 ms)' or 'no lag' for a world of results/actuators.csv ('' if absent)."""
+    if actuators is None or physics not in set(actuators.physics):
+        return ""
+    a = actuators.set_index("physics").loc[physics]
+    if a.tau_ms == 0 and a.latency_substeps == 0:
+        return "no lag"
+    return f"τ_m {a.tau_ms:.0f} ms, latency {int(a.latency_substeps)} substeps ({a.latency_substeps / 0.24:.1f} ms)"
+
+
+def headline_claim(t1: pd.DataFrame, episodes: pd.DataFrame, actuators: pd.DataFrame | None) -> str:
+    """The page's one-sentence claim, from the realistic world's rows."""
+    out = ("A residual network inside MPPI flies a simulated Crazyflie as accurately as the exact model in the ideal "
+           "worlds")
+    a, r, o = (row(t1, "realistic", m) for m in ("analytical", "mlp-residual", "oracle"))
+    if a is not None and r is not None and o is not None:
+        lag = _actuator(actuators, "realistic")
+        out += (f"; where the motors lag (`realistic`) the physical model flies once its actuator is identified from "
+                f"data{f' ({lag})' if lag else ''}: {fmt_number(a.pos_err_mean)} m with "
+                f"{fmt_percent(a.crash_rate)} crashed, against {fmt_number(r.pos_err_mean)} m for the residual "
+                f"network and {fmt_number(o.pos_err_mean)} m for the exact model")
+    return out + "."
+
+
+def headline_conclusion(t1: pd.DataFrame, episodes: pd.DataFrame) -> str:
+    """The key results' closing sentence: the residual's worst paired ratio to the oracle, the crash-free worlds."""
+    worlds = [ph for ph in dict.fromkeys(t1.physics) if row(t1, ph, "oracle") is not None]
+    ratios = [r for r in (paired(episodes, ph, "oracle", "mlp-residual") for ph in worlds) if r is not None]
+    flying = [ph for ph in dict.fromkeys(t1.physics)
+              if (a := row(t1, ph, "analytical")) is not None and a.crash_rate == 0]
+    out = "MPPI flies every world with the residual network"
+    if ratios:
+        worst = max(1 - r.rel_improvement for r in ratios)
+        out += f" at most {fmt_number(worst)}× the exact model's error where there is one"
+    return out + (f"; with the physical model and its identified actuator it flies {len(flying)} of "
+                  f"{t1.physics.nunique()} worlds without a crash.")
+
+
+def realistic_conclusion(t1: pd.DataFrame, episodes: pd.DataFrame, worlds: list[str]) -> str:
+    """What the realistic worlds' table shows, world by world, from its rows."""
+    parts = []
+    for ph in worlds:
+        a, pid = row(t1, ph, "analytical"), row(t1, ph, PID, "none")
+        res = paired(episodes, ph, "analytical", "mlp-residual")
+        if a is None:
+            continue
+        parts.append(f"on `{ph}` MPPI · analytical flies {fmt_number(a.pos_err_mean)} m with "
+                     f"{fmt_percent(a.crash_rate)} crashed, the residual network {ratio_text(res)} its error"
+                     + (f", the PID crashes on {fmt_percent(pid.crash_rate)}" if pid is not None else ""))
+    return ("; ".join(parts) + ".") if parts else "no realistic world was flown."
+
+
+def actuator_table(actuators: pd.DataFrame) -> pd.DataFrame:
+    """results/actuators.csv for the page."""
+    return pd.DataFrame({"world": actuators.physics, "τ_m (ms)": actuators.tau_ms,
+                         "latency (substeps)": actuators.latency_substeps,
+                         "latency (ms)": actuators.latency_substeps / 0.24,
+                         "one-step error, identified": actuators.error,
+                         "one-step error, without lag": actuators.error_lag_free,
+                         "flights fitted": actuators.n_flights})
+
+
+def actuator_conclusion(actuators: pd.DataFrame) -> str:
+    """Which worlds the fit finds a lag in, and how much of the lag-free error it explains."""
+    none = [ph for ph in actuators.physics if _actuator(actuators, ph) == "no lag"]
+    lagged = actuators[~actuators.physics.isin(none)]
+    parts = [f"`{r.physics}`: {_actuator(actuators, r.physics)}, {fmt_percent(1 - r.error / r.error_lag_free)} "
+             "of the lag-free model's one-step error explained" for r in lagged.itertuples()]
+    return ((f"no lag is found in {', '.join(f'`{w}`' for w in none)}, where MPPI · analytical is the plain "
+             "analytical model" if none else "every world has a lag")
+            + ("; " + "; ".join(parts) if parts else "") + ".")
+
+
+def lag_survival_table(lagged: pd.DataFrame) -> pd.DataFrame:
+    """experiments/lag_survival's rows for the page."""
+    return pd.DataFrame({"world": lagged.physics, "controller · model": lagged.row.map(LAG_ROWS).fillna(lagged.row),
+                         "episodes": lagged.n_episodes, "position error (m)": lagged.pos_err_mean,
+                         "95 % CI low": lagged.pos_err_ci_lo, "95 % CI high": lagged.pos_err_ci_hi,
+                         "crash rate": lagged.crashes / lagged.n_episodes, "|Δu| (RPM/step)": lagged.du_mean})
+
+
+def lag_survival_conclusion(lagged: pd.DataFrame) -> str:
+    """Per world: the nominal model's crashes against the identified one's and the PID's."""
+    parts = []
+    for ph, g in lagged.groupby("physics", sort=False):
+        r = g.set_index("row")
+        if not {"mppi-analytical", "mppi-identified", "pid"} <= set(r.index):
+            continue
+        n, i = r.loc["mppi-analytical"], r.loc["mppi-identified"]
+        parts.append(f"on `{ph}` the nominal model crashes {int(n.crashes)} of {int(n.n_episodes)} episodes, the "
+                     f"identified one {int(i.crashes)} ({fmt_number(i.pos_err_mean)} m), the PID "
+                     f"{int(r.loc['pid'].crashes)}")
+    return ("; ".join(parts) + ".") if parts else "no lagged world was flown."
