@@ -1,0 +1,1 @@
+"""The experiment tracker_overhead (see its README.md)."""
