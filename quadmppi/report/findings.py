@@ -208,7 +208,9 @@ def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFram
             if len(ideal):
                 out.append(f"**On shapes no tuning saw**, MPPI · analytical's mean error is "
                            f"{fmt_number(ideal['MPPI ÷ PID'].min())}–{fmt_number(ideal['MPPI ÷ PID'].max())}× the "
-                           "PID's in the ideal worlds.")
+                           "PID's in the ideal worlds"
+                           + (f" and {fmt_number(g['MPPI ÷ PID'].max())}× at most in every world" if len(g) > len(ideal)
+                              else "") + ".")
     lo, hi = peer_speedup(bench, "analytical")
     if np.isfinite(lo):
         out.append(f"**Speed**: one compiled MPPI step with the analytical model is {fmt_number(lo, 2)}–"

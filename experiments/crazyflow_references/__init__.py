@@ -1,0 +1,1 @@
+"""The experiment crazyflow_references (see its README.md)."""
