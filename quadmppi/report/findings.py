@@ -301,8 +301,13 @@ def actuator_conclusion(actuators: pd.DataFrame) -> str:
 
 
 def lag_survival_table(lagged: pd.DataFrame) -> pd.DataFrame:
-    """experiments/lag_survival's rows for the page."""
-    return pd.DataFrame({"world": lagged.physics, "controller · model": lagged.row.map(LAG_ROWS).fillna(lagged.row),
+    """experiments/lag_survival's rows for the page.
+
+    Its worlds are marked as a recorded run: its realistic rows are not this build's Table 1, so the page's row
+    check must not pair them.
+    """
+    return pd.DataFrame({"world": lagged.physics + " (recorded run)",
+                         "controller · model": lagged.row.map(LAG_ROWS).fillna(lagged.row),
                          "episodes": lagged.n_episodes, "position error (m)": lagged.pos_err_mean,
                          "95 % CI low": lagged.pos_err_ci_lo, "95 % CI high": lagged.pos_err_ci_hi,
                          "crash rate": lagged.crashes / lagged.n_episodes, "|Δu| (RPM/step)": lagged.du_mean})
