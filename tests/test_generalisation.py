@@ -7,7 +7,7 @@ import pytest
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.data.dataset import DatasetConfig
-from quadmppi.evaluation.runner import EVAL_SEED, _task_set, eval_tasks
+from quadmppi.evaluation.runner import EVAL_SEED, eval_tasks, task_set_trajectories
 from quadmppi.tasks.families import TASK_KINDS, sample_tasks
 from quadmppi.tasks.generalisation import (
     GEN_HEIGHT_RANGE,
@@ -90,10 +90,10 @@ def test_circle_mean_speed_and_immediate_start():
 
 
 def test_task_set_columns_and_bad_names():
-    trajs, cols = _task_set("gen-report", 8, 0, "explicit")
+    trajs, cols = task_set_trajectories("gen-report", 8, 0, "explicit")
     assert len(trajs) == 8 and cols["task"][:4] == list(GEN_SHAPES) and "start" in cols
     with pytest.raises(ConfigError, match="task_set='gen' unknown"):
-        _task_set("gen", 8, 0, "explicit")
+        task_set_trajectories("gen", 8, 0, "explicit")
     with pytest.raises(ConfigError, match="split='test' unknown"):
         gen_tasks(4, "test")
     with pytest.raises(ConfigError, match="shape='line' unknown"):

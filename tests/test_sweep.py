@@ -50,7 +50,8 @@ def test_run_sweep_replaces_one_knob_and_passes_the_rest(monkeypatch):
                                                           (64, 6, 0.08, 20.0), (64, 6, 0.05, 5.0)]
     assert all(c.seed == 3 and c.lam == base.lam for c in cfgs)  # everything else as given
     assert all(c["setups"] == [SWEEP_SETUP] and c["n"] == 2 and c["seed"] == 7 for c in calls)
-    assert all(c["kw"] == {"device": "cpu", "max_duration_s": 0.5, "progress": False} for c in calls)
+    assert all(c["kw"] == {"device": "cpu", "max_duration_s": 0.5, "progress": False, "cache": None,
+                           "setup_lines": False} for c in calls)
     first = out.iloc[0]
     assert first.pos_err_mean == pytest.approx(64.0) and first.rot_err_mean == pytest.approx(0.2)
     assert first.du_mean == pytest.approx(20.0)

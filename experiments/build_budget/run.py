@@ -26,11 +26,11 @@ def run_arithmetic(args: argparse.Namespace) -> None:
     from quadmppi.evaluation.runner import (
         SEARCHED,
         Setup,
-        _task_set,
         generalisation_setups,
         search_bases,
         searched_settings,
         table_setups,
+        task_set_trajectories,
     )
     from quadmppi.learning.checkpoints import get_model
     from quadmppi.models.folded import FoldedMLP, _tanh
@@ -119,7 +119,7 @@ def run_arithmetic(args: argparse.Namespace) -> None:
                         Path(a.searched_dir) / f"{s.physics}-{s.model}.json", base, s.physics, s.model
                     )
                     K, T = cfg.K, cfg.T
-                trajs, _ = _task_set(task_set, n, 12345, s.physics)
+                trajs, _ = task_set_trajectories(task_set, n, 12345, s.physics)
                 # evaluate() plans step k for an episode while its window reaches t_{k+1}: ⌊(duration + tail) /
                 # Δt⌋ steps
                 steps = sum(math.floor((tr.duration + TAIL_S) / DT_CTRL + 1e-9) for tr in trajs)
@@ -204,7 +204,7 @@ def run_profile(args: argparse.Namespace) -> None:
     from torch.profiler import ProfilerActivity, profile
 
     from quadmppi.control.quad import EXTENDED_MPPI
-    from quadmppi.evaluation.runner import _task_set, evaluate
+    from quadmppi.evaluation.runner import evaluate, task_set_trajectories
     from quadmppi.learning.checkpoints import get_model
 
     def main() -> None:
@@ -214,7 +214,7 @@ def run_profile(args: argparse.Namespace) -> None:
         torch.set_num_threads(1)
         torch.set_flush_denormal(True)
         cfg = replace(EXTENDED_MPPI, seed=12345)  # notebook 03's mppi_cfg
-        trajs, _ = _task_set("eval", 100, 12345, a.physics)
+        trajs, _ = task_set_trajectories("eval", 100, 12345, a.physics)
         model = get_model(a.physics, a.model, a.models, a.data)
         evaluate(
             a.physics, "mppi", trajs[:12], model=model, mppi_cfg=cfg, compile=True, progress=False, max_duration_s=0.3

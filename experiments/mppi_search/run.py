@@ -45,7 +45,7 @@ def run_validate(args: argparse.Namespace) -> None:
             cfg, q = replace(EXTENDED_MPPI, K=512, T=16), q_diagonal(hand_point(), "hand-tuned")
         else:
             cfg, q = R.searched_settings(path, EXTENDED_MPPI, PHYSICS, MODEL)
-        trajs, _ = R._task_set("eval", N, VALIDATION_SEED, PHYSICS)
+        trajs, _ = R.task_set_trajectories("eval", N, VALIDATION_SEED, PHYSICS)
         model = get_model(PHYSICS, MODEL, models_dir, data_dir)
         e = R.evaluate(PHYSICS, "mppi", trajs, model=model, mppi_cfg=cfg, q=q, compile=True, progress=False).episodes
         return label, e.pos_err.to_numpy(), e.rot_err.to_numpy(), e.crashed.to_numpy(), float(e.ms_per_step.iloc[0])

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> None:
     }
 
     for half in ("tune", "report"):
-        trajs, cols = R._task_set("gen-" + half, 50, 0, "pybullet")
+        trajs, cols = R.task_set_trajectories("gen-" + half, 50, 0, "pybullet")
         polygons = [tr for tr, task in zip(trajs, cols["task"], strict=True) if task == "polygon"]
         pid = R.evaluate("pybullet", "pid", polygons, progress=False).episodes
         line = [f"gen-{half}: {len(polygons)} polygons, PID {pid.pos_err.mean():.5f} m (rot {pid.rot_err.mean():.4f})"]

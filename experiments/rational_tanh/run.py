@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> None:
 
     import quadmppi.models.folded as folded
     from quadmppi.control.quad import EXTENDED_MPPI
-    from quadmppi.evaluation.runner import _task_set, evaluate
+    from quadmppi.evaluation.runner import evaluate, task_set_trajectories
     from quadmppi.learning.checkpoints import get_model
 
     P = (
@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> None:
         torch.set_num_threads(1)
         torch.set_flush_denormal(True)
         cfg = replace(EXTENDED_MPPI, seed=12345)  # notebook 03's mppi_cfg
-        trajs, _ = _task_set("eval", 100, 12345, "explicit")
+        trajs, _ = task_set_trajectories("eval", 100, 12345, "explicit")
         model = get_model("explicit", "mlp-residual", models, data)
         evaluate(
             "explicit", "mppi", trajs[:8], model=model, mppi_cfg=cfg, compile=True, progress=False, max_duration_s=0.1

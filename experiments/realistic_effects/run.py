@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> None:
     )
 
     # ablations on `realistic`, 20 episodes of the same set
-    trajs, _ = R._task_set("eval", N_ABL, 12345, "realistic")
+    trajs, _ = R.task_set_trajectories("eval", N_ABL, 12345, "realistic")
 
     rows = []
 

@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> None:
     import torch
 
     from quadmppi.control.mppi import MPPIConfig
-    from quadmppi.evaluation.runner import _task_set, evaluate
+    from quadmppi.evaluation.runner import evaluate, task_set_trajectories
     from quadmppi.learning.checkpoints import get_model
 
     def main() -> None:
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> None:
             error_slope=0.02,
             seed=12345,
         )  # notebook 03's mppi_cfg
-        trajs, _ = _task_set("eval", a.episodes, 12345, a.physics)
+        trajs, _ = task_set_trajectories("eval", a.episodes, 12345, a.physics)
         model = get_model(a.physics, a.model, a.models, a.data)
         evaluate(
             a.physics, "mppi", trajs[:12], model=model, mppi_cfg=cfg, compile=True, progress=False, max_duration_s=0.3

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> None:
         variants[label] = {k: int(v) if v.isdigit() else float(v) for k, v in (p.split("=") for p in kv.split(";"))}
 
     for ph in physics:
-        trajs, cols = R._task_set(task_set, n, 54321, ph)
+        trajs, cols = R.task_set_trajectories(task_set, n, 54321, ph)
         fam = pd.Series(cols["task"])
         pid = R.evaluate(ph, "pid", trajs, progress=False).episodes
         gp = pid.pos_err.groupby(fam).mean()

@@ -1,4 +1,4 @@
-"""``python -m quadmppi.bench sim|mppi|executor``: the benchmarks."""
+"""``python -m quadmppi.bench sim|mppi|executor|pareto``: the benchmarks."""
 
 from quadmppi.bench.sim import main
 

@@ -40,13 +40,19 @@ def bench_sim(repeats: int = 5, control_steps: int = 24) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m quadmppi.bench sim|mppi|executor`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
+    """``python -m quadmppi.bench sim|mppi|executor|pareto`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["sim", "mppi", "executor"])
+    ap.add_argument("what", choices=["sim", "mppi", "executor", "pareto"])
     ap.add_argument("--repeats", type=int, default=5)
     args, _ = ap.parse_known_args(argv)
     if args.what == "sim":
         bench_sim(args.repeats)
+    elif args.what == "pareto":
+        from quadmppi.bench.pareto import main as pareto_main
+
+        rest = list(sys.argv[1:] if argv is None else argv)
+        rest.remove("pareto")
+        return pareto_main(rest)
     elif args.what == "executor":
         from quadmppi.bench.executor import main as executor_main
 

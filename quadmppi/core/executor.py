@@ -163,6 +163,10 @@ class Executor:
         """
         raise NotImplementedError
 
+    def task_settings(self) -> dict[str, Any]:
+        """The numeric settings (:func:`numeric_settings`) a task runs under here: part of a cached result's key."""
+        return numeric_settings()
+
     def close(self) -> None:
         """Release what this executor started (nothing for serial)."""
 
@@ -281,6 +285,10 @@ class ProcessExecutor(Executor):
         self.threads_per_task = threads_per_task
         self.timeout_s = timeout_s
 
+    def task_settings(self) -> dict[str, Any]:
+        """This process's numeric settings with ``threads_per_task`` threads."""
+        return {**numeric_settings(), "threads": self.threads_per_task}
+
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
             on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
         """See :meth:`Executor.map`; ``on_result`` is called as the workers finish, the list is in item order."""
@@ -294,8 +302,7 @@ class ProcessExecutor(Executor):
             return []
         if _FORKED is not None:
             raise ConfigError("ProcessExecutor.map called inside a forked task; nest no pools (use 'serial' there)")
-        settings = numeric_settings()
-        settings["threads"] = self.threads_per_task
+        settings = self.task_settings()
         n = min(self.workers or available_cores(), len(items))
         _FORKED = (fn, list(items), settings)
         pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"), initializer=die_with_parent,
@@ -413,6 +420,13 @@ class RayExecutor(Executor):
             self._started = True
         return ray
 
+    def task_settings(self) -> dict[str, Any]:
+        """This process's numeric settings, with ``threads_per_task`` threads where it is set."""
+        settings = numeric_settings()
+        if self.threads_per_task is not None:
+            settings["threads"] = self.threads_per_task
+        return settings
+
     def map(self, fn: Callable[[T], R], items: Sequence[T], labels: Sequence[str] | None = None,
             on_result: Callable[[int, R], None] | None = None, cost: Sequence[float] | None = None) -> list[R]:
         """See :meth:`Executor.map`; every task is submitted first (costliest first), results come in item order."""
@@ -420,9 +434,7 @@ class RayExecutor(Executor):
         if not items:
             return []
         ray = self.start()
-        settings = numeric_settings()
-        if self.threads_per_task is not None:
-            settings["threads"] = self.threads_per_task
+        settings = self.task_settings()
         cpus = float(self.cpus_per_task if self.cpus_per_task is not None else settings["threads"])
         biggest = max((n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0)
         if cpus > biggest:  # such a task would wait for ever

@@ -281,18 +281,27 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
 
     from tqdm.auto import tqdm
 
+    from quadmppi.core.progress import Eta, progress_line
+
     t0 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     tasks = sample_tasks(cfg.n_episodes, rng, low_altitude_fraction=cfg.low_altitude_fraction)
     jobs = [(cfg, task, ep) for ep, task in enumerate(tasks)]
     bar = tqdm(total=len(jobs), desc=f"dataset {cfg.physics}", disable=not progress)
+    eta, every = Eta(len(jobs)), max(1, len(jobs) // 10)
+
+    def finished(*_: object) -> None:  # the terminal's line about every tenth of the episodes (core.progress)
+        bar.update()
+        eta.done(1)
+        if int(eta.finished) % every == 0 or eta.finished == len(jobs):
+            progress_line(f"dataset {cfg.physics}: {int(eta.finished)} of {len(jobs)} episodes; {eta.summary()}")
     if (executor is None or executor == "") and workers > 1 and len(jobs) > 1:
         executor = ProcessExecutor(workers)  # the default: forked worker processes
     if executor is not None and executor != "":
         try:
             with using_executor(executor) as ex:
                 frames = ex.map(_episode_job, jobs, [f"{cfg.physics} episode {ep}" for _, _, ep in jobs],
-                                on_result=lambda i, r: bar.update())
+                                on_result=finished)
         finally:
             _close_sims()
     else:
@@ -300,7 +309,7 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | Path = "data", progress:
         try:
             for job in jobs:
                 frames.append(_episode_job(job))
-                bar.update()
+                finished()
         finally:
             _close_sims()
     bar.close()

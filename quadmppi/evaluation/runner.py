@@ -22,6 +22,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
 from quadmppi.core.params import DT_CTRL
 from quadmppi.core.state import DroneState
+from quadmppi.evaluation.cache import SetupCache, input_hash
 from quadmppi.models.base import DynamicsModel
 from quadmppi.models.registry import LEARNED_NAMES, NO_MODEL, models_for
 from quadmppi.sim import get_physics, make_sim
@@ -110,7 +111,7 @@ class EvalResult:
 
 def evaluate(
     physics: str,
-    controller: str,
+    controller: str | Controller,
     trajectories: list[Trajectory],
     model: DynamicsModel | None = None,
     mppi_cfg: MPPIConfig | None = None,
@@ -126,7 +127,10 @@ def evaluate(
 ) -> EvalResult:
     """Fly every trajectory once (one drone each, all in one batch) from hover at its start.
 
-    controller: 'pid' or 'mppi' (with ``model``). Each episode's metrics cover t ∈ [0, duration + tail_s],
+    controller: 'pid' or 'mppi' (with ``model``), or any :class:`~quadmppi.control.tracker.Controller` object (then
+    ``model``, ``mppi_cfg``, ``q``, ``compile`` and ``pid_gains`` are unused; its ``step_ms``, where it keeps one, gives
+    ``ms_per_step``, its ``horizon`` the reference grid's length beyond the window). Each episode's metrics cover
+    t ∈ [0, duration + tail_s],
     cut at ``max_duration_s`` when given; MPPI drops an episode from its batch when its window ends
     (the drone hovers on at HOVER_RPM outside the metrics), so the work is the sum of the episodes'
     lengths, not the longest times E. ``ms_per_step`` is the median wall time of an MPPI call over
@@ -143,8 +147,12 @@ def evaluate(
     ``sim_seed`` seeds the simulator's draws (``Simulator``: drone i of episode 0 draws from ``[sim_seed, 0, ·, i]``);
     the default 0 is the evaluation's own.
     """
-    if controller not in ("pid", "mppi"):
-        raise ConfigError(f"controller={controller!r} unknown; allowed: ('pid', 'mppi')")
+    custom = not isinstance(controller, str)
+    if custom and not all(hasattr(controller, a) for a in ("reset", "command", "inner_loop")):
+        raise ConfigError(f"controller={controller!r:.80} is neither 'pid', 'mppi' nor a Controller (reset, command, "
+                          "inner_loop)")
+    if not custom and controller not in ("pid", "mppi"):
+        raise ConfigError(f"controller={controller!r} unknown; allowed: ('pid', 'mppi') or a Controller object")
     if controller == "mppi" and model is None:
         raise ConfigError("controller='mppi' needs a dynamics model")
     if not trajectories:
@@ -159,7 +167,9 @@ def evaluate(
     start = DroneState.hover(first.pos[0], first.yaw[0])
     sim = make_sim(physics, E, drone_ids=drone_ids, seed=sim_seed)
     ctrl: Controller
-    if controller == "pid":
+    if custom:
+        ctrl = controller
+    elif controller == "pid":
         ph = get_physics(physics)
         ctrl = PIDTracker(sim.params, pid_gains or default_gains(ph.pid_inner_hz), inner_hz=ph.pid_inner_hz)
     else:
@@ -181,7 +191,8 @@ def evaluate(
             sim.close()
     wall = time.perf_counter() - t0
     # the metrics' references, sampled as the controllers sample theirs (on the grid that reaches MPPI's horizon)
-    times = np.arange(n_steps + 1 + (cfg.T if controller == "mppi" else 0)) * DT_CTRL
+    horizon = int(getattr(ctrl, "horizon", 0)) if custom else (cfg.T if controller == "mppi" else 0)
+    times = np.arange(n_steps + 1 + horizon) * DT_CTRL
     ref = np.stack([reference(tr, times) for tr in trajectories], axis=1)[: n_steps + 1]  # (S+1, E, 12)
     mask = flight.t[:, None] <= durations[None, :] + 1e-9
     rot = rotations.quat_to_matrix(flight.states[..., 3:7])
@@ -193,6 +204,8 @@ def evaluate(
     if isinstance(ctrl, MPPITracker):
         df["nonfinite_samples"] = ctrl.nonfinite
         step_ms = ctrl.step_ms
+    elif custom:
+        step_ms = list(getattr(ctrl, "step_ms", []))
     df["ms_per_step"] = float(np.median(step_ms)) / E if step_ms else np.nan
     return EvalResult(df, flight, ref, wall)
 
@@ -374,8 +387,8 @@ TASK_SETS = ("eval", "gen-tune", "gen-report")
 """Task sets of :func:`run_table`: the evaluation set (Table 1) and the two halves of the generalisation set."""
 
 
-def _task_set(name: str, n: int, seed: int, physics: str) -> tuple[list[Trajectory], dict[str, list]]:
-    """The trajectories of a task set and the per-episode columns describing them."""
+def task_set_trajectories(name: str, n: int, seed: int, physics: str) -> tuple[list[Trajectory], dict[str, list]]:
+    """The trajectories of a task set (:data:`TASK_SETS`; 'eval' drawn with ``seed``) and their per-episode columns."""
     if name == "eval":
         tasks = eval_tasks(n, seed, low_altitude=get_physics(physics).low_altitude)
         cols = {"task": [t.kind for t in tasks], "speed": [t.speed for t in tasks], "height": [t.height for t in tasks]}
@@ -417,6 +430,8 @@ def run_table(
     executor: str | Executor = "serial",
     searched_dir: str | Path | None = None,
     sim_seed: int = 0,
+    cache: SetupCache | None = None,
+    setup_lines: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Evaluate every setup on a seeded task set.
 
@@ -433,13 +448,15 @@ def run_table(
     :data:`SEARCHED` flies the search result in ``searched_dir`` (:func:`searched_settings`). ``sim_seed``: the
     simulator's seed, which draws the drones of a randomised physics and every world's gusts and estimate noise
     (:func:`evaluate`; the default 0 shares drones with the dataset's episode 0, docs/decisions.md).
+    ``cache``, ``setup_lines``: as for :func:`run_tables`.
     """
     from quadmppi.core.executor import TasksFailed
 
     try:
         return run_tables([TableRun(setups, n_episodes, mppi_cfg, trace_dir)], load_model, seed=seed, device=device,
                           progress=progress, max_duration_s=max_duration_s, compile=compile, task_set=task_set,
-                          executor=executor, searched_dir=searched_dir, sim_seed=sim_seed)[0]
+                          executor=executor, searched_dir=searched_dir, sim_seed=sim_seed, cache=cache,
+                          setup_lines=setup_lines)[0]
     except TasksFailed as e:  # the other setups completed: their rows go with the error
         e.episodes, e.times = e.tables[0]
         raise
@@ -457,26 +474,43 @@ def run_tables(
     executor: str | Executor = "serial",
     searched_dir: str | Path | None = None,
     sim_seed: int = 0,
+    cache: SetupCache | None = None,
+    setup_lines: bool = True,
 ) -> list[tuple[pd.DataFrame, pd.DataFrame]]:
     """:func:`run_table` for several groups of setups in one map of the executor: (episodes, times) per group.
 
     Each group's tables are those ``run_table`` gives for it alone (each setup is one task, whatever else
     runs); one map instead of one per group lets the workers start once, keep what they compiled, and
     take the next group's setups while another group's longest setup ends. ``TasksFailed`` carries
-    ``tables``, the completed setups' (episodes, times) per group.
+    ``tables``, the completed setups' (episodes, times) per group. ``cache`` (``evaluation.cache``): a setup
+    whose key is unchanged is read back instead of flown (its wall time is the one it was flown in), a flown
+    one is stored. ``setup_lines``: a progress line per finished setup (``core.progress``: setup k of N, its
+    episodes and wall time, the time left), for the terminal.
     """
     from dataclasses import asdict
 
     from quadmppi.core.executor import TasksFailed, using_executor
+    from quadmppi.core.progress import Eta, duration, progress_line
 
     if task_set not in TASK_SETS:
         raise ConfigError(f"task_set={task_set!r} unknown; allowed: {TASK_SETS}")
     items = [(g, s) for g, r in enumerate(runs) for s in r.setups]
+    costs = [setup_cost(s) * runs[g].n_episodes for g, s in items]
+
+    def key_parts(k: int, settings: dict) -> dict:
+        g, s = items[k]
+        searched = Path(searched_dir) / f"{s.physics}-{s.model}.json" \
+            if s.q_preset == SEARCHED and searched_dir is not None else None
+        return cache.key_parts(s, settings, task_set=task_set, n_episodes=runs[g].n_episodes, seed=seed,
+                               sim_seed=sim_seed, device=device,
+                               mppi_cfg=asdict(runs[g].mppi_cfg) if s.controller == "mppi" else None,
+                               compile=compile, max_duration_s=max_duration_s, trace=runs[g].trace_dir is not None,
+                               searched=None if searched is None else input_hash(searched))
 
     def one(item: tuple[int, Setup]) -> tuple[pd.DataFrame, float, dict[str, list], dict | None]:
         g, s = item
         n_episodes, mppi_cfg, trace_dir = runs[g].n_episodes, runs[g].mppi_cfg, runs[g].trace_dir
-        trajs, cols = _task_set(task_set, n_episodes, seed, s.physics)
+        trajs, cols = task_set_trajectories(task_set, n_episodes, seed, s.physics)
         model = None if s.controller == "pid" else load_model(s.physics, s.model)
         cfg, q = mppi_cfg, (s.q_preset if s.controller == "mppi" else "controlled")  # the MPPI cost's Q preset
         if s.controller == "mppi" and s.q_preset == SEARCHED:
@@ -497,13 +531,23 @@ def run_tables(
     frames: dict[int, pd.DataFrame] = {}  # by item index: the tables come out in setup order whatever the
     times: dict[int, dict] = {}  # order in which the executor hands the results back
 
-    def collect(k: int, out: tuple[pd.DataFrame, float, dict[str, list], dict | None]) -> None:
+    eta = Eta(sum(costs))
+    parts: dict[int, dict] = {}
+
+    def collect(k: int, out: tuple[pd.DataFrame, float, dict[str, list], dict | None], cached: bool = False) -> None:
         (g, s), (episodes, wall_s, cols, trace) = items[k], out
+        if cache is not None and not cached:
+            cache.put(parts[k], out)
         df = episodes.assign(**asdict(s), **cols)
         frames[k] = df
         times[k] = {**asdict(s), "wall_s": wall_s, "n_episodes": runs[g].n_episodes}
         print(f"{s.physics:14s} {s.controller:4s} {s.model:12s} {s.q_preset:10s} pos {df.pos_err.mean():.4f} m  "
               f"rot {df.rot_err.mean():.4f} rad  crash {df.crashed.mean():.2f}  {wall_s:6.1f} s", flush=True)
+        eta.done(costs[k], free=cached)
+        if setup_lines:
+            how = "read back from the cache" if cached else f"flown in {duration(wall_s)}"
+            progress_line(f"setup {len(frames)} of {len(items)} ({s.physics} {s.controller} {s.model} {s.q_preset}, "
+                          f"{runs[g].n_episodes} episodes) {how}; {eta.summary()}")
         if trace is not None:
             path = Path(runs[g].trace_dir) / f"{s.physics}-{s.model}-{s.controller}-{s.q_preset}.npz"
             atomic_write(path, lambda tmp, trace=trace: np.savez_compressed(tmp, **trace))
@@ -518,8 +562,16 @@ def run_tables(
 
     try:
         with using_executor(executor) as ex:
-            ex.map(one, items, [" ".join(asdict(s).values()) for _, s in items], on_result=collect,
-                   cost=[setup_cost(s) * runs[g].n_episodes for g, s in items])
+            todo = list(range(len(items)))
+            if cache is not None:
+                settings = ex.task_settings()
+                parts.update({k: key_parts(k, settings) for k in todo})
+                hits = {k: cache.get(parts[k]) for k in todo}
+                todo = [k for k in todo if hits[k] is None]
+                for k in sorted(set(hits) - set(todo)):
+                    collect(k, hits[k], cached=True)
+            ex.map(one, [items[k] for k in todo], [" ".join(asdict(items[k][1]).values()) for k in todo],
+                   on_result=lambda i, out: collect(todo[i], out), cost=[costs[k] for k in todo])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
         e.tables = tables()
         raise

@@ -15,6 +15,8 @@ import pandas as pd
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.executor import Executor, using_executor
+from quadmppi.core.progress import Eta, progress_line
+from quadmppi.evaluation.cache import SetupCache
 from quadmppi.evaluation.runner import Setup, run_table
 from quadmppi.models.base import DynamicsModel
 
@@ -43,13 +45,16 @@ def sweep_grid(K: int, T: Iterable[int] = (8, 24), sigma: Iterable[float] = (0.0
 
 def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str, str], DynamicsModel],
               n_episodes: int, mppi_cfg: MPPIConfig, seed: int, setup: Setup = SWEEP_SETUP,
-              executor: str | Executor = "serial", **run_kw: str | Path | bool | float | None) -> pd.DataFrame:
+              executor: str | Executor = "serial", cache: SetupCache | None = None,
+              **run_kw: str | Path | bool | float | None) -> pd.DataFrame:
     """Fly ``setup`` once per (knob, value) of ``grid`` on ``n_episodes`` episodes.
 
     One row each with :data:`SWEEP_COLUMNS` (the means over episodes, the median ms per MPPI step).
     ``executor`` (``core.executor``): where the grid points run, one task each (the same numbers at the
     same thread count). ``run_kw`` goes to :func:`~quadmppi.evaluation.runner.run_table` (device,
     compile, max_duration_s, progress). ``n_episodes`` = 0 skips the sweep: an empty frame with the columns.
+    ``cache`` (``evaluation.cache``): a point whose key is unchanged is read back, not flown. A progress line per
+    finished point goes to the terminal (``core.progress``).
     """
     grid = list(grid)
     for knob, _ in grid:
@@ -64,11 +69,19 @@ def run_sweep(grid: Iterable[tuple[str, int | float]], load_model: Callable[[str
 
     def one(point: tuple[str, int | float, MPPIConfig]) -> dict[str, object]:
         knob, value, cfg = point
-        ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, **run_kw)
+        ep, _ = run_table([setup], load_model, n_episodes, cfg, seed=seed, cache=cache, setup_lines=False, **run_kw)
         return {"knob": knob, "value": value, "pos_err_mean": ep.pos_err.mean(), "rot_err_mean": ep.rot_err.mean(),
                 "crash_rate": ep.crashed.mean(), "du_mean": ep.du_mean.mean(), "ms_per_step": ep.ms_per_step.median(),
                 "n_episodes": n_episodes}
 
+    eta = Eta(len(points))
+
+    def finished(i: int, row: dict[str, object]) -> None:
+        eta.done(1)
+        progress_line(f"sweep point {int(eta.finished)} of {len(points)} ({points[i][0]} = {points[i][1]}, "
+                      f"{n_episodes} episodes); {eta.summary()}")
+
     with using_executor(executor) as ex:  # K·T of each point: the largest start first
-        rows = ex.map(one, points, [f"sweep {k}={v}" for k, v, _ in points], cost=[c.K * c.T for _, _, c in points])
+        rows = ex.map(one, points, [f"sweep {k}={v}" for k, v, _ in points], cost=[c.K * c.T for _, _, c in points],
+                      on_result=finished)
     return pd.DataFrame(rows, columns=SWEEP_COLUMNS)

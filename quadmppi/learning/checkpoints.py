@@ -188,3 +188,19 @@ def get_model(physics: str, name: str, models_dir: str | Path = "models", data_d
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ConfigError(f"{meta} is not valid dataset metadata ({exc}); regenerate the dataset") from exc
     return load_model(Path(models_dir) / f"{physics}-{name}.pt", dataset_hash=expected, device=device)
+
+
+def model_inputs(physics: str, name: str, models_dir: str | Path = "models",
+                 data_dir: str | Path = "data") -> list[Path]:
+    """The files :func:`get_model` reads for this model ('none', the PID's, and the physical ones: none).
+
+    'analytical' reads its world's dataset (the identified actuator), a learned model its checkpoint and the
+    dataset metadata it is checked against. The evaluation's cache (``evaluation.cache``) hashes them.
+    """
+    from quadmppi.models.registry import NO_MODEL, get_model_spec
+
+    if name == "analytical":
+        return [Path(data_dir) / f"{physics}.parquet"]
+    if name == NO_MODEL or not get_model_spec(name).learned:
+        return []
+    return [Path(models_dir) / f"{physics}-{name}.pt", Path(data_dir) / f"{physics}.json"]

@@ -22,6 +22,7 @@ import torch
 
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL
+from quadmppi.core.progress import duration, progress_line
 from quadmppi.core.validation import check_fields
 from quadmppi.data.dataset import RPM_COLS, STATE_COLS, Dataset
 from quadmppi.models.base import DynamicsModel
@@ -347,6 +348,8 @@ def train_model(
         history.append({"phase": "one-step", "epoch": epoch, "train_loss": total / max(seen, 1),
                         "val_loss": val, "lr": lr, "wall_s": deadline.elapsed()})
         bar.set_postfix(val=f"{val:.4g}")
+        progress_line(f"train {kind}: one-step epoch {epoch + 1} of at most {cfg.epochs}; "
+                      f"{duration(deadline.elapsed())} elapsed")
         sched.step(val)
         if val < best - 1e-6:
             best, stale = val, 0
@@ -516,6 +519,8 @@ def _finetune_rollout(model: LearnedModel, tr_df: pd.DataFrame, va_df: pd.DataFr
                          "lr": cfg.rollout_lr, "wall_s": deadline.elapsed() - t0})
             total, in_block = 0.0, 0
             bar.set_postfix(val=f"{val:.4g}")
+            progress_line(f"rollout fine-tune: iteration {it + 1} of {cfg.rollout_iters}; "
+                          f"{duration(deadline.elapsed() - t0)} elapsed")
             if val < best:
                 best, best_state = val, {k: v.clone() for k, v in model.state_dict().items()}
     model.load_state_dict(best_state)

@@ -29,6 +29,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TextIO
 
 from quadmppi.core import isa
 from quadmppi.core.errors import ConfigError
@@ -155,6 +156,34 @@ def render_html(executed: str | Path, html: str | Path) -> None:
     atomic_write_text(html, strip_remote_scripts(body))
 
 
+class ProgressForward:
+    """A file-like sink for a notebook's stderr: the lines of ``core.progress`` go to ``out`` as ``stage: text``.
+
+    Everything else on stderr (warnings, progress bars) is dropped here; the executed notebook keeps it and the
+    rendered page shows none of it (:func:`quiet_outputs`).
+    """
+
+    def __init__(self, stage: str, out: TextIO | None = None) -> None:
+        """See the class (``out`` None: this process's stdout at the time of writing)."""
+        self.stage, self.out, self._partial = stage, out, ""
+
+    def write(self, text: str) -> int:
+        """Take a chunk of stderr text; forward each complete marked line."""
+        from quadmppi.core.progress import MARK
+
+        lines = (self._partial + text).split("\n")
+        self._partial = lines.pop()
+        out = self.out or sys.stdout
+        for line in lines:
+            if line.startswith(MARK):
+                out.write(f"{self.stage}: {line[len(MARK):]}\n")
+        out.flush()
+        return len(text)
+
+    def flush(self) -> None:
+        """Nothing is held but a partial line."""
+
+
 @contextlib.contextmanager
 def _isa_pinned() -> Iterator[None]:
     """Within the block, ``os.environ`` holds :func:`quadmppi.core.isa.pinned`'s variables (for the kernel it starts).
@@ -222,7 +251,8 @@ def run_stage(
     try:
         with _interrupts_remembered() as interrupted, _isa_pinned():
             pm.execute_notebook(str(notebook), str(tmp), parameters=parameters, kernel_name="python3",
-                                progress_bar=False, cwd=str(Path.cwd()))
+                                progress_bar=False, cwd=str(Path.cwd()),
+                                stderr_file=ProgressForward(stage or Path(notebook).stem))
         if interrupted:  # a Ctrl-C that the notebook executor swallowed still means the stage did not finish
             raise KeyboardInterrupt(f"stage {stage or Path(notebook).stem} was interrupted (SIGINT)")
     except BaseException:
