@@ -162,6 +162,22 @@ def test_the_stage_runner_forwards_only_progress_lines_with_the_stage_name():
     assert out.getvalue() == "03_evaluate: setup 1 of 2 (x) flown in 3 s\n03_evaluate: setup 2 of 2\n"
 
 
+def test_the_stage_runner_finds_progress_lines_behind_a_text_progress_bar():
+    """tqdm without widgets redraws with a carriage return and no newline; the marked line follows it."""
+    from tqdm import tqdm
+
+    sink = io.StringIO()
+    fwd = ProgressForward("01_dataset-explicit", io.StringIO())
+    bar = tqdm(total=3, file=sink, mininterval=0)
+    for k in range(3):
+        bar.update()
+        sink.write(MARK + f"dataset explicit: {k + 1} of 3 episodes\n")
+    bar.close()
+    fwd.write(sink.getvalue())
+    assert fwd.out.getvalue().splitlines() == [f"01_dataset-explicit: dataset explicit: {k} of 3 episodes"
+                                               for k in (1, 2, 3)]
+
+
 def test_eta_extrapolates_the_paid_units_only():
     eta = Eta(10.0, started=0.0)
     assert eta.left_s() is None

@@ -55,17 +55,21 @@ PEER_LAMBDAS = (0.0003, 0.001, 0.01)
 TUNE_SEED, TUNE_EPISODES, TUNE_K = 777, 10, 512
 """The peer's tuning set: episodes of the evaluation's families drawn with another seed than Table 1's."""
 PEER_FORMS = ("eager", "compiled")
+NONFINITE_COST = 1e9
+"""The peer's running cost of a sample whose cost is not finite (ours drops such a sample as crashed)."""
 
 
 class PeerTracker:
     """pytorch_mppi's ``MPPI_Batched`` as a :class:`~quadmppi.control.tracker.Controller`, with our model and cost.
 
-    Its running cost at horizon step t is q(x_t − r_{k+1+t}) + CRASH_COST·C(x_t) with Q = ``q``, the last step
-    weighted 1 + ``terminal_weight`` (our terminal φ); the reference window is that of our MPPI. ``sigma``: the
-    noise std as a fraction of hover RPM; ``lam``: λ; the nominal is filled with hover RPM (its ``u_init``); motor
-    speeds are clamped to [min_rpm, max_rpm]. Markov models only (a model with a carried history needs our MPPI).
-    ``compiled``: with pytorch_mppi's own ``compile()``. Its samples are drawn from torch's global generator,
-    seeded with ``seed`` at :meth:`reset`.
+    Its running cost at horizon step t is q(x_t − r_{k+1+t}) + CRASH_COST·C_t with Q = ``q`` and C_t = 1 from the
+    sample's first crash on (carried as a 14th state value, as our eq. (3) carries it), the last step weighted
+    1 + ``terminal_weight`` (our terminal φ); a non-finite cost counts as :data:`NONFINITE_COST`; the reference
+    window is that of our MPPI. It plans the departure δ = u − hover RPM (nominal 0, bounds [min_rpm, max_rpm] −
+    hover): pytorch_mppi's own control-cost term λ·δᵀΣ⁻¹ε then penalises leaving hover, not thrust as such.
+    ``sigma``: the noise std as a fraction of hover RPM; ``lam``: λ. Markov models only (a model with a carried
+    history needs our MPPI). ``compiled``: with pytorch_mppi's own ``compile()``. Its samples are drawn from
+    torch's global generator, seeded with ``seed`` at :meth:`reset`, and shared by all episodes (its design).
     """
 
     inner_loop = None
@@ -104,25 +108,32 @@ class PeerTracker:
         self._window = self._ref[:, 1:1 + self.horizon].clone()  # updated in place each step (compiled: one graph)
         E, K, p = ep.E, self.K, self.params
         half_h, q, factor, window, model = 0.5 * p.collision_height, self.q, self.factor, self._window, self.model
+        hover = float(p.hover_rpm)
 
-        def dynamics(x: torch.Tensor, u: torch.Tensor, t: int) -> torch.Tensor:
-            return model.step(x, u)
+        def dynamics(x: torch.Tensor, du: torch.Tensor, t: int) -> torch.Tensor:
+            nxt = model.step(x[:, :13], du + hover)
+            dead = torch.maximum(x[:, 13], crashed(nxt, half_h).to(x.dtype))  # C = 1 from the first crash on
+            return torch.cat([nxt, dead[:, None]], 1)
 
-        def cost(x: torch.Tensor, u: torch.Tensor, t: int) -> torch.Tensor:
-            xe = x.view(E, K, 13)
-            c = quadratic_cost(state_error(xe, window[:, t, None, :]), q) + CRASH_COST * crashed(xe, half_h).float()
+        def cost(x: torch.Tensor, du: torch.Tensor, t: int) -> torch.Tensor:
+            xe = x.view(E, K, 14)
+            c = quadratic_cost(state_error(xe[..., :13], window[:, t, None, :]), q) + CRASH_COST * xe[..., 13]
+            c = torch.where(torch.isfinite(c), c, torch.full_like(c, NONFINITE_COST))
             return (c * factor[t]).reshape(E * K)
 
         torch.manual_seed(self.seed)
-        sigma = torch.eye(4) * (self.sigma * p.hover_rpm) ** 2
-        self.peer = MPPI_Batched(dynamics, cost, 13, sigma, num_envs=E, num_samples=K, horizon=self.horizon,
-                                 lambda_=self.lam, u_min=torch.full((4,), p.min_rpm),
-                                 u_max=torch.full((4,), p.max_rpm), u_init=torch.full((4,), p.hover_rpm),
+        sigma = torch.eye(4) * (self.sigma * hover) ** 2
+        self.peer = MPPI_Batched(dynamics, cost, 14, sigma, num_envs=E, num_samples=K, horizon=self.horizon,
+                                 lambda_=self.lam, u_min=torch.full((4,), p.min_rpm - hover),
+                                 u_max=torch.full((4,), p.max_rpm - hover), u_init=torch.zeros(4),
                                  step_dependent_dynamics=True)
-        # its nominal starts as noise around 0 RPM (MPPI_Batched has no U_init); ours starts at hover, so does this
-        self.peer.U = torch.full((E, self.horizon, 4), p.hover_rpm)
+        self.peer.U = torch.zeros(E, self.horizon, 4)  # its nominal starts as noise; ours starts at hover, so does this
         if self.compiled:
+            dcfg = torch._dynamo.config  # one entry per (E, K) and step index: PyTorch's limit (8) would fall back
+            dcfg.recompile_limit = max(dcfg.recompile_limit, 256)
+            dcfg.accumulated_recompile_limit = max(dcfg.accumulated_recompile_limit, 4096)
             self.peer.compile()
+        self._hover = hover
         self.step_ms = []
 
     def command(self, state: DroneState, t: float) -> np.ndarray:
@@ -131,12 +142,13 @@ class PeerTracker:
             raise ConfigError("call reset(state, trajectories) before command")
         k = self._episode.step_of(t)
         with torch.inference_mode():
+            t0 = time.perf_counter()  # what ours times too: the state in, the window, the plan, the command out
             self._window.copy_(self._ref[:, k + 1:k + 1 + self.horizon])
             x = torch.as_tensor(state.as_array(), dtype=torch.float32)
-            t0 = time.perf_counter()
-            u = self.peer.command(x)
+            x = torch.cat([x, torch.zeros(len(x), 1)], 1)
+            rpm = (self.peer.command(x) + self._hover).numpy().astype(np.float64)
             self.step_ms.append((time.perf_counter() - t0) * 1e3)
-        return u.numpy().astype(np.float64)
+        return rpm
 
 
 @dataclass(frozen=True)
@@ -155,19 +167,19 @@ class Point:
     """The task set's seed (Table 1's: 12345; the peer's tuning set: :data:`TUNE_SEED`)."""
 
 
-def fly_point(point: Point, load_model: Callable[[str, str], DynamicsModel]) -> dict[str, object]:
-    """Fly one point on its episodes; one row of the sweep's table."""
+def fly_point(point: Point, model: DynamicsModel) -> dict[str, object]:
+    """Fly one point on its episodes with ``model`` (the case's); one row of the sweep's table."""
     from quadmppi.evaluation.runner import evaluate, task_set_trajectories
     from quadmppi.evaluation.stats import bootstrap_ci
+    from quadmppi.sim import get_physics
 
     trajs, _ = task_set_trajectories("eval", point.n_episodes, point.seed, point.physics)
-    model = load_model(point.physics, point.model)
     if point.impl == "quadmppi":
         res = evaluate(point.physics, "mppi", trajs, model=model, mppi_cfg=replace(TABLE1_MPPI, K=point.K),
                        compile=point.compiled, progress=False)
     elif point.impl == "pytorch_mppi":
         peer = PeerTracker(model.for_inference(), point.K, TABLE1_MPPI.T, point.sigma, point.lam,
-                           compiled=point.compiled)
+                           params=get_physics(point.physics).params, compiled=point.compiled)
         res = evaluate(point.physics, peer, trajs, progress=False)
     else:
         raise ConfigError(f"impl={point.impl!r} unknown; allowed: ('quadmppi', 'pytorch_mppi')")
@@ -182,31 +194,36 @@ def fly_point(point: Point, load_model: Callable[[str, str], DynamicsModel]) -> 
             "wall_s": res.wall_s}
 
 
-def faster_form(model: DynamicsModel, E: int = 100, K: int = TUNE_K, repeats: int = 10) -> tuple[str, dict]:
-    """pytorch_mppi's faster form ('eager' or 'compiled') for this model at E episodes × K samples, and both ms."""
+def faster_form(model: DynamicsModel, E: int = 100, K: int = TUNE_K, repeats: int = 10,
+                forms: Sequence[str] = PEER_FORMS) -> tuple[str, dict]:
+    """pytorch_mppi's faster form ('eager' or 'compiled') for this model at E episodes × K samples, one thread."""
     from quadmppi.tasks.trajectories import Hover
 
     trajs = [Hover((0.0, 0.0, 1.0), 2.0)] * E
     start = DroneState.hover(np.tile([0.0, 0.0, 1.0], (E, 1)), np.zeros(E))
-    ms = {}
-    for form in PEER_FORMS:
-        peer = PeerTracker(model, K, compiled=form == "compiled")
-        peer.reset(start, trajs)
-        for k in range(3 + repeats):
-            peer.command(start, k / 48)
-        ms[form] = float(np.median(peer.step_ms[3:]))
+    ms, threads = {}, torch.get_num_threads()
+    torch.set_num_threads(1)  # as the sweep's workers run
+    try:
+        for form in forms:
+            peer = PeerTracker(model, K, compiled=form == "compiled")
+            peer.reset(start, trajs)
+            for k in range(3 + repeats):
+                peer.command(start, k / 48)
+            ms[form] = float(np.median(peer.step_ms[3:]))
+    finally:
+        torch.set_num_threads(threads)
     return min(ms, key=ms.get), ms
 
 
-def tune_peer(physics: str, model: str, load_model: Callable[[str, str], DynamicsModel], form: str,
-              executor: str = "processes") -> tuple[float, float, pd.DataFrame]:
+def tune_peer(physics: str, name: str, model: DynamicsModel, form: str, executor: str = "processes",
+              episodes: int = TUNE_EPISODES, K: int = TUNE_K) -> tuple[float, float, pd.DataFrame]:
     """pytorch_mppi's (σ, λ) with the lowest mean position error on the tuning set (crashes count as 1 m)."""
     from quadmppi.core.executor import using_executor
 
-    points = [Point(physics, model, "pytorch_mppi", TUNE_K, s, lam, form == "compiled", TUNE_EPISODES, TUNE_SEED)
+    points = [Point(physics, name, "pytorch_mppi", K, s, lam, form == "compiled", episodes, TUNE_SEED)
               for s in PEER_SIGMAS for lam in PEER_LAMBDAS]
     with using_executor(executor) as ex:
-        rows = ex.map(lambda p: fly_point(p, load_model), points, [f"tune σ={p.sigma} λ={p.lam}" for p in points])
+        rows = ex.map(lambda p: fly_point(p, model), points, [f"tune σ={p.sigma} λ={p.lam}" for p in points])
     df = pd.DataFrame(rows)
     score = df.pos_err_mean + df.crash_rate  # a crashed episode's error counts about 1 m
     best = df.loc[score.idxmin()]
@@ -252,8 +269,9 @@ def ratios(df: pd.DataFrame) -> pd.DataFrame:
 
 def pareto(load_model: Callable[[str, str], DynamicsModel], cases: Sequence[tuple[str, str]] = CASES,
            ks: Sequence[int] = KS, n_episodes: int = 100, executor: str = "processes",
-           out: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The sweep (see the module docstring): (rows, tuning rows). Written to ``out`` (and ``out``'s ``-tuning``)."""
+           out: str | Path | None = None, tune_episodes: int = TUNE_EPISODES, tune_k: int = TUNE_K,
+           forms: Sequence[str] = PEER_FORMS, compile_ours: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The sweep (see the module docstring): (rows, the peer's tuning rows), both written to ``out`` (column set)."""
     from quadmppi.core.executor import using_executor
     from quadmppi.core.progress import Eta, progress_line
     from quadmppi.core.threads import configure_threads
@@ -261,15 +279,16 @@ def pareto(load_model: Callable[[str, str], DynamicsModel], cases: Sequence[tupl
     configure_threads()
     torch.set_flush_denormal(True)
     points, tuning = [], []
+    models = {(ph, m): load_model(ph, m) for ph, m in cases}  # loaded once (the analytical one is identified)
     for ph, m in cases:
-        form, ms = faster_form(load_model(ph, m).for_inference())
-        progress_line(f"pareto {ph} {m}: pytorch_mppi eager {ms['eager']:.1f} ms, compiled {ms['compiled']:.1f} ms "
-                      f"per batch step at K = {TUNE_K}: {form}")
-        sigma, lam, tune = tune_peer(ph, m, load_model, form, executor)
-        tuning.append(tune.assign(faster_form=form, eager_ms=ms["eager"], compiled_ms=ms["compiled"]))
+        form, ms = faster_form(models[ph, m].for_inference(), n_episodes, tune_k, forms=forms)
+        progress_line(f"pareto {ph} {m}: pytorch_mppi per batch step at K = {tune_k}: "
+                      + ", ".join(f"{f} {v:.1f} ms" for f, v in ms.items()) + f": {form}")
+        sigma, lam, tune = tune_peer(ph, m, models[ph, m], form, executor, tune_episodes, tune_k)
+        tuning.append(tune.assign(faster_form=form, **{f"{f}_ms": v for f, v in ms.items()}))
         progress_line(f"pareto {ph} {m}: pytorch_mppi tuned σ = {sigma}, λ = {lam}")
         for K in ks:  # interleaved: each K's pair back to back
-            points += [Point(ph, m, "quadmppi", K, n_episodes=n_episodes),
+            points += [Point(ph, m, "quadmppi", K, compiled=compile_ours, n_episodes=n_episodes),
                        Point(ph, m, "pytorch_mppi", K, sigma, lam, form == "compiled", n_episodes)]
     eta = Eta(len(points))
 
@@ -280,14 +299,13 @@ def pareto(load_model: Callable[[str, str], DynamicsModel], cases: Sequence[tupl
                       f"{eta.summary()}")
 
     with using_executor(executor) as ex:
-        rows = ex.map(lambda p: fly_point(p, load_model), points,
+        rows = ex.map(lambda p: fly_point(p, models[p.physics, p.model]), points,
                       [f"{p.physics} {p.model} {p.impl} K={p.K}" for p in points], on_result=done,
                       cost=[p.K * (3.0 if p.model != "analytical" else 1.0) for p in points])
     df, tune = pd.DataFrame(rows), pd.concat(tuning, ignore_index=True)
-    if out is not None:
-        atomic_write(Path(out), lambda t: df.to_csv(t, index=False))
-        tpath = Path(out).with_name(Path(out).stem + "-tuning.csv")
-        atomic_write(tpath, lambda t: tune.to_csv(t, index=False))
+    if out is not None:  # one file: the sweep's rows (set 'evaluation') and the peer's tuning rows (set 'tuning')
+        both = pd.concat([df.assign(set="evaluation"), tune.assign(set="tuning")], ignore_index=True)
+        atomic_write(Path(out), lambda t: both.to_csv(t, index=False))
     return df, tune
 
 

@@ -40,7 +40,7 @@ def bench_sim(repeats: int = 5, control_steps: int = 24) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m quadmppi.bench sim|mppi|executor|pareto`` (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
+    """``python -m quadmppi.bench sim|mppi|executor|pareto`` (``argv`` default: ``sys.argv[1:]``): the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=["sim", "mppi", "executor", "pareto"])
     ap.add_argument("--repeats", type=int, default=5)

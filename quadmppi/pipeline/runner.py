@@ -175,8 +175,9 @@ class ProgressForward:
         self._partial = lines.pop()
         out = self.out or sys.stdout
         for line in lines:
-            if line.startswith(MARK):
-                out.write(f"{self.stage}: {line[len(MARK):]}\n")
+            at = line.find(MARK)  # a text progress bar redraws with "\r" and no newline: the line may follow one
+            if at >= 0:
+                out.write(f"{self.stage}: {line[at + len(MARK):]}\n")
         out.flush()
         return len(text)
 

@@ -325,3 +325,53 @@ def lag_survival_conclusion(lagged: pd.DataFrame) -> str:
                      f"identified one {int(i.crashes)} ({fmt_number(i.pos_err_mean)} m), the PID "
                      f"{int(r.loc['pid'].crashes)}")
     return ("; ".join(parts) + ".") if parts else "no lagged world was flown."
+
+
+# -- quality per millisecond against pytorch_mppi -------------------------------------------------------------------
+
+def pareto_table(sweep: pd.DataFrame) -> pd.DataFrame:
+    """The two ratios of the quality-per-ms sweep per (world, model), in words (``quadmppi.bench.pareto.ratios``)."""
+    from quadmppi.bench.pareto import ratios
+
+    r = ratios(sweep)
+    return pd.DataFrame({
+        "world": r.physics, "model": r.model,
+        "pytorch_mppi's best error (m)": [f"{fmt_number(e)} (K {k}, {fmt_number(ms)} ms)"
+                                          for e, k, ms in zip(r.peer_best_err, r.peer_best_K, r.peer_ms, strict=True)],
+        "our ms at that error": [f"{b}{fmt_number(v)}".strip() for b, v in
+                                 zip(r.compute_bound.replace({"≥": "≤ ", "≤": "≥ "}), r.ours_ms_at_peer_err,
+                                     strict=True)],
+        "compute ratio (peer ÷ ours)": [f"{b}{fmt_number(v, 2)}×" for b, v in
+                                        zip(r.compute_bound, r.compute_ratio, strict=True)],
+        "our error at the peer's ms (m)": [fmt_number(v) for v in r.ours_err_at_peer_ms],
+        "error ratio (peer ÷ ours)": [f"{b}{fmt_number(v, 2)}×" for b, v in
+                                      zip(r.error_bound, r.error_ratio, strict=True)],
+    })
+
+
+def pareto_conclusion(sweep: pd.DataFrame) -> str:
+    """One clause per case: the compute ratio at equal error and the error ratio at equal compute, either way round."""
+    from quadmppi.bench.pareto import ratios
+
+    parts = []
+    for r in ratios(sweep).itertuples():
+        c = (f"reaches pytorch_mppi's best error ({fmt_number(r.peer_best_err)} m) with {r.compute_bound}"
+             f"{fmt_number(r.compute_ratio, 2)}× less compute" if r.compute_ratio >= 1 else
+             f"needs {fmt_number(1 / r.compute_ratio, 2)}× pytorch_mppi's compute to reach its best error "
+             f"({fmt_number(r.peer_best_err)} m)")
+        e = (f"{r.error_bound}{fmt_number(r.error_ratio, 2)}× lower" if r.error_ratio >= 1 else
+             f"{fmt_number(1 / r.error_ratio, 2)}× higher")
+        parts.append(f"with {r.model} on `{r.physics}` our MPPI {c}, and at pytorch_mppi's compute its error is {e}")
+    if not parts:
+        return MISSING
+    return "On the same episodes and model, " + "; ".join(parts) + "."
+
+
+def pareto_better(sweep: pd.DataFrame | None) -> bool:
+    """Whether ours needs less compute at the peer's best error and tracks better at its compute, in every case."""
+    from quadmppi.bench.pareto import ratios
+
+    if sweep is None or not len(sweep):
+        return False
+    r = ratios(sweep)
+    return bool(len(r)) and bool((r.compute_ratio > 1).all() and (r.error_ratio > 1).all())

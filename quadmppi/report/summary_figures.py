@@ -168,3 +168,39 @@ def world_errors(table: pd.DataFrame, q_preset: str = "controlled") -> Figure:
     ax.set_title("red: share of episodes that crashed", fontsize=8, loc="right", color="C3")
     fig.tight_layout()
     return fig
+
+
+PARETO_IMPLS = {"quadmppi": ("C0", "ours (Table 1's MPPI, compiled)"), "pytorch_mppi": ("C1", "pytorch_mppi")}
+"""Colour and legend label of each implementation of the quality-per-ms sweep (``quadmppi.bench.pareto``)."""
+
+
+def quality_per_ms(sweep: pd.DataFrame) -> Figure:
+    """Mean position error (95 % interval) against ms per control step, one panel per (world, model), K marked.
+
+    ``sweep``: the rows of ``python -m quadmppi.bench pareto`` (``experiments/recorded/pareto.csv``).
+    """
+    plt = _plt()
+    cases = list(dict.fromkeys(zip(sweep.physics, sweep.model, strict=True)))
+    if not cases:
+        raise ConfigError("quality_per_ms: the sweep has no rows")
+    fig, axes = plt.subplots(1, len(cases), figsize=(5.2 * len(cases), 3.6), squeeze=False)
+    for ax, (ph, m) in zip(axes[0], cases, strict=True):
+        g = sweep[(sweep.physics == ph) & (sweep.model == m)]
+        for impl, (color, label) in PARETO_IMPLS.items():
+            d = g[g.impl == impl].sort_values("K")
+            if d.empty:
+                continue
+            err = np.clip(np.vstack([d.pos_err_mean - d.pos_err_ci_lo, d.pos_err_ci_hi - d.pos_err_mean]), 0, None)
+            ax.errorbar(d.ms_per_step, d.pos_err_mean, yerr=err, color=color, marker="o", ms=4, lw=1.4, capsize=2,
+                        label=label + (f" ({d.form.iloc[0]})" if impl == "pytorch_mppi" else ""))
+            for r in d.itertuples():
+                ax.annotate(f"K {r.K}", (r.ms_per_step, r.pos_err_mean), textcoords="offset points", xytext=(4, 3),
+                            fontsize=6, color=color)
+                if r.crash_rate > 0:
+                    ax.scatter([r.ms_per_step], [r.pos_err_mean], s=60, facecolors="none", edgecolors="C3", zorder=4)
+        ax.set(xscale="log", yscale="log", xlabel="ms per control step per episode (batch of 100, one thread)",
+               ylabel="mean position error (m)", title=f"{m} on {ph}")
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
