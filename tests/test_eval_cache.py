@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 import shutil
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import pandas as pd
@@ -47,7 +47,8 @@ def train(ds, models: Path, seed: int) -> Path:
     return save_model(models / "explicit-mlp-paper.pt", model, ds, TrainConfig(epochs=1, seed=seed), hist)
 
 
-def build(data: Path, models: Path, cache_dir: Path | None, flown: list | None = None, cfg: MPPIConfig = CFG):
+def build(data: Path, models: Path, cache_dir: Path | None, flown: list | None = None, cfg: MPPIConfig = CFG,
+          trace_dir: Path | None = None, **kw):
     """notebook 03's call on the small table: (episodes, times) of one group, two episodes of 0.4 s."""
     cache = None if cache_dir is None else SetupCache(
         cache_dir, inputs=lambda s: model_inputs(s.physics, s.model, models, data))
@@ -60,8 +61,9 @@ def build(data: Path, models: Path, cache_dir: Path | None, flown: list | None =
 
     runner.evaluate = spy
     try:
-        [(ep, tm)] = run_tables([TableRun(SETUPS, 2, cfg)], lambda ph, m: get_model(ph, m, models, data),
-                                max_duration_s=0.4, progress=False, cache=cache)
+        kw = {"max_duration_s": 0.4, "progress": False, **kw}
+        [(ep, tm)] = run_tables([TableRun(SETUPS, 2, cfg, trace_dir)], lambda ph, m: get_model(ph, m, models, data),
+                                cache=cache, **kw)
     finally:
         runner.evaluate = evaluate
     return ep, tm
@@ -223,3 +225,72 @@ def test_a_stage_prints_its_progress_to_the_terminal_and_not_into_its_page(tmp_p
     assert "probe: unit 1 of 3\nprobe: unit 2 of 3\nprobe: unit 3 of 3\n" in out
     page = (tmp_path / "probe.html").read_text()
     assert "the result" in page and "unit 1 of 3" not in page
+
+
+@pytest.mark.parametrize("change", [{"sim_seed": 1}, {"max_duration_s": 0.3}, {"seed": 7}, {"trace": True},
+                                    {"task_set": "gen-tune"}])
+def test_every_argument_of_the_evaluation_is_in_the_runners_key(world, tmp_path, change):
+    _, data, models = world
+    build(data, models, tmp_path / "cache")
+    flown = []
+    kw = dict(change)
+    trace = tmp_path / "traces" if kw.pop("trace", False) else None
+    build(data, models, tmp_path / "cache", flown, trace_dir=trace, **kw)
+    assert len(flown) == 3, change
+
+
+def test_a_regenerated_dataset_reflies_the_identified_analytical_model(world, tmp_path):
+    _, data, models = world
+    mine = tmp_path / "data"
+    shutil.copytree(data, mine)
+    build(mine, models, tmp_path / "cache")
+    meta = mine / "explicit.json"
+    meta.write_text(meta.read_text().replace('"wall_s"', '"wall_s_"'))  # its metadata changed (not its hash)
+    flown = []
+    build(mine, models, tmp_path / "cache", flown)
+    assert sorted(f[2] or "pid" for f in flown) != [] and ("explicit", "pid", None) not in flown
+    assert len(flown) == 2  # the analytical model reads the dataset, the learned one is checked against it
+
+
+def test_forked_workers_mix_flown_and_read_back_setups_bit_for_bit(world, tmp_path):
+    _, data, models = world
+    serial, _ = build(data, models, None)
+    build(data, models, tmp_path / "cache", cfg=CFG)
+    (next(iter(sorted((tmp_path / "cache").glob("*.pkl"))))).unlink()  # one setup to fly again
+    mixed, _ = build(data, models, tmp_path / "cache", executor="processes")
+    pd.testing.assert_frame_equal(serial.drop(columns=TIMING), mixed.drop(columns=TIMING), check_exact=True)
+
+
+def test_a_failed_setup_is_named_among_all_with_the_read_back_ones_kept(world, tmp_path):
+    from quadmppi.core.executor import TasksFailed
+
+    _, data, models = world
+    build(data, models, tmp_path / "cache")
+    for f in sorted((tmp_path / "cache").glob("*.pkl")):
+        f.unlink()
+        break
+    evaluate = runner.evaluate
+    runner.evaluate = lambda *a, **k: (_ for _ in ()).throw(RuntimeError("boom"))
+    try:
+        with pytest.raises(TasksFailed) as err:
+            run_tables([TableRun(SETUPS, 2, CFG)], lambda ph, m: get_model(ph, m, models, data), max_duration_s=0.4,
+                       progress=False, cache=SetupCache(tmp_path / "cache", inputs=lambda s: model_inputs(
+                           s.physics, s.model, models, data)), executor="processes")
+    finally:
+        runner.evaluate = evaluate
+    e = err.value
+    assert str(e).startswith("1 of 3 tasks failed") and len(e.failures) == 1
+    ep, _ = e.tables[0]
+    lost = SETUPS[e.failures[0].index]  # the setup whose entry was removed: flown, and it failed
+    assert e.failures[0].label == " ".join(asdict(lost).values())
+    assert len(ep) == 4 and set(zip(ep.model, ep.controller, strict=True)) == {
+        (s.model, s.controller) for s in SETUPS if s != lost}
+
+
+def test_an_unwritable_cache_costs_the_cache_not_the_evaluation(world, tmp_path, capsys):
+    _, data, models = world
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where the cache folder should be")
+    ep, _ = build(data, models, blocked / "cache")
+    assert len(ep) == 6
+    assert "cache: not stored" in capsys.readouterr().err

@@ -311,6 +311,11 @@ def pareto(load_model: Callable[[str, str], DynamicsModel], cases: Sequence[tupl
 
 def main(argv: list[str] | None = None) -> int:
     """Command line (``argv`` default: ``sys.argv[1:]``): run the sweep, write --out, print rows and ratios."""
+    import os
+
+    # the parent compiles (faster_form) before it forks the workers: inductor's compile pool does not survive a fork
+    # (a worker then waits for ever), so it compiles in-process, as notebook 03's workers do
+    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
     from quadmppi.learning.checkpoints import get_model
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

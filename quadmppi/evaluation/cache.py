@@ -9,8 +9,14 @@ numbers depend on:
 - the bytes of every file it reads: the files ``inputs(setup)`` names (its checkpoint, its dataset) and, for a
   searched row, the search result;
 - the source of every module the evaluation runs (:data:`SOURCE_PACKAGES`), the versions of the numerical
-  libraries (:data:`LIBRARIES`), the SIMD level torch dispatches to, and the numeric settings a task runs under
-  (threads, flush-subnormals: ``Executor.task_settings``).
+  libraries (:data:`LIBRARIES`), the SIMD levels NumPy and torch dispatch to and the SIMD pins in the environment
+  (``core.isa``), the CPU model and core count (the read-back wall times are that machine's), and the numeric
+  settings a task runs under (threads, flush-subnormals: ``Executor.task_settings``).
+
+A world registered from outside the package (``sim.register_world``) is keyed by its physics entry's ``repr``, not
+by its source: after changing such a world's code, delete the folder. The model a setup flies must be what
+``inputs(setup)`` names (notebook 03: ``learning.checkpoints.get_model`` and ``model_inputs``). Entries are pickles
+written by this package on this machine; do not read a folder from elsewhere.
 
 What is read back is what was flown, pickled: the per-episode frame, the wall time, the task columns and the
 trace, so the tables are bit-identical to a build from scratch (``tests/test_eval_cache.py``). An entry stores
@@ -38,7 +44,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]
 SOURCE_PACKAGES = ("core", "sim", "tasks", "data", "control", "evaluation", "models", "learning")
 """The subpackages of ``quadmppi`` an evaluation runs; their ``.py`` files, the package's ``__init__.py`` and its
 ``assets`` are hashed into every key."""
-LIBRARIES = ("torch", "numpy", "scipy", "pandas", "pybullet", "crazyflow", "jax")
+LIBRARIES = ("torch", "numpy", "scipy", "pandas", "pybullet", "crazyflow", "jax", "jaxlib", "mujoco", "mujoco-mjx")
 """Distributions whose version is part of every key (one that is not installed counts as absent)."""
 FORMAT = 1
 """The entry layout; a new one invalidates every entry."""
@@ -70,17 +76,17 @@ def library_versions() -> dict[str, str | None]:
     return out
 
 
-_HASHES: dict[tuple[str, int, int], str] = {}
+_HASHES: dict[tuple[str, int, int, int, int], str] = {}
 
 
 def input_hash(path: str | Path) -> str | None:
-    """sha256 of a file (None: it does not exist), remembered per (path, size, mtime) within a process."""
+    """sha256 of a file (None: it does not exist), remembered per (path, size, mtime, ctime, inode) in a process."""
     p = Path(path)
     try:
         st = p.stat()
     except FileNotFoundError:
         return None
-    k = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    k = (str(p.resolve()), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
     if k not in _HASHES:
         _HASHES[k] = file_hash(p)
     return _HASHES[k]
@@ -88,6 +94,31 @@ def input_hash(path: str | Path) -> str | None:
 
 def _no_inputs(setup: object) -> Sequence[Path]:
     return ()
+
+
+@lru_cache(maxsize=1)
+def machine() -> dict[str, object]:
+    """The CPU model (``/proc/cpuinfo``'s, else ``platform.processor()``) and the cores this process may use."""
+    import platform
+
+    from quadmppi.core.threads import available_cores
+
+    model = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cores": available_cores()}
+
+
+def simd() -> dict[str, object]:
+    """The SIMD levels NumPy and torch dispatch to here, and the SIMD pins set in the environment."""
+    from quadmppi.core import isa
+
+    return {**isa.in_use(), "pins": {k: os.environ.get(k) for k in sorted(isa.PINS)}}
 
 
 @dataclass(frozen=True)
@@ -107,12 +138,14 @@ class SetupCache:
         """Everything a setup's numbers depend on, as plain data: ``run`` holds the evaluation's own arguments."""
         from dataclasses import asdict
 
-        import torch
+        from quadmppi.sim import get_physics
 
         files = {str(p): input_hash(p) for p in self.inputs(setup)}
+        physics = getattr(setup, "physics", None)
         return {"format": FORMAT, "setup": asdict(setup), "run": run, "inputs": files,
-                "source": source_hash(Path(self.source_root)), "libraries": library_versions(),
-                "simd": torch.backends.cpu.get_cpu_capability(), "settings": settings}
+                "physics": None if physics is None else repr(get_physics(physics)),
+                "source": source_hash(Path(self.source_root)), "libraries": library_versions(), "simd": simd(),
+                "machine": machine(), "settings": settings}
 
     @staticmethod
     def key(parts: dict[str, Any]) -> str:
@@ -139,13 +172,23 @@ class SetupCache:
             return None
         return entry["value"]
 
-    def put(self, parts: dict[str, Any], value: Entry) -> Path:
-        """Store ``value`` for these parts (atomically: a reader never sees half an entry)."""
+    def put(self, parts: dict[str, Any], value: Entry) -> Path | None:
+        """Store ``value`` for these parts (atomically: a reader never sees half an entry).
+
+        Best effort: a folder that cannot be written (a full disk, no permission) costs the cache, not the
+        evaluation — a progress line says so and None is returned.
+        """
+        from quadmppi.core.progress import progress_line
+
         canon = json.loads(json.dumps(parts, sort_keys=True, default=repr))
-        os.makedirs(self.directory, exist_ok=True)
 
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as f:
                 pickle.dump({"parts": canon, "value": value}, f, protocol=pickle.HIGHEST_PROTOCOL)
 
-        return atomic_write(self.path(parts), write)
+        try:
+            os.makedirs(self.directory, exist_ok=True)
+            return atomic_write(self.path(parts), write)
+        except OSError as exc:
+            progress_line(f"cache: not stored ({exc}); the result stands, the next build flies this setup again")
+            return None

@@ -562,7 +562,7 @@ def run_tables(
 
     try:
         with using_executor(executor) as ex:
-            todo = list(range(len(items)))
+            todo, hits = list(range(len(items))), {}
             if cache is not None:
                 settings = ex.task_settings()
                 parts.update({k: key_parts(k, settings) for k in todo})
@@ -573,6 +573,16 @@ def run_tables(
             ex.map(one, [items[k] for k in todo], [" ".join(asdict(items[k][1]).values()) for k in todo],
                    on_result=lambda i, out: collect(todo[i], out), cost=[costs[k] for k in todo])
     except TasksFailed as e:  # the other setups completed: their rows go with the error
-        e.tables = tables()
-        raise
+        if cache is None:
+            e.tables = tables()
+            raise
+        # the executor counted the setups it flew: name them by their place among all, the read-back ones included
+        from quadmppi.core.executor import TaskFailure
+
+        results = [hits.get(k) for k in range(len(items))]
+        for i, r in enumerate(e.results):
+            results[todo[i]] = r
+        err = TasksFailed([TaskFailure(todo[f.index], f.label, f.error, f.traceback) for f in e.failures], results)
+        err.tables = tables()
+        raise err from e
     return tables()

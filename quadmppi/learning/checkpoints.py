@@ -199,8 +199,8 @@ def model_inputs(physics: str, name: str, models_dir: str | Path = "models",
     """
     from quadmppi.models.registry import NO_MODEL, get_model_spec
 
-    if name == "analytical":
-        return [Path(data_dir) / f"{physics}.parquet"]
+    if name == "analytical":  # the fit reads the flights of the training split the metadata holds
+        return [Path(data_dir) / f"{physics}.parquet", Path(data_dir) / f"{physics}.json"]
     if name == NO_MODEL or not get_model_spec(name).learned:
         return []
     return [Path(models_dir) / f"{physics}-{name}.pt", Path(data_dir) / f"{physics}.json"]
