@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from quadmppi.bench.pareto import TABLE1_MPPI, TUNE_SEED, PeerTracker, pareto, ratios
+from quadmppi.bench.pareto import TABLE1_MPPI, TUNE_SEED, PeerTracker, pareto
 from quadmppi.control.cost import CRASH_COST, TrackingCost
 from quadmppi.control.pid import default_gains
 from quadmppi.control.tracker import PIDTracker
@@ -22,6 +22,7 @@ from quadmppi.core.state import DroneState
 from quadmppi.evaluation.runner import EVAL_SEED, evaluate, task_set_trajectories
 from quadmppi.models import AnalyticalModel
 from quadmppi.pipeline.runner import notebook_parameters
+from quadmppi.report.findings import pareto_ratios as ratios
 from quadmppi.sim import get_physics, make_sim
 from quadmppi.tasks.trajectories import Hover, Line, reference
 

@@ -14,7 +14,8 @@ the analytical model on ``explicit`` and the trained mlp-residual on ``pybullet-
 One row per (model, implementation, K): mean and 95 % interval of the position error, crash rate, mean |Δu|,
 and ms per control step per episode (the median full-batch step divided by E, as ``evaluate`` reports it). The
 points run in forked workers with one torch thread each, interleaved, so that the machine's speed reaches both
-implementations alike. :func:`ratios` reads off the compute at equal error and the error at equal compute.
+implementations alike. ``report.findings.pareto_ratios`` reads off the compute at equal error and the error at equal
+compute.
 """
 
 from __future__ import annotations
@@ -230,43 +231,6 @@ def tune_peer(physics: str, name: str, model: DynamicsModel, form: str, executor
     return float(best.sigma), float(best.lam), df
 
 
-def ratios(df: pd.DataFrame) -> pd.DataFrame:
-    """Per (physics, model): the peer's best error and its ms; our ms at that error and our error at that ms.
-
-    Our curve is interpolated linearly in log ms–log error between its points. ``compute_ratio`` = the peer's ms
-    / ours at the peer's best error; ``error_ratio`` = the peer's best error / ours at the peer's ms. Where the
-    peer's value lies outside our curve the nearest end is used and ``bound`` says so ('≥': ours does better
-    still below its smallest K; '≤': …).
-    """
-    out = []
-    for (ph, m), g in df.groupby(["physics", "model"], sort=False):
-        ours = g[g.impl == "quadmppi"].sort_values("ms_per_step")
-        peer = g[g.impl == "pytorch_mppi"]
-        if ours.empty or peer.empty:
-            continue
-        best = peer.loc[peer.pos_err_mean.idxmin()]
-        lm, le = np.log(ours.ms_per_step.to_numpy()), np.log(ours.pos_err_mean.to_numpy())
-        e_star, ms_star = float(best.pos_err_mean), float(best.ms_per_step)
-        # ours at the peer's best error: the first crossing of our error curve below e*, walking up in ms
-        below = np.flatnonzero(le <= math.log(e_star))
-        if not len(below):
-            ms_ours, c_bound = float(np.exp(lm[-1])), "≤"  # ours never reaches it: at least our largest K's ms
-        elif below[0] == 0:
-            ms_ours, c_bound = float(np.exp(lm[0])), "≥"  # ours reaches it already at its smallest K
-        else:
-            j = below[0]
-            f = (math.log(e_star) - le[j - 1]) / (le[j] - le[j - 1])
-            ms_ours, c_bound = float(np.exp(lm[j - 1] + f * (lm[j] - lm[j - 1]))), ""
-        x = math.log(ms_star)
-        e_bound = "" if lm[0] <= x <= lm[-1] else ("≥" if x > lm[-1] else "≤")
-        e_ours = float(np.exp(np.interp(x, lm, le)))
-        out.append({"physics": ph, "model": m, "peer_best_err": e_star, "peer_best_K": int(best.K),
-                    "peer_ms": ms_star, "ours_ms_at_peer_err": ms_ours, "compute_ratio": ms_star / ms_ours,
-                    "compute_bound": c_bound, "ours_err_at_peer_ms": e_ours, "error_ratio": e_star / e_ours,
-                    "error_bound": e_bound})
-    return pd.DataFrame(out)
-
-
 def pareto(load_model: Callable[[str, str], DynamicsModel], cases: Sequence[tuple[str, str]] = CASES,
            ks: Sequence[int] = KS, n_episodes: int = 100, executor: str = "processes",
            out: str | Path | None = None, tune_episodes: int = TUNE_EPISODES, tune_k: int = TUNE_K,
@@ -333,5 +297,7 @@ def main(argv: list[str] | None = None) -> int:
                    args.executor, args.out)
     cols = ["physics", "model", "impl", "K", "form", "pos_err_mean", "crash_rate", "du_mean", "ms_per_step"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    print(ratios(df).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    from quadmppi.report.findings import pareto_ratios
+
+    print(pareto_ratios(df).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     return 0

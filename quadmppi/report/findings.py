@@ -6,6 +6,7 @@ tables cannot disagree. Nothing here writes into ``results/``.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -329,11 +330,46 @@ def lag_survival_conclusion(lagged: pd.DataFrame) -> str:
 
 # -- quality per millisecond against pytorch_mppi -------------------------------------------------------------------
 
-def pareto_table(sweep: pd.DataFrame) -> pd.DataFrame:
-    """The two ratios of the quality-per-ms sweep per (world, model), in words (``quadmppi.bench.pareto.ratios``)."""
-    from quadmppi.bench.pareto import ratios
+def pareto_ratios(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (physics, model) of the quality-per-ms sweep: the peer's best error, our ms there, our error at its ms.
 
-    r = ratios(sweep)
+    ``df``: the rows of ``python -m quadmppi.bench pareto`` (set 'evaluation'). Our curve is interpolated linearly
+    in log ms–log error between its points. ``compute_ratio`` = the peer's ms / ours at the peer's best error;
+    ``error_ratio`` = the peer's best error / ours at the peer's ms. Where the peer's value lies outside our curve
+    the nearest end is used and the ``…_bound`` column says so ('≥': the ratio is at least this, '≤': at most).
+    """
+    out = []
+    for (ph, m), g in df.groupby(["physics", "model"], sort=False):
+        ours = g[g.impl == "quadmppi"].sort_values("ms_per_step")
+        peer = g[g.impl == "pytorch_mppi"]
+        if ours.empty or peer.empty:
+            continue
+        best = peer.loc[peer.pos_err_mean.idxmin()]
+        lm, le = np.log(ours.ms_per_step.to_numpy()), np.log(ours.pos_err_mean.to_numpy())
+        e_star, ms_star = float(best.pos_err_mean), float(best.ms_per_step)
+        # ours at the peer's best error: the first crossing of our error curve below e*, walking up in ms
+        below = np.flatnonzero(le <= math.log(e_star))
+        if not len(below):
+            ms_ours, c_bound = float(np.exp(lm[-1])), "≤"  # ours never reaches it: at least our largest K's ms
+        elif below[0] == 0:
+            ms_ours, c_bound = float(np.exp(lm[0])), "≥"  # ours reaches it already at its smallest K
+        else:
+            j = below[0]
+            f = (math.log(e_star) - le[j - 1]) / (le[j] - le[j - 1])
+            ms_ours, c_bound = float(np.exp(lm[j - 1] + f * (lm[j] - lm[j - 1]))), ""
+        x = math.log(ms_star)
+        e_bound = "" if lm[0] <= x <= lm[-1] else ("≥" if x > lm[-1] else "≤")
+        e_ours = float(np.exp(np.interp(x, lm, le)))
+        out.append({"physics": ph, "model": m, "peer_best_err": e_star, "peer_best_K": int(best.K),
+                    "peer_ms": ms_star, "ours_ms_at_peer_err": ms_ours, "compute_ratio": ms_star / ms_ours,
+                    "compute_bound": c_bound, "ours_err_at_peer_ms": e_ours, "error_ratio": e_star / e_ours,
+                    "error_bound": e_bound})
+    return pd.DataFrame(out)
+
+
+def pareto_table(sweep: pd.DataFrame) -> pd.DataFrame:
+    """The two ratios of the quality-per-ms sweep per (world, model), in words (:func:`pareto_ratios`)."""
+    r = pareto_ratios(sweep)
     return pd.DataFrame({
         "world": r.physics, "model": r.model,
         "pytorch_mppi's best error (m)": [f"{fmt_number(e)} (K {k}, {fmt_number(ms)} ms)"
@@ -351,10 +387,8 @@ def pareto_table(sweep: pd.DataFrame) -> pd.DataFrame:
 
 def pareto_conclusion(sweep: pd.DataFrame) -> str:
     """One clause per case: the compute ratio at equal error and the error ratio at equal compute, either way round."""
-    from quadmppi.bench.pareto import ratios
-
     parts = []
-    for r in ratios(sweep).itertuples():
+    for r in pareto_ratios(sweep).itertuples():
         c = (f"reaches pytorch_mppi's best error ({fmt_number(r.peer_best_err)} m) with {r.compute_bound}"
              f"{fmt_number(r.compute_ratio, 2)}× less compute" if r.compute_ratio >= 1 else
              f"needs {fmt_number(1 / r.compute_ratio, 2)}× pytorch_mppi's compute to reach its best error "
@@ -369,9 +403,7 @@ def pareto_conclusion(sweep: pd.DataFrame) -> str:
 
 def pareto_better(sweep: pd.DataFrame | None) -> bool:
     """Whether ours needs less compute at the peer's best error and tracks better at its compute, in every case."""
-    from quadmppi.bench.pareto import ratios
-
     if sweep is None or not len(sweep):
         return False
-    r = ratios(sweep)
+    r = pareto_ratios(sweep)
     return bool(len(r)) and bool((r.compute_ratio > 1).all() and (r.error_ratio > 1).all())
