@@ -165,8 +165,13 @@ class FirmwarePID:
         self._n = 0
 
     # -- episode ------------------------------------------------------------------------------------
-    def reset(self, state: DroneState, trajectories: Sequence[Trajectory], end_s: npt.ArrayLike | None = None) -> None:
-        """Start an episode: fresh integrals, the heading held at the start's yaw."""
+    def reset(self, state: DroneState, trajectories: Sequence[Trajectory], end_s: npt.ArrayLike | None = None,
+              thrust: npt.ArrayLike | None = None) -> None:
+        """Start an episode: fresh integrals, the heading held at the start's yaw.
+
+        ``thrust`` (PWM, scalar or (E,)): start in flight, as a real flight's controller is, with the vertical
+        velocity integral holding that thrust (default: ``thrust_base``, a controller that has not flown yet).
+        """
         from quadmppi.control.tracker import _Episode  # the reference grid shared by every tracker
 
         self._episode = ep = _Episode(state, trajectories, end_s, 0)
@@ -181,6 +186,15 @@ class FirmwarePID:
         self._angles_d = np.zeros((n, 3))
         self._angles_d[:, 2] = self._yaw_d
         self._thrust = np.full(n, g.thrust_base)
+        if thrust is not None:
+            held = np.broadcast_to(np.asarray(thrust, dtype=float), (n,))
+            if not np.all(np.isfinite(held)) or np.any(held < g.thrust_min) or np.any(held > PWM_FULL):
+                raise ConfigError(f"thrust={thrust!r:.80} must be {n} PWM values in [thrust_min={g.thrust_min:g}, "
+                                  f"{PWM_FULL:g}]")
+            if g.vel_z.ki == 0:
+                raise ConfigError("thrust= needs a vertical velocity integral (gains.vel_z.ki > 0)")
+            self._vel.integ[:, 2] = (held - g.thrust_base) / (g.thrust_scale * g.vel_z.ki)
+            self._thrust = held.copy()
         self._t = 0.0
         self._next_position_t = 0.0
         self._n = n

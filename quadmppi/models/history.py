@@ -147,7 +147,7 @@ class MotorLagModel(AnalyticalModel):
         if b is not None:
             current = b.current_coeff * (u[0] ** 2 + u[1] ** 2 + u[2] ** 2 + u[3] ** 2)
             volt = torch.clamp(b.v_full - b.dvoc_dq * extra[-1] - b.r_internal * current, min=0.0)
-            motor = [c * (volt / b.v_ref) for c in u]
+            motor = [c * b.speed_scale(volt) for c in u]
         return motor + list(u) * self.n_past + ([extra[-1]] if b is not None else [])
 
     def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:
@@ -161,7 +161,7 @@ class MotorLagModel(AnalyticalModel):
                 current = b.current_coeff * (motor[0] ** 2 + motor[1] ** 2 + motor[2] ** 2 + motor[3] ** 2)
                 volt = torch.clamp(b.v_full - b.dvoc_dq * q - b.r_internal * current, min=0.0)
                 q = q + current * dt
-                cmd = [c * (volt / b.v_ref) for c in cmd]
+                cmd = [c * b.speed_scale(volt) for c in cmd]
             motor = [c + (m - c) * a for c, m in zip(cmd, motor, strict=True)]
             thrust, tau, w2 = self.motor_accelerations(motor)
             kin = self.substep_soa(kin, thrust, tau, w2, dt, extra)
@@ -227,7 +227,7 @@ def lagged_step(base: AnalyticalModel, kin: Components, motor: Components, u: Co
             current = battery.current_coeff * (motor[0] ** 2 + motor[1] ** 2 + motor[2] ** 2 + motor[3] ** 2)
             volt = torch.clamp(battery.v_full - battery.dvoc_dq * drawn - battery.r_internal * current, min=0.0)
             drawn = drawn + current * dt
-            cmd = [c * (volt / battery.v_ref) for c in cmd]
+            cmd = [c * battery.speed_scale(volt) for c in cmd]
         motor = [m_c + (m - m_c) * decay for m_c, m in zip(cmd, motor, strict=True)]
         thrust, torque, w2 = base.motor_accelerations(motor, drone)
         kin = base.substep_soa(kin, thrust, torque, w2, dt, extra, drone)
@@ -342,7 +342,7 @@ class DroneBatchOracle(AnalyticalModel):
         if b is not None:
             current = b.current_coeff * (u[0] ** 2 + u[1] ** 2 + u[2] ** 2 + u[3] ** 2)
             volt = torch.clamp(b.v_full - b.dvoc_dq * extra[12] - b.r_internal * current, min=0.0)
-            motor = [c * (volt / b.v_ref) for c in u]
+            motor = [c * b.speed_scale(volt) for c in u]
         return motor + list(u) + list(u) + list(extra[12:])
 
     def step_soa(self, s: Components, u: list[torch.Tensor], extra: list[torch.Tensor] | None = None) -> Components:

@@ -104,6 +104,8 @@ class Simulator(ABC):
         self._crashed = np.zeros(self.n_drones, dtype=bool)
         self._frozen = states.as_array().copy()
         self._set_state(self._frozen)
+        if self._fx is not None and self._fx.delayed:
+            self._fx.record(self._frozen, fill=True)
         return self.state()
 
     def _check_motor_rpm(self, motor_rpm: npt.ArrayLike | None) -> np.ndarray:
@@ -220,6 +222,8 @@ class Simulator(ABC):
                 self._substep_motor[j] = motor
             if self._crashed.any():
                 self._set_state(self._frozen, self._crashed)
+            if fx is not None and fx.delayed:
+                fx.record(self._substep_state().as_array())
         self._command = total / self.substeps if inner is not None else rpm
         self._motor = self._substep_motor[-1].copy()
         self.time += self.substeps * self.dt

@@ -8,7 +8,7 @@ Six effects, each a frozen parameter dataclass and each off unless given (``None
    the simulator's state (``Simulator.motor_rpm``).
 2. :class:`Latency` — the command reaches the motors d whole 240 Hz substeps late: u_k = cmd_{k−d}.
 3. :class:`Battery` — sag: the motor speed a command reaches scales with the loaded pack voltage,
-   ω_target = u·V/V_ref (a DC motor's speed at a fixed duty is ∝ its voltage), so thrust ∝ (V/V_ref)²;
+   ω_target = u·(V/V_ref)^β (β = 1: a DC motor's speed at a fixed duty is ∝ its voltage), so thrust ∝ (V/V_ref)^2β;
    V = V_oc(q) − R·I, V_oc(q) = V_full − k_q·q, I = c_I·Σω_i², q = ∫I dt (the charge drawn).
 4. :class:`ParamSpread` — the simulated drone's mass, inertia, kf and km are the nominal CF2X's times
    given factors (``Simulator.params`` stays nominal: it is what the analytical model and the clip use).
@@ -17,8 +17,8 @@ Six effects, each a frozen parameter dataclass and each off unless given (``None
    F = −K·Σω·Rᵀv is linear in v, the wind adds F_wind = drag_body(ω, −Rᵀw) (body frame, at the
    centre of mass), whether or not the world's own drag is on — with drag on, the sum is exactly
    drag_body(ω, Rᵀ(v − w)).
-6. :class:`EstimateNoise` — the controller sees the true state plus white Gaussian noise
-   (``Simulator.observe``); simulators and metrics keep the true state.
+6. :class:`EstimateNoise` — the controller sees the true state plus white Gaussian noise, its position and
+   velocity optionally some substeps old (``Simulator.observe``); simulators and metrics keep the true state.
 
 Order in every physics substep: latency buffer → battery scale → motor lag → the backend's wrench.
 :class:`RandomEffects` draws per-drone effects (the ``realistic-random`` family), seeded per episode. The
@@ -151,11 +151,15 @@ class Battery:
     """Voltage at which a command gives exactly its RPM (V), > 0."""
     initial_drawn: float = 0.0
     """Charge already drawn at reset q_0 (C), ≥ 0 (e.g. I_hover·t to start t seconds into a flight)."""
+    speed_exponent: float = 1.0
+    """β in ω_target = u·(V/V_ref)^β, > 0: 1 for a DC motor at a fixed duty; a firmware that compensates the voltage
+    in part, as a real Crazyflie's does, gives less (the ``nanobench`` world's is fitted to real flights)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
         _positive("Battery", "v_full", self.v_full, "V")
         _positive("Battery", "v_ref", self.v_ref, "V")
+        _positive("Battery", "speed_exponent", self.speed_exponent, "1")
         for name in ("r_internal", "current_coeff", "dvoc_dq", "initial_drawn"):
             _positive("Battery", name, getattr(self, name), {"r_internal": "Ω", "current_coeff": "A/RPM²",
                                                             "dvoc_dq": "V/C", "initial_drawn": "C"}[name], True)
@@ -169,10 +173,15 @@ class Battery:
         """Loaded voltage V = max(V_full − k_q·q − R·I, 0) (V) after charge ``drawn`` q (C) at ``current`` I (A)."""
         return np.maximum(self.v_full - self.dvoc_dq * np.asarray(drawn) - self.r_internal * np.asarray(current), 0.0)
 
+    def speed_scale(self, volt: npt.ArrayLike) -> npt.ArrayLike:
+        """(V/V_ref)^β: the motor speed a command reaches, per RPM commanded, at loaded voltage V (numpy or torch)."""
+        r = volt / self.v_ref
+        return r if self.speed_exponent == 1.0 else r**self.speed_exponent
+
     def hover_command(self, hover_rpm: float, drawn: float) -> float:
         """The command (RPM) that holds all four motors at ``hover_rpm`` after ``drawn`` coulombs."""
         v = float(self.voltage(drawn, self.current(np.full(4, hover_rpm))))
-        return hover_rpm * self.v_ref / v
+        return hover_rpm / float(self.speed_scale(v))
 
 
 @dataclass(frozen=True)
@@ -187,12 +196,14 @@ class ParamSpread:
     """Thrust-coefficient factor (also scales the ground-effect thrust, which is ∝ kf·ω²)."""
     km: float = 1.0
     """Reaction-torque coefficient factor."""
+    drag: float = 1.0
+    """Rotor-drag coefficient factor (both drag_xy and drag_z; PyBullet's ``drag`` aero effect)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
         object.__setattr__(self, "inertia", _triple("ParamSpread", "inertia", self.inertia,
                                                     "factors of Ixx, Iyy, Izz", "> 0"))
-        for name in ("mass", "kf", "km"):
+        for name in ("mass", "kf", "km", "drag"):
             _positive("ParamSpread", name, getattr(self, name), "factor of the nominal value")
 
     def apply(self, params: QuadParams) -> QuadParams:
@@ -207,7 +218,7 @@ class ParamSpread:
             raise ConfigError(f"ParamSpread.inertia={self.inertia!r} gives (Ixx, Iyy, Izz)={inertia!r} kg·m², not a "
                               "rigid body's: each moment must be ≤ the sum of the other two (Izz ≤ Ixx + Iyy)")
         return replace(params, mass=params.mass * self.mass, kf=params.kf * self.kf, km=params.km * self.km,
-                       inertia=inertia)
+                       inertia=inertia, drag_xy=params.drag_xy * self.drag, drag_z=params.drag_z * self.drag)
 
 
 @dataclass(frozen=True)
@@ -313,11 +324,17 @@ class EstimateNoise:
     """Velocity noise std per world axis (m/s); our choice (a 1 cm estimate differenced over ≈ 1/3 s)."""
     ang_vel: tuple[float, float, float] = (0.1, 0.1, 0.25)
     """Body-rate noise std (p, q, r) (rad/s): gyro noise of the firmware's ``physical_constants``."""
+    delay_substeps: int = 0
+    """Age of the position and velocity estimates in 240 Hz substeps, ≥ 0: motion capture reaches the drone over a
+    radio link, while attitude and body rates come from its own gyroscope, current (0: no delay)."""
 
     def __post_init__(self) -> None:
         for name in ("pos", "att", "vel", "ang_vel"):
             unit = {"pos": "m", "att": "rad", "vel": "m/s", "ang_vel": "rad/s"}[name]
             object.__setattr__(self, name, _triple("EstimateNoise", name, getattr(self, name), f"std, {unit}", "≥ 0"))
+        d = self.delay_substeps
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 0:
+            raise ConfigError(f"EstimateNoise.delay_substeps={d!r} must be an integer ≥ 0 (240 Hz substeps)")
 
 
 _EFFECT_TYPES = {"motor": MotorLag, "latency": Latency, "battery": Battery, "spread": ParamSpread, "wind": Wind,

@@ -95,6 +95,7 @@ class EffectState:
         self.kf = np.array([p.kf for p in self.drone_params])
         self.km = np.array([p.km for p in self.drone_params])
         self.kf_factor = self.kf / params.kf
+        self.drag_factor = np.array([e.spread.drag if e.spread is not None else 1.0 for e in drones])
         self.has_wind = any(e.wind is not None for e in drones)
         self.steady = np.array([e.wind.steady if e.wind is not None else (0.0, 0.0, 0.0) for e in drones])
         gusts = [e.wind.gust if e.wind is not None and e.wind.gust is not None and max(e.wind.gust.sigma) > 0
@@ -108,6 +109,11 @@ class EffectState:
         self.noise_std = {k: np.array([getattr(e.estimate, k) if e.estimate is not None else zero for e in drones])
                           for k in ("pos", "att", "vel", "ang_vel")}
         self.rng_noise = rng_noise
+        self.estimate_delay = np.array([e.estimate.delay_substeps if e.estimate is not None else 0 for e in drones],
+                                       dtype=int)
+        self.delayed = bool(self.estimate_delay.any())
+        self._history = np.zeros((int(self.estimate_delay.max()) + 1, n, 6))
+        self._history_slot = 0
         bat = [b or Battery() for b in self._batteries]
         self._b = {k: np.array([getattr(b, k) for b in bat]) for k in asdict(Battery())}
         self._b_on = np.array([b is not None for b in self._batteries])
@@ -128,9 +134,16 @@ class EffectState:
         if self.battery:
             v, _ = self._voltage(self.omega)
             self.voltage = np.where(self._b_on, v, np.nan)
-            cmd = np.where(self._b_on[:, None], motor_rpm * (self._b["v_ref"] / np.maximum(v, 1e-9))[:, None], cmd)
+            up = self._speed_scale(np.maximum(v, 1e-9), inverse=True)
+            cmd = np.where(self._b_on[:, None], motor_rpm * up[:, None], cmd)
         self._buffer[:] = cmd
         self._slot = 0
+
+    def _speed_scale(self, v: np.ndarray, inverse: bool = False) -> np.ndarray:
+        """(V/V_ref)^β per drone (``Battery.speed_scale``), or (V_ref/V)^β."""
+        r = self._b["v_ref"] / v if inverse else v / self._b["v_ref"]
+        beta = self._b["speed_exponent"]
+        return r if np.all(beta == 1.0) else r**beta
 
     def _voltage(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = self._b
@@ -149,14 +162,29 @@ class EffectState:
             v, current = self._voltage(self.omega)
             self.voltage = np.where(self._b_on, v, np.nan)
             self.drawn = self.drawn + current * self.dt * self._b_on
-            u = np.where(self._b_on[:, None], u * (v / self._b["v_ref"])[:, None], u)
+            u = np.where(self._b_on[:, None], u * self._speed_scale(v)[:, None], u)
         self.omega = u + (self.omega - u) * self.decay if self.motor else np.array(u, copy=True)
         if self.gusts is not None:
             self.wind = self.steady + self.gusts.step()
         return self.omega
 
+    def record(self, x: np.ndarray, fill: bool = False) -> None:
+        """Keep the positions and velocities of flat states x (N, 13) after a substep (``fill``: the whole history)."""
+        pv = np.concatenate([x[:, 0:3], x[:, 7:10]], axis=1)
+        if fill:
+            self._history[:] = pv
+            self._history_slot = 0
+            return
+        self._history_slot += 1
+        self._history[self._history_slot % self._history.shape[0]] = pv
+
     def observe(self, x: np.ndarray) -> np.ndarray:
-        """Flat states (N, 13) plus estimate noise (a new array)."""
+        """Flat states (N, 13) plus estimate noise, positions and velocities as old as their delay (a new array)."""
+        if self.delayed:
+            size = self._history.shape[0]
+            old = self._history[(self._history_slot - self.estimate_delay) % size, np.arange(x.shape[0])]
+            x = x.copy()
+            x[:, 0:3], x[:, 7:10] = old[:, 0:3], old[:, 3:6]
         return add_estimate_noise(x, self.noise_std, lambda: self.rng_noise.standard_normal((x.shape[0], 3)))
 
 

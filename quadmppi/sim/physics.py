@@ -17,6 +17,7 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import QuadParams
 from quadmppi.sim.crazyflow import crazyflow_params
 from quadmppi.sim.effects import MOTOR_TAU_S, Effects, MotorLag, RandomEffects
+from quadmppi.sim.nanobench import nanobench_effects
 from quadmppi.sim.world import WORLD_BACKENDS
 
 BACKENDS = ("explicit", "pybullet")
@@ -117,6 +118,9 @@ STAGED_PHYSICS: dict[str, Physics] = {
     for p in (
         Physics(name="pybullet-lag", backend="pybullet", effects=Effects(motor=MotorLag(MOTOR_TAU_S)),
                 pid_inner_hz=240.0, description="PyBullet with the Crazyflie's 72 ms first-order motor lag alone"),
+        Physics(name="nanobench", backend="pybullet", aero=("drag",), effects=nanobench_effects(), pid_inner_hz=240.0,
+                description="a Crazyflie 2.1 calibrated on real NanoBench flights (quadmppi.sim.nanobench): thrust and "
+                            "battery sag, voltage exponent, drag, motor lag, gyro noise and estimate delay"),
         Physics(name="crazyflow", backend="crazyflow", params=crazyflow_params(), pid_inner_hz=240.0,
                 motor_dynamics=True,
                 description="crazyflow's first-principles Crazyflie (JAX): rotor dynamics (≈ 0.1 s), drag, its own "

@@ -196,7 +196,8 @@ class PyBulletSim(Simulator):
             tau = tau + np.stack([extra @ r[:, 1], -(extra @ r[:, 0]), np.zeros(self.n_drones)], axis=-1)
         if "drag" in self.aero:
             vel_body = np.einsum("nji,nj->ni", rot, vel)
-            force_body += aero.drag_body(prm, rpm, vel_body)
+            drag = aero.drag_body(prm, rpm, vel_body)
+            force_body += drag * fx.drag_factor[:, None] if spread else drag
         if fx is not None and fx.has_wind:
             force_body += wind_force_body(prm, rpm, rot, fx.wind)  # + drag above = drag of the airspeed v − w
         force = np.einsum("nij,nj->ni", rot, force_body)

@@ -1,0 +1,251 @@
+"""Real flights' setpoint streams flown again in simulation, and the measures that compare the two.
+
+A NanoBench flight logs the position setpoint its onboard controller was given (``Flight.setpoint``). The
+**replay** starts a simulated drone at the flight's measured state, battery voltage and thrust, and feeds a
+controller (by default :class:`~quadmppi.control.firmware.FirmwarePID`) the same stream at the same times. Real
+and simulated flights are measured alike by :func:`track_metrics` over the **window**: the airborne samples with
+the first and last :data:`MARGIN_S` dropped (take-off and landing are not replayed).
+
+Measures (docs/design.md, "Real flights in closed loop"):
+
+* ``error_m`` — mean ‖p − p_sp‖ (m);
+* ``lag_s`` — the time shift τ ∈ [0, 1.5] s minimising the mean ‖p(t) − p_sp(t − τ) − c‖ with c the mean offset;
+  ``aligned_m`` — that minimum (m);
+* ``pwm_mean``, ``pwm_std`` — of the four motor commands (PWM);
+* ``du_rpm`` — mean |Δu| of the commands sampled every 1/48 s, through the nominal PWM→RPM map (RPM per step);
+* ``tilt_p50_deg``, ``tilt_p95_deg`` — the tilt's median and 95th percentile (deg);
+* ``vdrop_v`` — loaded voltage at the window's start minus at its end (V).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from quadmppi.control.firmware import FirmwarePID
+from quadmppi.control.tracker import Controller
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
+from quadmppi.core.state import DroneState
+from quadmppi.real.fit import PWM_TO_RPM, pwm_to_rpm
+from quadmppi.real.flights import PWM_MAX, Flight
+from quadmppi.sim.effects import Effects
+from quadmppi.tasks.sampled import SetpointStream
+
+MARGIN_S = 2.0
+"""Seconds dropped after take-off and before landing (s)."""
+LAGS_S = np.round(np.arange(0.0, 1.501, 0.01), 2)
+"""Time shifts searched for the best-fit lag (s)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One flight, real or simulated, on the real flight's grid over its window."""
+
+    flight: str
+    family: str
+    source: str
+    """'real' or the simulated world's name."""
+    t: np.ndarray
+    """Time since the window's start (M,) (s)."""
+    pos: np.ndarray
+    """Position (M, 3) (m)."""
+    setpoint: np.ndarray
+    """Position setpoint (M, 3) (m)."""
+    pwm: np.ndarray
+    """Motor commands (M, 4) (PWM)."""
+    vbat: np.ndarray
+    """Loaded battery voltage (M,) (V); NaN where the world has no battery."""
+    tilt_deg: np.ndarray
+    """Angle between body z and world z (M,) (deg)."""
+    crashed: bool = False
+
+
+def window(f: Flight, margin_s: float = MARGIN_S) -> np.ndarray:
+    """Indices of the flight's samples from its first airborne one + margin to its last − margin."""
+    idx = np.flatnonzero(f.airborne)
+    if idx.size == 0:
+        raise ConfigError(f"flight {f.name!r} has no airborne sample")
+    lo, hi = f.t[idx[0]] + margin_s, f.t[idx[-1]] - margin_s
+    keep = np.flatnonzero((f.t >= lo) & (f.t <= hi))
+    if keep.size < 2 / f.dt:
+        raise ConfigError(f"flight {f.name!r}: its window (airborne ± {margin_s} s) is shorter than 2 s")
+    return keep
+
+
+def _tilt(quat: np.ndarray) -> np.ndarray:
+    x, y = quat[..., 0], quat[..., 1]
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
+def real_track(f: Flight, margin_s: float = MARGIN_S) -> Track:
+    """What the real Crazyflie flew over its window."""
+    k = window(f, margin_s)
+    return Track(f.name, f.family, "real", f.t[k] - f.t[k[0]], f.states[k, 0:3], f.setpoint[k], f.pwm[k], f.vbat[k],
+                 _tilt(f.states[k, 3:7]))
+
+
+def start_state(f: Flight, margin_s: float = MARGIN_S) -> tuple[DroneState, float, float]:
+    """The measured state at the window's start, its loaded voltage (V) and mean PWM over ±0.1 s (the thrust held)."""
+    k = window(f, margin_s)
+    s = f.states[k[0]]
+    near = slice(max(k[0] - int(0.1 / f.dt), 0), k[0] + int(0.1 / f.dt) + 1)
+    return DroneState.from_array(s[None].copy()), float(f.vbat[k[0]]), float(f.pwm[near].mean())
+
+
+def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Controller] | None = None,
+           effects: Sequence[Effects] | None = None, margin_s: float = MARGIN_S, seed: int = 0,
+           params: QuadParams | None = None) -> list[Track]:
+    """Fly each flight's setpoint stream in ``physics``, all flights side by side in one simulator.
+
+    Args:
+        flights: the real flights (``quadmppi.real.flights.flights``); one may appear more than once (with other
+            ``effects``: a grid of worlds flown in one batch).
+        physics: a registered physics name.
+        controller: makes the controller (default :class:`FirmwarePID` with ``params``); a FirmwarePID starts with
+            the thrust the real one held at the window's start (``FirmwarePID.reset(thrust=...)``).
+        effects: one ``Effects`` per flight (e.g. its battery's charge), default the physics' own.
+        margin_s: seconds dropped after take-off and before landing (:func:`window`).
+        seed: the simulator's seed (gusts, estimate noise).
+        params: the drone the default controller believes it flies (default the physics' or the CF2X).
+    """
+    from quadmppi.sim import make_sim
+    from quadmppi.sim.physics import get_physics
+
+    spec = get_physics(physics)
+    flights = list(flights)
+    if not flights:
+        raise ConfigError("replay needs at least one flight")
+    starts = [start_state(f, margin_s) for f in flights]  # (state, voltage, thrust PWM)
+    streams, grids = [], []
+    for f in flights:
+        k = window(f, margin_s)
+        streams.append(SetpointStream(f.t[k], f.setpoint[k]))
+        grids.append(f.t[k] - f.t[k[0]])
+    kwargs: dict = {"seed": seed}
+    if effects is not None:
+        if len(effects) != len(flights):
+            raise ConfigError(f"effects holds {len(effects)} Effects for {len(flights)} flights (one each)")
+        kwargs["effects"] = list(effects)
+    sim = make_sim(spec, len(flights), **kwargs)
+    state = DroneState.from_array(np.concatenate([s.as_array() for s, _, _ in starts]))
+    ctrl = controller() if controller is not None else FirmwarePID(params or spec.params or cf2x())
+    thrust = np.array([p for _, _, p in starts])
+    motor = np.clip(pwm_to_rpm(thrust), sim.params.min_rpm, sim.params.max_rpm)
+    state = sim.reset(state, motor_rpm=np.tile(motor[:, None], (1, 4)))
+    ends = np.array([g[-1] for g in grids])
+    if isinstance(ctrl, FirmwarePID):
+        ctrl.reset(state, streams, end_s=ends, thrust=thrust)
+    else:
+        ctrl.reset(state, streams, end_s=ends)
+    n_steps = int(np.ceil(ends.max() / DT_CTRL)) + 1
+    pos, quat, pwm, volt = [], [], [], []
+    for k in range(n_steps):
+        pos.append(state.pos.copy())
+        quat.append(state.quat.copy())
+        rpm = ctrl.command(sim.observe(state), k * DT_CTRL)
+        pwm.append(ctrl.last_pwm.copy() if isinstance(ctrl, FirmwarePID) else _rpm_to_pwm(rpm))
+        state = sim.step(rpm, inner=ctrl.inner_loop)
+        volt.append(sim.battery_voltage.copy())
+    sim.close()
+    t_sim = np.arange(n_steps) * DT_CTRL
+    pos, quat, pwm, volt = (np.array(a) for a in (pos, quat, pwm, volt))
+    tracks = []
+    for i, (f, g, s) in enumerate(zip(flights, grids, streams, strict=True)):
+        def on_grid(v: np.ndarray, i: int = i, g: np.ndarray = g) -> np.ndarray:
+            v = v[:, i].reshape(n_steps, -1)
+            return np.stack([np.interp(g, t_sim, v[:, j]) for j in range(v.shape[1])], axis=1)
+
+        q = on_grid(quat)
+        tracks.append(Track(f.name, f.family, spec.name, g, on_grid(pos), s.sample(g).pos, on_grid(pwm),
+                            on_grid(volt)[:, 0], _tilt(q / np.linalg.norm(q, axis=1, keepdims=True)),
+                            bool(state.crashed[i])))
+    return tracks
+
+
+def _rpm_to_pwm(rpm: np.ndarray) -> np.ndarray:
+    """The PWM (0..65535) whose nominal map gives ``rpm`` (a controller that commands RPM, measured like the PWM)."""
+    a, b = PWM_TO_RPM
+    return np.clip((rpm - b) / a, 0.0, PWM_MAX)
+
+
+def best_lag(t: np.ndarray, pos: np.ndarray, setpoint: np.ndarray, lags: np.ndarray = LAGS_S) -> tuple[float, float]:
+    """(τ, e) minimising e(τ) = mean ‖p(t) − p_sp(t − τ) − c(τ)‖ over t ≥ max τ, c(τ) the mean offset."""
+    use = t >= lags.max()
+    if use.sum() < 10:
+        raise ConfigError(f"a track of {t[-1]:.1f} s is too short for lags up to {lags.max()} s")
+    errs = []
+    for tau in lags:
+        shifted = np.stack([np.interp(t[use] - tau, t, setpoint[:, j]) for j in range(3)], axis=1)
+        d = pos[use] - shifted
+        errs.append(np.linalg.norm(d - d.mean(axis=0), axis=1).mean())
+    j = int(np.argmin(errs))
+    return float(lags[j]), float(errs[j])
+
+
+def du_per_step(t: np.ndarray, pwm: np.ndarray) -> float:
+    """Mean |Δu| of the commands sampled every 1/48 s, through the nominal PWM→RPM map (RPM per step)."""
+    grid = np.arange(t[0], t[-1], DT_CTRL)
+    rpm = np.stack([np.interp(grid, t, pwm_to_rpm(pwm[:, j])) for j in range(pwm.shape[1])], axis=1)
+    return float(np.abs(np.diff(rpm, axis=0)).mean())
+
+
+def track_metrics(track: Track) -> dict:
+    """The measures of the module docstring for one track (a row of :func:`metrics_table`)."""
+    lag, aligned = best_lag(track.t, track.pos, track.setpoint)
+    return {"flight": track.flight, "family": track.family, "source": track.source, "crashed": track.crashed,
+            "duration_s": float(track.t[-1]),
+            "error_m": float(np.linalg.norm(track.pos - track.setpoint, axis=1).mean()),
+            "lag_s": lag, "aligned_m": aligned, "pwm_mean": float(track.pwm.mean()),
+            "pwm_std": float(track.pwm.std()), "du_rpm": du_per_step(track.t, track.pwm),
+            "tilt_p50_deg": float(np.median(track.tilt_deg)), "tilt_p95_deg": float(np.percentile(track.tilt_deg, 95)),
+            "vdrop_v": float(track.vbat[0] - track.vbat[-1])}
+
+
+def metrics_table(tracks: Sequence[Track]) -> pd.DataFrame:
+    """One row of :func:`track_metrics` per track."""
+    return pd.DataFrame([track_metrics(tr) for tr in tracks])
+
+
+def family_table(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per source and family: flights, crashes and the mean of every measure."""
+    cols = ["error_m", "lag_s", "aligned_m", "pwm_mean", "pwm_std", "du_rpm", "tilt_p50_deg", "tilt_p95_deg",
+            "vdrop_v"]
+    g = metrics.groupby(["source", "family"], sort=False)
+    out = g[cols].mean()
+    out.insert(0, "crashes", g["crashed"].sum().astype(int))
+    out.insert(0, "flights", g.size())
+    return out.reset_index()
+
+
+TARGETS = {"error_m": 0.20, "lag_s": 0.10, "aligned_m": 0.50, "du_rpm": 1.5}
+"""The replay check's tolerances: mean error within ±20 %, lag within ±0.1 s, lag-aligned error within ±50 %,
+mean |Δu| within a factor 1.5 of the real flights' (per family)."""
+
+
+def replay_check(real: pd.DataFrame, sim: pd.DataFrame) -> pd.DataFrame:
+    """Per family: the real and simulated means of the four measures, their ratio (lag: difference) and pass flags.
+
+    ``real`` and ``sim`` are :func:`metrics_table` rows of the same flights; a family with a crash fails.
+    """
+    rows = []
+    for fam, r in real.groupby("family", sort=False):
+        s = sim.set_index("flight").loc[r["flight"]]
+        row = {"family": fam, "flights": len(r), "crashes": int(s["crashed"].sum())}
+        for m in TARGETS:
+            row[f"real_{m}"], row[f"sim_{m}"] = float(r[m].mean()), float(s[m].mean())
+        row["error_ratio"] = row["sim_error_m"] / row["real_error_m"]
+        row["lag_diff_s"] = row["sim_lag_s"] - row["real_lag_s"]
+        row["aligned_ratio"] = row["sim_aligned_m"] / row["real_aligned_m"]
+        row["du_ratio"] = row["sim_du_rpm"] / row["real_du_rpm"]
+        row["error_ok"] = abs(row["error_ratio"] - 1) <= TARGETS["error_m"]
+        row["lag_ok"] = abs(row["lag_diff_s"]) <= TARGETS["lag_s"]
+        row["aligned_ok"] = abs(row["aligned_ratio"] - 1) <= TARGETS["aligned_m"]
+        row["du_ok"] = 1 / TARGETS["du_rpm"] <= row["du_ratio"] <= TARGETS["du_rpm"]
+        row["passed"] = bool(row["crashes"] == 0 and row["error_ok"] and row["lag_ok"] and row["aligned_ok"]
+                             and row["du_ok"])
+        rows.append(row)
+    return pd.DataFrame(rows)
