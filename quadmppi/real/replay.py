@@ -142,17 +142,18 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
     else:
         ctrl.reset(state, streams, end_s=ends)
     n_steps = int(np.ceil(ends.max() / DT_CTRL)) + 1
-    pos, quat, pwm, volt = [], [], [], []
+    pos, quat, pwm, volt, crashed = [], [], [], [], []
     for k in range(n_steps):
         pos.append(state.pos.copy())
         quat.append(state.quat.copy())
+        crashed.append(state.crashed.copy())
         rpm = ctrl.command(sim.observe(state), k * DT_CTRL)
         pwm.append(ctrl.last_pwm.copy() if isinstance(ctrl, FirmwarePID) else _rpm_to_pwm(rpm))
         state = sim.step(rpm, inner=ctrl.inner_loop)
         volt.append(sim.battery_voltage.copy())
     sim.close()
     t_sim = np.arange(n_steps) * DT_CTRL
-    pos, quat, pwm, volt = (np.array(a) for a in (pos, quat, pwm, volt))
+    pos, quat, pwm, volt, crashed = (np.array(a) for a in (pos, quat, pwm, volt, crashed))
     tracks = []
     for i, (f, g, s) in enumerate(zip(flights, grids, streams, strict=True)):
         def on_grid(v: np.ndarray, i: int = i, g: np.ndarray = g) -> np.ndarray:
@@ -162,7 +163,7 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         q = on_grid(quat)
         tracks.append(Track(f.name, f.family, spec.name, g, on_grid(pos), s.sample(g).pos, on_grid(pwm),
                             on_grid(volt)[:, 0], _tilt(q / np.linalg.norm(q, axis=1, keepdims=True)),
-                            bool(state.crashed[i])))
+                            bool(crashed[t_sim <= g[-1] + 1e-9, i].any())))  # after its end a drone only hovers
     return tracks
 
 

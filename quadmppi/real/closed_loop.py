@@ -1,0 +1,205 @@
+"""The closed-loop study of notebook 06: calibrate ``nanobench``, check it on held-out families, fly MPPI there.
+
+1. **Calibrate** on the training families (``quadmppi.real.calibrate.calibrate``), and compare the fitted values
+   with the registry's (``quadmppi.sim.nanobench.CALIBRATED``).
+2. **Replay** every flight's setpoint stream with the firmware-equivalent PID in the calibrated world and in
+   ``realistic`` (literature values); measure both like the real flights (``quadmppi.real.replay``); the check of
+   the held-out families.
+3. **MPPI** on the held-out families' setpoint streams in the calibrated world: with the analytical model of the
+   nominal CF2X and with the calibrated one, beside the firmware PID in the same world and the real firmware's
+   measured error; paired comparisons over the same flights.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from quadmppi.core.errors import ConfigError
+from quadmppi.core.io import atomic_write
+from quadmppi.core.params import QuadParams, cf2x
+from quadmppi.core.progress import progress_line
+from quadmppi.core.validation import check_fields
+from quadmppi.real import flights as flight_data
+from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effects, world_values
+from quadmppi.real.replay import MARGIN_S, Track, metrics_table, real_track, replay, replay_check
+
+WORLD = "nanobench"
+LITERATURE_WORLD = "realistic"
+TYPICAL_LOADED_V = 3.45
+"""The loaded in-flight voltage of the shipped flights (V, their median): where the calibrated model is evaluated."""
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """Budgets of the study (papermill parameters of notebook 06)."""
+
+    per_family: int = 0
+    """Flights per family (0: all; the smoke profile uses 1)."""
+    n_boot: int = 100
+    """Bootstrap resamples of whole training flights for the intervals."""
+    K: int = 512
+    """MPPI's samples."""
+    compile: bool = False
+    """Compile MPPI's rollout (torch.compile)."""
+    seed: int = 0
+    margin_s: float = MARGIN_S
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.per_family < 0 or self.n_boot < 0 or self.K < 1:
+            raise ConfigError(f"ClosedLoopConfig per_family={self.per_family!r} and n_boot={self.n_boot!r} must be "
+                              f"≥ 0 and K={self.K!r} ≥ 1")
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Everything notebook 06 shows and writes (one DataFrame per file of :func:`write_results`)."""
+
+    calibration: pd.DataFrame
+    calibration_scores: pd.DataFrame
+    replay_metrics: pd.DataFrame
+    replay_check: pd.DataFrame
+    mppi_metrics: pd.DataFrame
+    mppi_paired: pd.DataFrame
+    trace: pd.DataFrame
+    timings: pd.DataFrame
+
+
+def calibrated_params(values: dict[str, float], volt: float = TYPICAL_LOADED_V) -> QuadParams:
+    """The CF2X as the calibrated world flies it at loaded voltage ``volt``: kf, km scaled, thrust at that voltage.
+
+    The voltage enters as (V/V_ref)^2β on kf and km (``Battery.speed_exponent``); drag and inertia by their factors;
+    the top motor speed stays the CF2X's.
+    """
+    from quadmppi.sim.nanobench import V_REF
+
+    p = cf2x()
+    sag = (volt / V_REF) ** (2 * values["speed_exponent"])
+    inertia = tuple(i * values[f"inertia_{a}_factor"] for i, a in zip(p.inertia, "xyz", strict=True))
+    kf = p.kf * values["kf_factor"] * sag
+    # the motors' top speed is the same motor's: the thrust-to-weight falls with kf
+    return replace(p, kf=kf, km=p.km * values["km_factor"] * sag, thrust2weight=p.thrust2weight * kf / p.kf,
+                   drag_xy=p.drag_xy * values["drag_factor"], drag_z=p.drag_z * values["drag_factor"],
+                   inertia=inertia)
+
+
+def _rows(tracks: list[Track], controller: str, split: str, catalogue: pd.DataFrame) -> pd.DataFrame:
+    m = metrics_table(tracks)
+    m.insert(3, "controller", controller)
+    m.insert(4, "split", split)
+    m.insert(2, "speed", m["flight"].map(catalogue["speed"]).fillna("-"))
+    return m
+
+
+def _trace(tracks: dict[str, Track]) -> pd.DataFrame:
+    parts = []
+    for name, tr in tracks.items():
+        parts.append(pd.DataFrame({"series": name, "t": tr.t, "x": tr.pos[:, 0], "y": tr.pos[:, 1], "z": tr.pos[:, 2],
+                                   "sp_x": tr.setpoint[:, 0], "sp_y": tr.setpoint[:, 1], "sp_z": tr.setpoint[:, 2]}))
+    return pd.concat(parts, ignore_index=True)
+
+
+def mppi_controller(model_params: QuadParams | None, K: int, compile: bool, seed: int):  # noqa: ANN201
+    """A factory of our MPPI (notebook 03's configuration at ``K``) over the analytical model of ``model_params``."""
+    from quadmppi.control.quad import EXTENDED_MPPI
+    from quadmppi.control.tracker import MPPITracker
+    from quadmppi.models.analytical import AnalyticalModel
+
+    cfg = replace(EXTENDED_MPPI, K=K, seed=seed)
+    return lambda: MPPITracker(AnalyticalModel(params=model_params), cfg, params=model_params or cf2x(),
+                               compile=compile)
+
+
+def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
+    """The whole study (see the module docstring)."""
+    from quadmppi.evaluation.stats import paired_comparison
+    from quadmppi.sim.nanobench import CALIBRATED
+
+    cfg = cfg or ClosedLoopConfig()
+    cat = flight_data.catalogue().set_index("flight")
+    train = flight_data.flights(flight_data.select("train", per_family=cfg.per_family))
+    test = flight_data.flights(flight_data.select("test", per_family=cfg.per_family))
+    timings = []
+
+    t0 = time.perf_counter()
+    table, scores = calibrate(train, CalibrationConfig(n_boot=cfg.n_boot, seed=cfg.seed, margin_s=cfg.margin_s))
+    values = world_values(table)
+    table["registry"] = table["parameter"].map(CALIBRATED)
+    has = table["registry"].notna() & table["ci_lo"].notna()
+    table["registry_in_interval"] = np.where(
+        has, (table["registry"] >= table["ci_lo"] - 1e-12) & (table["registry"] <= table["ci_hi"] + 1e-12), np.nan)
+    timings.append({"step": "calibrate", "wall_s": time.perf_counter() - t0})
+    progress_line(f"closed loop: calibrated on {len(train)} training flights")
+
+    t0 = time.perf_counter()
+    every = train + test
+    split = ["train"] * len(train) + ["test"] * len(test)
+    real = _rows([real_track(f, cfg.margin_s) for f in every], "real firmware", "", cat)
+    real["split"] = split
+    effects = [nanobench_effects(values, f, cfg.margin_s) for f in every]
+    sim_tracks = replay(every, WORLD, effects=effects, margin_s=cfg.margin_s, seed=cfg.seed)
+    sim = _rows(sim_tracks, "firmware-pid", "", cat)
+    sim["split"] = split
+    lit = _rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", "", cat)
+    lit["split"] = split
+    metrics = pd.concat([real, sim, lit], ignore_index=True)
+    checks = []
+    for world, s in ((WORLD, sim), (LITERATURE_WORLD, lit)):
+        for part in ("train", "test"):
+            r, m = real[real["split"] == part], s[s["split"] == part]
+            checks.append(replay_check(r, m).assign(world=world, split=part))
+    check = pd.concat(checks, ignore_index=True)
+    timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
+    progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
+
+    t0 = time.perf_counter()
+    test_effects = [nanobench_effects(values, f, cfg.margin_s) for f in test]
+    rows = [real[real["split"] == "test"], sim[sim["split"] == "test"].assign(controller="firmware-pid")]
+    tracks: dict[str, list[Track]] = {}
+    for name, model_params in (("mppi-analytical", None), ("mppi-calibrated", calibrated_params(values))):
+        tr = replay(test, WORLD, controller=mppi_controller(model_params, cfg.K, cfg.compile, cfg.seed),
+                    effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
+        tracks[name] = tr
+        rows.append(_rows(tr, name, "test", cat))
+        progress_line(f"closed loop: {name} flew {len(test)} held-out flights")
+    mppi = pd.concat(rows, ignore_index=True)
+    timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
+
+    pid = mppi[mppi["controller"] == "firmware-pid"].set_index("flight")
+    paired = []
+    for name in tracks:
+        m = mppi[mppi["controller"] == name].set_index("flight").loc[pid.index]
+        err = np.where(m["crashed"], np.nan, m["error_m"])
+        res = paired_comparison(pid["error_m"].to_numpy(), err, seed=cfg.seed)
+        paired.append({"controller": name, "flights": len(m), "crashes": int(m["crashed"].sum()), "n_paired": res.n,
+                       "pid_error_m": res.mean_a, "error_m": res.mean_b, "ratio": res.mean_b / res.mean_a,
+                       "diff_m": res.mean_diff, "diff_lo_m": res.diff_ci[0], "diff_hi_m": res.diff_ci[1],
+                       "du_rpm": float(m["du_rpm"].mean()), "pid_du_rpm": float(pid["du_rpm"].mean())})
+    paired_df = pd.DataFrame(paired)
+
+    crashed = {t.flight for trs in tracks.values() for t in trs if t.crashed}
+    shown = next((f for f in test if f.name not in crashed), test[0])  # the first one every controller flew
+    pick = {"real": real_track(shown, cfg.margin_s),
+            "firmware-pid": next(t for t in sim_tracks if t.flight == shown.name),
+            **{name: next(t for t in trs if t.flight == shown.name) for name, trs in tracks.items()}}
+    trace = _trace(pick).assign(flight=shown.name)
+    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, trace, pd.DataFrame(timings))
+
+
+def write_results(result: ClosedLoopResult, results_dir: str | Path) -> list[Path]:
+    """Write the tables as ``<results_dir>/closed_loop/*.csv`` (atomically); returns the paths."""
+    out = Path(results_dir) / "closed_loop"
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in ("calibration", "calibration_scores", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired",
+                 "trace", "timings"):
+        df = getattr(result, name)
+        p = out / f"{name}.csv"
+        atomic_write(p, lambda tmp, df=df: df.to_csv(tmp, index=False))
+        paths.append(p)
+    return paths
