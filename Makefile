@@ -49,6 +49,8 @@ REAL_PAPER_EPOCHS ?= 1
 REAL_RESIDUAL_EPOCHS ?= 1
 REAL_ROLLOUT_ITERS ?= 5
 REAL_BOOT ?= 5
+CLOSED_BOOT ?= 5
+CLOSED_K ?= 64
 else
 ART ?= .
 OUT ?= report
@@ -74,6 +76,9 @@ REAL_PAPER_EPOCHS ?= 12
 REAL_RESIDUAL_EPOCHS ?= 30
 REAL_ROLLOUT_ITERS ?= 300
 REAL_BOOT ?= 200
+# notebook 06 (real flights in closed loop): bootstrap resamples of the calibration, MPPI's K
+CLOSED_BOOT ?= 100
+CLOSED_K ?= 512
 endif
 
 DATA := $(ART)/data
@@ -255,7 +260,7 @@ $(BUILD)/03_evaluate.done: notebooks/03_evaluate.ipynb $(TRAINED) $(EVAL_SRC) $(
 P04 := -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS) -p report_dir $(OUT) \
 	-p video_frames $(VIDEO_FRAMES) -p profile $(PROFILE)
 $(BUILD)/04_report.done: notebooks/04_report.ipynb $(BUILD)/03_evaluate.done $(BUILD)/00_simulator.done \
-		$(BUILD)/05_real_flights.done $(REPORT_SRC) $(RECORDED) \
+		$(BUILD)/05_real_flights.done $(BUILD)/06_closed_loop.done $(REPORT_SRC) $(RECORDED) \
 		$(call stamp,04,$(P04)) $(call need,$(OUT)/index.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/04_report.ipynb --html $(OUT)/index.html --stage 04_report $(TIMINGS) --done $@ $(P04)
 
@@ -269,6 +274,17 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 		$(call need,$(A05) $(OUT)/05_real_flights.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/05_real_flights.ipynb --html $(OUT)/05_real_flights.html --stage 05_real_flights $(TIMINGS) \
 		--done $@ $(call artifacts,$(A05)) $(P05)
+
+# ---- 06: real flights in closed loop (the nanobench world calibrated on the training flights, the replay check,
+# MPPI on the held-out setpoint streams; quadmppi/real/closed_loop.py)
+CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/report/closed_loop.py
+P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p results_dir $(RESULTS)
+A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired trace,\
+	$(RESULTS)/closed_loop/$(f).csv)
+$(BUILD)/06_closed_loop.done: notebooks/06_closed_loop.ipynb $(CLOSED_SRC) $(call stamp,06,$(P06)) \
+		$(call need,$(A06) $(OUT)/06_closed_loop.html) | $(STAMP)
+	$(RUN) $< $(BUILD)/06_closed_loop.ipynb --html $(OUT)/06_closed_loop.html --stage 06_closed_loop $(TIMINGS) \
+		--done $@ $(call artifacts,$(A06)) $(P06)
 
 # ---- MPPI tuned by search (docs/operations.md, 'Tuning MPPI (`make tune`)'): not part of `make report`, which
 # flies the committed results.
@@ -302,7 +318,7 @@ tune: $(TRAINED) | $(STAMP)
 			--data-dir $(DATA) \
 			--out-dir experiments/recorded/searched; done
 
-report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done
+report: $(BUILD)/04_report.done $(BUILD)/05_real_flights.done $(BUILD)/06_closed_loop.done
 	@echo "report written to $(OUT)/index.html"
 
 smoke: $(STAMP)

@@ -31,6 +31,7 @@ SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("03_evaluate", ("Table 1", "Compute")),
     ("04_report", ("Key results", "Provenance")),
     ("05_real_flights", ("Real flights",)),
+    ("06_closed_loop", ("Closed loop",)),
 )
 """Per stage-name prefix, the words that must appear in a section heading (<h2>) of the report page
 once that stage has run (matched case-insensitively against the heading's text)."""

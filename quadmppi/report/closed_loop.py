@@ -1,0 +1,99 @@
+"""Figures, tables and conclusions of the closed-loop real-flight study (``results/closed_loop``, notebook 06)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+from matplotlib.figure import Figure
+
+FILES = ("calibration", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired", "trace")
+SERIES_STYLE = {"real": ("k", "real Crazyflie"), "firmware-pid": ("C0", "firmware PID, nanobench"),
+                "mppi-analytical": ("C2", "MPPI · analytical, nanobench"),
+                "mppi-calibrated": ("C1", "MPPI · calibrated analytical, nanobench")}
+SHOWN_PARAMETERS = ("kf_factor", "speed_exponent", "r_internal_ohm", "dvoc_dq_v_per_c", "drag_factor", "tau_s",
+                    "gyro_noise_scale", "gust_sigma_mps", "inertia_factor", "open_loop_delay_s",
+                    "open_loop_inertia_x_factor")
+
+
+def load_closed_loop(results_dir: str | Path) -> dict[str, pd.DataFrame] | None:
+    """The study's tables, or None where the stage did not write them."""
+    out = Path(results_dir) / "closed_loop"
+    if not all((out / f"{name}.csv").exists() for name in FILES):
+        return None
+    return {name: pd.read_csv(out / f"{name}.csv") for name in FILES}
+
+
+def trace_figure(trace: pd.DataFrame) -> Figure:
+    """One held-out flight seen from above and its height: the setpoint, the real flight and the simulated ones."""
+    import matplotlib.pyplot as plt
+
+    fig, (top, side) = plt.subplots(1, 2, figsize=(10, 4.2), gridspec_kw={"width_ratios": [1.1, 1.6]})
+    first = trace[trace.series == trace.series.iloc[0]]
+    top.plot(first.sp_x, first.sp_y, color="0.6", lw=3, alpha=0.5, label="setpoint stream")
+    side.plot(first.t, first.sp_x, color="0.6", lw=3, alpha=0.5, label="setpoint x")
+    for name, part in trace.groupby("series", sort=False):
+        color, label = SERIES_STYLE.get(name, ("C3", name))
+        top.plot(part.x, part.y, color=color, lw=1.2, label=label)
+        side.plot(part.t, part.x, color=color, lw=1.2)
+    top.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=str(trace.flight.iloc[0]))
+    side.set(xlabel="time in the window (s)", ylabel="x (m)", title="x against time: the firmware's lag")
+    top.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def check_table(check: pd.DataFrame, world: str = "nanobench", split: str = "test") -> pd.DataFrame:
+    """The replay check of one world and split, per family, in the report's words."""
+    c = check[(check.world == world) & (check.split == split)]
+    return pd.DataFrame({
+        "family": c.family, "flights": c.flights, "crashes": c.crashes,
+        "error real / sim (m)": [f"{a:.3f} / {b:.3f}" for a, b in zip(c.real_error_m, c.sim_error_m, strict=True)],
+        "error ratio": c.error_ratio.round(2),
+        "lag real / sim (s)": [f"{a:.2f} / {b:.2f}" for a, b in zip(c.real_lag_s, c.sim_lag_s, strict=True)],
+        "aligned ratio": c.aligned_ratio.round(2), "|Δu| ratio": c.du_ratio.round(2),
+        "passed": ["yes" if p else "no" for p in c.passed]})
+
+
+def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
+    """Every controller on the held-out streams: error, crashes, |Δu|, the paired difference to the firmware PID."""
+    test = metrics[metrics.split == "test"]
+    rows = []
+    for name, part in test.groupby("controller", sort=False):
+        p = paired[paired.controller == name]
+        rows.append({"controller": {"real firmware": "real Crazyflie (measured)",
+                                    "firmware-pid": "firmware PID (simulated)"}.get(name, name),
+                     "flights": len(part), "crashes": int(part.crashed.sum()),
+                     "mean error (m)": round(float(part.error_m[~part.crashed.astype(bool)].mean()), 3),
+                     "mean |Δu| (RPM/step)": round(float(part.du_rpm.mean()), 1),
+                     "÷ firmware PID": f"{p.ratio.iloc[0]:.2f}" if len(p) else "—",
+                     "paired difference (m, 95 %)": (f"{p.diff_m.iloc[0]:+.3f} [{p.diff_lo_m.iloc[0]:+.3f}, "
+                                                     f"{p.diff_hi_m.iloc[0]:+.3f}]") if len(p) else "—"})
+    return pd.DataFrame(rows)
+
+
+def calibration_table(calibration: pd.DataFrame) -> pd.DataFrame:
+    """The calibrated parameters the report shows, with their intervals and the registry's value."""
+    c = calibration.set_index("parameter").loc[[p for p in SHOWN_PARAMETERS if p in set(calibration.parameter)]]
+    return pd.DataFrame({"parameter": list(c.index), "value": [f"{v:.3g}" for v in c.value],
+                         "95 % interval": [f"[{lo:.3g}, {hi:.3g}]" if pd.notna(lo) else "—"
+                                           for lo, hi in zip(c.ci_lo, c.ci_hi, strict=True)],
+                         "unit": list(c.unit)})
+
+
+def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
+    """One paragraph: the replay check on the held-out families, the literature world, MPPI's ratio."""
+    test = check[(check.world == "nanobench") & (check.split == "test")]
+    lit = check[(check.world == "realistic") & (check.split == "test")]
+    passed = [f for f, ok in zip(test.family, test.passed, strict=True) if ok]
+    text = (f"The calibrated world passes the replay check on {len(passed)} of {len(test)} held-out families"
+            + (f" ({', '.join(passed)})" if passed else "") + "; ")
+    crashes = int(lit.crashes.sum())
+    text += (f"the literature `realistic` world crashes the same firmware PID on {crashes} of {int(lit.flights.sum())} "
+             "held-out flights and multiplies its |Δu| by "
+             f"{lit.du_ratio.min():.0f}–{lit.du_ratio.max():.0f}: it is harsher than a real Crazyflie. ")
+    if len(paired):
+        best = paired.loc[paired.ratio.idxmin()]
+        text += (f"MPPI ({best.controller}) tracks the held-out setpoint streams at {best.ratio:.2f}× the simulated "
+                 f"firmware PID's mean error with {int(best.crashes)} crashes in {int(best.flights)} flights.")
+    return text
