@@ -5,16 +5,20 @@ airborne windows of the training flights (``quadmppi.real.replay.window``), with
 over whole flights. The drone stays the nominal CF2X's geometry and mass; what the data pin is expressed as its
 factors (``ParamSpread``):
 
-* **battery** — V = V_idle − k_q·q − R·I with I = c_I·Σu_i² (c_I nominal, u the commanded RPM, q = ∫I dt since
-  take-off, V_idle the flight's voltage before take-off): R and k_q by regression of V_idle − V on (I, q);
+* **battery** — V = V_idle − k_q·q − R·I with I = c_I·Σ(u_i·(V/V_ref)^β)² (c_I nominal, u the commanded RPM,
+  β the voltage exponent below, q = ∫I dt since take-off, V_idle the flight's voltage before take-off): R and k_q
+  by regression of V_idle − V on (I, q);
 * **motor lag τ, latency d, thrust and the voltage exponent β** — the specific force along body z is
   (k_f/m)·Σ(ũ_i·(V/V_ref)^β)², ũ the command through a delay d and a first-order lag τ: (τ, d, β) on a grid,
   k_f/m by regression, scored jointly with the angular fits below (their summed relative residuals);
-* **inertia** — each body angular acceleration is a torque / inertia plus damping and a constant offset:
+* **inertia** (reported, not flown: the fit is aliased — the rate loop runs at 500 Hz, 240 Hz here, the log at
+  100 Hz, and on simulated flights of known inertia it returns 20–80×) — each body angular acceleration is a
+  torque / inertia plus damping and a constant offset:
   ω̇_x = (k_f/I_xx)·Σ y_i ũ_i² − c_x·ω_x + b_x (y: −Σ x_i ũ_i²; z: the reaction-torque signs with k_m/I_zz), so
   I = k_f / slope; yaw pins only k_m/I_zz: I_zz is capped at the rigid body's 0.99·(I_xx + I_yy) and k_m carries
   the rest (k_m scaled as k_f otherwise);
-* **drag** — the body-x, y specific force is the world's rotor drag −k_xy·Σω·v_b/m times a factor, by regression;
+* **drag** — the body-x, y specific force, less PyBullet's own damping −d(1 + |v|)·v (which the world adds), is the
+  world's rotor drag −k_xy·Σω·v_b/m times a factor, by regression;
 * **estimate noise** — the high-pass (order-2 Savitzky–Golay over 9 samples) standard deviation of the onboard
   gyroscope and of the motion-capture position and velocity.
 
@@ -31,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from quadmppi.core.constants import RPM_TO_RAD_S
+from quadmppi.core.constants import PYBULLET_DEFAULT_DAMPING, RPM_TO_RAD_S
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.real.fit import body_velocity, lag_filter, measured_accelerations, pwm_to_rpm
@@ -77,13 +81,14 @@ def idle_voltage(f: Flight) -> float:
     return float(np.median(f.vbat[: on[0]]))
 
 
-def _current(pwm: np.ndarray) -> np.ndarray:
-    return BATTERY_CURRENT_COEFF * (pwm_to_rpm(pwm) ** 2).sum(axis=-1)
+def _current(pwm: np.ndarray, vbat: np.ndarray, beta: float) -> np.ndarray:
+    """The pack current (A) of motors at the speed the commands reach, c_I·Σ(u_i·(V/V_ref)^β)²."""
+    return BATTERY_CURRENT_COEFF * (pwm_to_rpm(pwm) ** 2).sum(axis=-1) * (vbat / V_REF) ** (2 * beta)
 
 
-def drawn_charge(f: Flight) -> np.ndarray:
-    """The charge drawn since the first motor command (N,) (C), by the commanded current."""
-    return np.cumsum(_current(f.pwm)) * f.dt
+def drawn_charge(f: Flight, beta: float = 1.0) -> np.ndarray:
+    """The charge drawn since the first motor command (N,) (C), by that current."""
+    return np.cumsum(_current(f.pwm, f.vbat, beta)) * f.dt
 
 
 def _geometry(params: QuadParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,6 +107,7 @@ def _flight_sums(f: Flight, tau: float, delay: float, betas: Sequence[float], pa
     w = f.states[k, 10:13]
     out: dict = {"thrust": [], "ang": [], "drag": []}
     v_body = body_velocity(f)[k, 0:2]
+    speed = np.linalg.norm(f.states[k, 7:10], axis=1)
     for beta in betas:
         scale = (volt / V_REF) ** beta
         x = (u2 * (scale**2)[:, None]).sum(axis=1)
@@ -109,7 +115,9 @@ def _flight_sums(f: Flight, tau: float, delay: float, betas: Sequence[float], pa
         # the world's rotor drag at drag factor 1: −drag_xy·Σω (rad/s)·v_b / m, ω the speed the command reaches
         omega_sum = RPM_TO_RAD_S * (np.sqrt(u2) * scale[:, None]).sum(axis=1)
         xd = (-params.drag_xy * omega_sum[:, None] * v_body / params.mass).ravel()
-        out["drag"].append((float(xd @ xd), float(xd @ spec[k, 0:2].ravel())))
+        # PyBullet's own damping, −d(1 + |v|)·v, acts in the world too: the rotor drag is what remains
+        damped = spec[k, 0:2] + PYBULLET_DEFAULT_DAMPING * (1 + speed)[:, None] * v_body
+        out["drag"].append((float(xd @ xd), float(xd @ damped.ravel())))
     lever_x, lever_y, signs = _geometry(params)
     for j, lever in enumerate((lever_x, lever_y, signs)):
         X = np.stack([u2 @ lever, -w[:, j], np.ones(len(k))], axis=1)
@@ -162,11 +170,11 @@ def _estimate(grid: dict, weights: np.ndarray, cfg: CalibrationConfig, params: Q
             "drag_factor": dxy / dxx}
 
 
-def _battery_fit(flights: Sequence[Flight], weights: np.ndarray, margin_s: float) -> tuple[float, float]:
+def _battery_fit(flights: Sequence[Flight], weights: np.ndarray, margin_s: float, beta: float) -> tuple[float, float]:
     xtx, xty = np.zeros((2, 2)), np.zeros(2)
     for f, wt in zip(flights, weights, strict=True):
         k = window(f, margin_s)
-        X = np.stack([_current(f.pwm[k]), drawn_charge(f)[k]], axis=1)
+        X = np.stack([_current(f.pwm[k], f.vbat[k], beta), drawn_charge(f, beta)[k]], axis=1)
         y = idle_voltage(f) - f.vbat[k]
         xtx += wt * X.T @ X
         xty += wt * X.T @ y
@@ -211,8 +219,9 @@ def calibrate_open_loop(flights: Sequence[Flight], cfg: CalibrationConfig | None
     ones = np.ones(len(flights))
 
     def one(weights: np.ndarray) -> dict:
-        r, kq = _battery_fit(flights, weights, cfg.margin_s)
-        return {**_estimate(grid, weights, cfg, params), "r_internal_ohm": r, "dvoc_dq_v_per_c": kq}
+        est = _estimate(grid, weights, cfg, params)
+        r, kq = _battery_fit(flights, weights, cfg.margin_s, est["speed_exponent"])
+        return {**est, "r_internal_ohm": r, "dvoc_dq_v_per_c": kq}
 
     point = {**one(ones), **_noise(flights, cfg.margin_s)}
     rng = np.random.default_rng(cfg.seed)
@@ -235,7 +244,8 @@ def nanobench_effects(values: dict[str, float], f: Flight | None = None, margin_
     """
     if f is None:
         return effects_from_values(values)
-    return effects_from_values(values, idle_voltage(f), float(drawn_charge(f)[window(f, margin_s)[0]]))
+    drawn = drawn_charge(f, values["speed_exponent"])[window(f, margin_s)[0]]
+    return effects_from_values(values, idle_voltage(f), float(drawn))
 
 
 # -- closed loop: what only the flights' own controller reveals -------------------------------------------------------

@@ -89,11 +89,14 @@ def real_track(f: Flight, margin_s: float = MARGIN_S) -> Track:
 
 
 def start_state(f: Flight, margin_s: float = MARGIN_S) -> tuple[DroneState, float, float]:
-    """The measured state at the window's start, its loaded voltage (V) and mean PWM over ±0.1 s (the thrust held)."""
+    """The measured state at the window's start, its loaded voltage (V) and the four motors' mean PWM there.
+
+    The firmware's mixer adds and subtracts the same torque commands, so that mean is the thrust it held (unless a
+    motor was clipped).
+    """
     k = window(f, margin_s)
     s = f.states[k[0]]
-    near = slice(max(k[0] - int(0.1 / f.dt), 0), k[0] + int(0.1 / f.dt) + 1)
-    return DroneState.from_array(s[None].copy()), float(f.vbat[k[0]]), float(f.pwm[near].mean())
+    return DroneState.from_array(s[None].copy()), float(f.vbat[k[0]]), float(f.pwm[k[0]].mean())
 
 
 def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Controller] | None = None,
@@ -147,10 +150,10 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         pos.append(state.pos.copy())
         quat.append(state.quat.copy())
         crashed.append(state.crashed.copy())
+        volt.append(sim.battery_voltage.copy())
         rpm = ctrl.command(sim.observe(state), k * DT_CTRL)
         pwm.append(ctrl.last_pwm.copy() if isinstance(ctrl, FirmwarePID) else _rpm_to_pwm(rpm))
         state = sim.step(rpm, inner=ctrl.inner_loop)
-        volt.append(sim.battery_voltage.copy())
     sim.close()
     t_sim = np.arange(n_steps) * DT_CTRL
     pos, quat, pwm, volt, crashed = (np.array(a) for a in (pos, quat, pwm, volt, crashed))
@@ -250,3 +253,60 @@ def replay_check(real: pd.DataFrame, sim: pd.DataFrame) -> pd.DataFrame:
                              and row["du_ok"])
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def simulated_log(physics: str, effects: Effects | None, times: np.ndarray, setpoints: np.ndarray,
+                  start: DroneState, thrust: float, idle_s: float = 0.5, seed: int = 0) -> pd.DataFrame:
+    """A flight flown in simulation by the firmware PID, logged in NanoBench's source columns at the physics rate.
+
+    The drone starts at ``start`` holding ``thrust`` (PWM) and flies the setpoint stream (``times`` (M,) s,
+    ``setpoints`` (M, 3) m); every physics substep logs the state the controller saw, its motor PWM and the
+    loaded voltage; ``idle_s`` seconds of idle rows (motors off, the pack's open-circuit voltage) come first, as
+    a real log's pre-flight samples do. Body rates go into both ``w*_vicon`` and ``imu_gyro_*``. With the effects'
+    noise off, what :func:`replay` of the converted flight must give back (tests/test_replay.py), and flights of
+    known parameters for the calibration (tests/test_calibrate.py).
+    """
+    from quadmppi.real.flights import GYRO_COLS, MOTOR_COLS, RATE_COLS, SETPOINT_COLS
+    from quadmppi.sim import make_sim
+
+    stream = SetpointStream(times, setpoints)
+    sim = make_sim(physics, 1, effects=effects, seed=seed)
+    motor = np.clip(pwm_to_rpm(np.array([thrust])), sim.params.min_rpm, sim.params.max_rpm)
+    state = sim.reset(start, motor_rpm=np.tile(motor[:, None], (1, 4)))
+    ctrl = FirmwarePID(sim.params)
+    ctrl.reset(state, [stream], end_s=[stream.duration], thrust=[thrust])
+    pack = effects.battery if effects is not None else None
+    v_idle = pack.v_full - pack.dvoc_dq * pack.initial_drawn if pack is not None else 3.9  # open circuit (V)
+    rows: list[list[float]] = []
+
+    def log(seen: DroneState) -> None:
+        x = seen.as_array()[0]
+        volt = float(sim.battery_voltage[0])
+        t = len(rows) * sim.dt
+        rows.append([t, *x[0:3], *x[3:7], *x[7:10], *x[10:13], *x[10:13], *ctrl.last_pwm[0],
+                     volt if np.isfinite(volt) else v_idle, *stream.sample(np.array([t])).pos[0]])
+
+    def inner(seen: DroneState) -> np.ndarray:
+        rpm = ctrl.inner_loop(seen)
+        log(seen)
+        return rpm
+
+    for k in range(int(np.ceil(stream.duration / DT_CTRL))):
+        seen = sim.observe(state)
+        rpm = ctrl.command(seen, k * DT_CTRL)
+        log(seen)
+        state = sim.step(rpm, inner=inner)
+    sim.close()
+    cols = ["t", "px", "py", "pz", "qx", "qy", "qz", "qw", "vx", "vy", "vz", *RATE_COLS, *GYRO_COLS, *MOTOR_COLS,
+            "pwr_pm_vbat", *SETPOINT_COLS]
+    flown = pd.DataFrame(rows, columns=cols)
+    idle_t = -np.arange(int(round(idle_s / sim.dt)), 0, -1) * sim.dt
+    if idle_t.size:
+        idle = pd.DataFrame(np.repeat(flown.iloc[:1].to_numpy(), idle_t.size, axis=0), columns=cols)
+        idle["t"] = idle_t
+        idle[list(MOTOR_COLS)] = 0.0
+        idle[["vx", "vy", "vz", *RATE_COLS, *GYRO_COLS]] = 0.0
+        idle["pwr_pm_vbat"] = v_idle
+        flown = pd.concat([idle, flown], ignore_index=True)
+    flown["t"] -= flown["t"].iloc[0]
+    return flown

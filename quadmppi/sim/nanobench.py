@@ -32,8 +32,8 @@ GUST_AIRSPEED_MPS = 0.5
 
 CALIBRATED: dict[str, float] = {
     "tau_s": 0.04, "latency_s": 0.0, "estimate_delay_s": 0.0, "speed_exponent": 0.5, "kf_factor": 0.617,
-    "km_factor": 0.617, "inertia_x_factor": 1.0, "inertia_y_factor": 1.0, "inertia_z_factor": 1.0, "drag_factor": 1.53,
-    "r_internal_ohm": 0.174, "dvoc_dq_v_per_c": 0.00047, "gust_sigma_mps": 1.2,
+    "km_factor": 0.617, "inertia_x_factor": 1.0, "inertia_y_factor": 1.0, "inertia_z_factor": 1.0, "drag_factor": 1.24,
+    "r_internal_ohm": 0.186, "dvoc_dq_v_per_c": 0.000633, "gust_sigma_mps": 1.2,
     "noise_gyro_x": 0.00278, "noise_gyro_y": 0.00351, "noise_gyro_z": 0.000932,
     "noise_pos_x": 5.82e-05, "noise_pos_y": 4.66e-05, "noise_pos_z": 4.32e-05,
     "noise_vel_x": 0.00125, "noise_vel_y": 0.00128, "noise_vel_z": 0.000805,
