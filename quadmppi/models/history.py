@@ -92,7 +92,7 @@ class MotorLagModel(AnalyticalModel):
     State: the 13 kinematic values, then the four motor speeds (RPM), then the last ⌈d/5⌉ commands
     (RPM, most recent first) that the latency buffer still feeds, then (with a battery) the charge drawn
     (C). In substep j of a control step the motors get the command of substep 5k + j − d (docs/design.md
-    §5.9), scaled by V/V_ref with the pack voltage of the previous substep's current, the motor speeds
+    §5.8), scaled by V/V_ref with the pack voltage of the previous substep's current, the motor speeds
     follow it by the exact first-order decay over the substep and the wrench comes from the motor speeds
     (the order of ``sim.effects_state.EffectState.substep``).
 

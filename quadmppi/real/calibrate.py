@@ -198,10 +198,11 @@ def _noise(flights: Sequence[Flight], margin_s: float) -> dict:
             for name in ("gyro", "pos", "vel") for i, ax in enumerate("xyz")}
 
 
-UNITS = {"tau_s": "s", "latency_s": "s", "speed_exponent": "1", "kf_factor": "× CF2X", "km_factor": "× CF2X",
-         "inertia_x_factor": "× CF2X",
-         "inertia_y_factor": "× CF2X", "inertia_z_factor": "× CF2X", "damping_xy_per_s": "1/s",
-         "damping_z_per_s": "1/s", "drag_factor": "× CF2X", "r_internal_ohm": "Ω", "dvoc_dq_v_per_c": "V/C",
+UNITS = {"tau_s": "s", "latency_s": "s", "open_loop_tau_s": "s", "open_loop_delay_s": "s", "speed_exponent": "1",
+         "damping_xy_per_s": "1/s", "damping_z_per_s": "1/s", "r_internal_ohm": "Ω", "dvoc_dq_v_per_c": "V/C",
+         **{f"{pre}{name}": "× CF2X" for pre in ("", "open_loop_")
+            for name in ("km_factor", "inertia_x_factor", "inertia_y_factor", "inertia_z_factor")},
+         "kf_factor": "× CF2X", "drag_factor": "× CF2X",
          **{f"noise_gyro_{a}": "rad/s" for a in "xyz"}, **{f"noise_pos_{a}": "m" for a in "xyz"},
          **{f"noise_vel_{a}": "m/s" for a in "xyz"}}
 
@@ -323,12 +324,13 @@ def calibrate(flights: Sequence[Flight], cfg: CalibrationConfig | None = None, p
               grid: dict[str, tuple[float, ...]] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The open-loop fit, then the closed-loop one: (every parameter with its interval, the closed-loop scores).
 
-    The open-loop motor lag and latency stay in the table as ``open_loop_tau_s`` and ``open_loop_delay_s``; the world
-    uses the closed-loop lag, no command latency, and the open-loop delay where the closed loop puts it.
+    The open-loop motor lag, latency, k_m and inertia stay in the table as ``open_loop_*``; the world flies the
+    closed-loop lag, inertia and k_m (scaled as k_f), and no command latency.
     """
     cfg = cfg or CalibrationConfig()
     open_tab = calibrate_open_loop(flights, cfg)
-    renamed = {"tau_s": "open_loop_tau_s", "latency_s": "open_loop_delay_s"}
+    renamed = {"tau_s": "open_loop_tau_s", "latency_s": "open_loop_delay_s", "km_factor": "open_loop_km_factor",
+               **{f"inertia_{a}_factor": f"open_loop_inertia_{a}_factor" for a in "xyz"}}
     open_tab["parameter"] = open_tab["parameter"].replace(renamed)
     open_values = dict(zip(open_tab["parameter"], open_tab["value"], strict=True))
     closed, scores = calibrate_closed_loop(flights, open_values, physics, grid, cfg.n_boot, cfg.seed, cfg.margin_s)
