@@ -276,8 +276,9 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 		--done $@ $(call artifacts,$(A05)) $(P05)
 
 # ---- 06: real flights in closed loop (the nanobench world calibrated on the training flights, the replay check,
-# MPPI on the held-out setpoint streams; quadmppi/real/closed_loop.py)
-CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/report/closed_loop.py
+# MPPI on the held-out setpoint streams; quadmppi/evaluation/closed_loop.py)
+CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation/closed_loop.py $(Q)/evaluation/stats.py \
+	$(Q)/report/closed_loop.py
 P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p results_dir $(RESULTS)
 A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired trace,\
 	$(RESULTS)/closed_loop/$(f).csv)
