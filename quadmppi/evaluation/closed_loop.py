@@ -2,9 +2,9 @@
 
 1. **Calibrate** on the training families (``quadmppi.real.calibrate.calibrate``), and compare the fitted values
    with the registry's (``quadmppi.sim.nanobench.CALIBRATED``).
-2. **Replay** every flight's setpoint stream with the firmware-equivalent PID in the calibrated world and in
-   ``realistic`` (literature values); measure both like the real flights (``quadmppi.real.replay``); the check of
-   the held-out families.
+2. **Replay** every flight the firmware's PID flew (all but one, a Mellinger flight) with the firmware-equivalent
+   PID in the calibrated world and in ``realistic`` (literature values); measure both like the real flights
+   (``quadmppi.real.replay``); the check of the held-out families.
 3. **MPPI** on the held-out families' setpoint streams in the calibrated world: with the analytical model of the
    nominal CF2X and with the calibrated one, beside the firmware PID in the same world and the real firmware's
    measured error; paired comparisons over the same flights.
@@ -29,6 +29,8 @@ from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effe
 from quadmppi.real.replay import MARGIN_S, Track, metrics_table, real_track, replay, replay_check
 
 WORLD = "nanobench"
+FLOWN_BY = "pid"
+"""The onboard controller of the flights the study replays (the catalogue's ``controller``): the firmware's PID."""
 LITERATURE_WORLD = "realistic"
 TYPICAL_LOADED_V = 3.45
 """The loaded in-flight voltage of the shipped flights (V, their median): where the calibrated model is evaluated."""
@@ -122,8 +124,12 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
 
     cfg = cfg or ClosedLoopConfig()
     cat = flight_data.catalogue().set_index("flight")
-    train = flight_data.flights(flight_data.select("train", per_family=cfg.per_family))
-    test = flight_data.flights(flight_data.select("test", per_family=cfg.per_family))
+
+    def pid_flights(split: str) -> list:  # a flight the firmware's Mellinger controller flew is not replayed by its PID
+        names = flight_data.select(split, per_family=cfg.per_family)
+        return flight_data.flights([n for n in names if cat.loc[n, "controller"] == FLOWN_BY])
+
+    train, test = pid_flights("train"), pid_flights("test")
     timings = []
 
     t0 = time.perf_counter()
