@@ -255,7 +255,7 @@ def test_stage_targets_are_completion_stamps(tmp_path):
 def test_make_reruns_exactly_the_stages_that_changed(tmp_path):
     art = tmp_path
     cmds = _dry(art, "-B", "report")  # writes the parameter stamps
-    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3, "05": 0}
+    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3, "05": 0, "06": 0}
 
     def finish_all():
         """Pretend every stage ran, in order: outputs, then stamps (all newer than the sources)."""
@@ -280,6 +280,8 @@ def test_make_reruns_exactly_the_stages_that_changed(tmp_path):
     assert [_stage(c) for c in _dry(art, "report", "VIDEO_FRAMES=7")] == ["04_report"]
     finish_all()
     assert sorted(_stage(c) for c in _dry(art, "report", "EVAL_K=99")) == ["03_evaluate", "04_report"]
+    finish_all()
+    assert sorted(_stage(c) for c in _dry(art, "report", "CLOSED_K=99")) == ["04_report", "06_closed_loop"]
     finish_all()
     stages = {_stage(c) for c in _dry(art, "report", "DATA_EPISODES=7")}
     assert "00_simulator" not in stages and {"01_dataset-explicit", "02_train-pybullet-mlp-paper"} <= stages

@@ -43,11 +43,13 @@ def trace_figure(trace: pd.DataFrame) -> Figure:
     return fig
 
 
-def check_table(check: pd.DataFrame, world: str = "nanobench", split: str = "test") -> pd.DataFrame:
-    """The replay check of one world and split, per family, in the report's words."""
-    c = check[(check.world == world) & (check.split == split)]
+def check_table(check: pd.DataFrame, worlds: tuple[str, ...] = ("nanobench", "realistic"),
+                split: str = "test") -> pd.DataFrame:
+    """The replay check of ``worlds`` on one split, one row per world and family, in the report's words."""
+    c = check[check.world.isin(worlds) & (check.split == split)]
     return pd.DataFrame({
-        "family": c.family, "flights": c.flights, "crashes": c.crashes,
+        "world · family": [f"{w} · {f}" for w, f in zip(c.world, c.family, strict=True)],
+        "flights": c.flights, "crashes": c.crashes,
         "error real / sim (m)": [f"{a:.3f} / {b:.3f}" for a, b in zip(c.real_error_m, c.sim_error_m, strict=True)],
         "error ratio": c.error_ratio.round(2),
         "lag real / sim (s)": [f"{a:.2f} / {b:.2f}" for a, b in zip(c.real_lag_s, c.sim_lag_s, strict=True)],
