@@ -90,7 +90,7 @@ def calibrated_params(values: dict[str, float], volt: float = TYPICAL_LOADED_V) 
                    inertia=inertia)
 
 
-def _rows(tracks: list[Track], controller: str, split: str, catalogue: pd.DataFrame) -> pd.DataFrame:
+def _rows(tracks: list[Track], controller: str, split: str | list[str], catalogue: pd.DataFrame) -> pd.DataFrame:
     m = metrics_table(tracks)
     m.insert(3, "controller", controller)
     m.insert(4, "split", split)
@@ -145,14 +145,11 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
     t0 = time.perf_counter()
     every = train + test
     split = ["train"] * len(train) + ["test"] * len(test)
-    real = _rows([real_track(f, cfg.margin_s) for f in every], "real firmware", "", cat)
-    real["split"] = split
+    real = _rows([real_track(f, cfg.margin_s) for f in every], "real firmware", split, cat)
     effects = [nanobench_effects(values, f, cfg.margin_s) for f in every]
     sim_tracks = replay(every, WORLD, effects=effects, margin_s=cfg.margin_s, seed=cfg.seed)
-    sim = _rows(sim_tracks, "firmware-pid", "", cat)
-    sim["split"] = split
-    lit = _rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", "", cat)
-    lit["split"] = split
+    sim = _rows(sim_tracks, "firmware-pid", split, cat)
+    lit = _rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", split, cat)
     metrics = pd.concat([real, sim, lit], ignore_index=True)
     checks = []
     for world, s in ((WORLD, sim), (LITERATURE_WORLD, lit)):
@@ -164,8 +161,8 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
     progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
 
     t0 = time.perf_counter()
-    test_effects = [nanobench_effects(values, f, cfg.margin_s) for f in test]
-    rows = [real[real["split"] == "test"], sim[sim["split"] == "test"].assign(controller="firmware-pid")]
+    test_effects = effects[len(train):]
+    rows = [real[real["split"] == "test"], sim[sim["split"] == "test"]]
     tracks: dict[str, list[Track]] = {}
     for name, model_params in (("mppi-analytical", None), ("mppi-calibrated", calibrated_params(values))):
         tr = replay(test, WORLD, controller=mppi_controller(model_params, cfg.K, cfg.compile, cfg.seed),

@@ -96,18 +96,32 @@ def _geometry(params: QuadParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return r[:, 1], -r[:, 0], np.asarray(params.yaw_signs, dtype=float)
 
 
-def _flight_sums(f: Flight, tau: float, delay: float, betas: Sequence[float], params: QuadParams,
-                 margin_s: float) -> dict:
+@dataclass(frozen=True, eq=False)
+class _Measured:
+    """What every grid point of one flight's regressions shares: its window and the measured motion there."""
+
+    k: np.ndarray
+    spec: np.ndarray
+    alpha: np.ndarray
+    v_body: np.ndarray
+    speed: np.ndarray
+
+    @classmethod
+    def of(cls, f: Flight, margin_s: float) -> _Measured:
+        k = window(f, margin_s)
+        spec, alpha = measured_accelerations(f)
+        return cls(k, spec, alpha, body_velocity(f)[k, 0:2], np.linalg.norm(f.states[k, 7:10], axis=1))
+
+
+def _flight_sums(f: Flight, m: _Measured, tau: float, delay: float, betas: Sequence[float],
+                 params: QuadParams) -> dict:
     """Per-flight normal-equation sums of the thrust (per β) and angular regressions at (τ, d)."""
-    k = window(f, margin_s)
-    spec, alpha = measured_accelerations(f)
+    k, spec, alpha, v_body, speed = m.k, m.spec, m.alpha, m.v_body, m.speed
     lagged = lag_filter(f.pwm, f.dt, tau, delay) * PWM_MAX
     u2 = pwm_to_rpm(lagged)[k] ** 2  # (M, 4) RPM²
     volt = f.vbat[k]
     w = f.states[k, 10:13]
     out: dict = {"thrust": [], "ang": [], "drag": []}
-    v_body = body_velocity(f)[k, 0:2]
-    speed = np.linalg.norm(f.states[k, 7:10], axis=1)
     for beta in betas:
         scale = (volt / V_REF) ** beta
         x = (u2 * (scale**2)[:, None]).sum(axis=1)
@@ -170,12 +184,19 @@ def _estimate(grid: dict, weights: np.ndarray, cfg: CalibrationConfig, params: Q
             "drag_factor": dxy / dxx}
 
 
-def _battery_fit(flights: Sequence[Flight], weights: np.ndarray, margin_s: float, beta: float) -> tuple[float, float]:
-    xtx, xty = np.zeros((2, 2)), np.zeros(2)
-    for f, wt in zip(flights, weights, strict=True):
+def _battery_design(flights: Sequence[Flight], margin_s: float, beta: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per flight, the battery regression's (X, y): X = (I, q) over its window, y = V_idle − V."""
+    out = []
+    for f in flights:
         k = window(f, margin_s)
-        X = np.stack([_current(f.pwm[k], f.vbat[k], beta), drawn_charge(f, beta)[k]], axis=1)
-        y = idle_voltage(f) - f.vbat[k]
+        out.append((np.stack([_current(f.pwm[k], f.vbat[k], beta), drawn_charge(f, beta)[k]], axis=1),
+                    idle_voltage(f) - f.vbat[k]))
+    return out
+
+
+def _battery_fit(design: list[tuple[np.ndarray, np.ndarray]], weights: np.ndarray) -> tuple[float, float]:
+    xtx, xty = np.zeros((2, 2)), np.zeros(2)
+    for (X, y), wt in zip(design, weights, strict=True):
         xtx += wt * X.T @ X
         xty += wt * X.T @ y
     r, kq = np.linalg.solve(xtx, xty)
@@ -215,13 +236,15 @@ def calibrate_open_loop(flights: Sequence[Flight], cfg: CalibrationConfig | None
     flights = list(flights)
     if len(flights) < 2:
         raise ConfigError(f"calibrate needs at least 2 flights, got {len(flights)}")
-    grid = {(tau, d): [_flight_sums(f, tau, d, cfg.betas, params, cfg.margin_s) for f in flights]
+    measured = [_Measured.of(f, cfg.margin_s) for f in flights]
+    grid = {(tau, d): [_flight_sums(f, m, tau, d, cfg.betas, params) for f, m in zip(flights, measured, strict=True)]
             for tau in cfg.taus for d in cfg.delays}
+    battery = {beta: _battery_design(flights, cfg.margin_s, beta) for beta in cfg.betas}
     ones = np.ones(len(flights))
 
     def one(weights: np.ndarray) -> dict:
         est = _estimate(grid, weights, cfg, params)
-        r, kq = _battery_fit(flights, weights, cfg.margin_s, est["speed_exponent"])
+        r, kq = _battery_fit(battery[est["speed_exponent"]], weights)
         return {**est, "r_internal_ohm": r, "dvoc_dq_v_per_c": kq}
 
     point = {**one(ones), **_noise(flights, cfg.margin_s)}

@@ -27,6 +27,7 @@ import pandas as pd
 
 from quadmppi.control.firmware import FirmwarePID
 from quadmppi.control.tracker import Controller
+from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
 from quadmppi.core.state import DroneState
@@ -77,8 +78,7 @@ def window(f: Flight, margin_s: float = MARGIN_S) -> np.ndarray:
 
 
 def _tilt(quat: np.ndarray) -> np.ndarray:
-    x, y = quat[..., 0], quat[..., 1]
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+    return np.degrees(np.arccos(np.clip(rotations.body_z_up_parts(quat[..., 0], quat[..., 1]), -1.0, 1.0)))
 
 
 def real_track(f: Flight, margin_s: float = MARGIN_S) -> Track:
@@ -86,17 +86,6 @@ def real_track(f: Flight, margin_s: float = MARGIN_S) -> Track:
     k = window(f, margin_s)
     return Track(f.name, f.family, "real", f.t[k] - f.t[k[0]], f.states[k, 0:3], f.setpoint[k], f.pwm[k], f.vbat[k],
                  _tilt(f.states[k, 3:7]))
-
-
-def start_state(f: Flight, margin_s: float = MARGIN_S) -> tuple[DroneState, float, float]:
-    """The measured state at the window's start, its loaded voltage (V) and the four motors' mean PWM there.
-
-    The firmware's mixer adds and subtracts the same torque commands, so that mean is the thrust it held (unless a
-    motor was clipped).
-    """
-    k = window(f, margin_s)
-    s = f.states[k[0]]
-    return DroneState.from_array(s[None].copy()), float(f.vbat[k[0]]), float(f.pwm[k[0]].mean())
 
 
 def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Controller] | None = None,
@@ -122,21 +111,20 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
     flights = list(flights)
     if not flights:
         raise ConfigError("replay needs at least one flight")
-    starts = [start_state(f, margin_s) for f in flights]  # (state, voltage, thrust PWM)
-    streams, grids = [], []
-    for f in flights:
-        k = window(f, margin_s)
-        streams.append(SetpointStream(f.t[k], f.setpoint[k]))
-        grids.append(f.t[k] - f.t[k[0]])
+    windows = [window(f, margin_s) for f in flights]
+    streams = [SetpointStream(f.t[k], f.setpoint[k]) for f, k in zip(flights, windows, strict=True)]
+    grids = [f.t[k] - f.t[k[0]] for f, k in zip(flights, windows, strict=True)]
     kwargs: dict = {"seed": seed}
     if effects is not None:
         if len(effects) != len(flights):
             raise ConfigError(f"effects holds {len(effects)} Effects for {len(flights)} flights (one each)")
         kwargs["effects"] = list(effects)
     sim = make_sim(spec, len(flights), **kwargs)
-    state = DroneState.from_array(np.concatenate([s.as_array() for s, _, _ in starts]))
+    state = DroneState.from_array(np.stack([f.states[k[0]] for f, k in zip(flights, windows, strict=True)]))
     ctrl = controller() if controller is not None else FirmwarePID(params or spec.params or cf2x())
-    thrust = np.array([p for _, _, p in starts])
+    # the four motors' mean PWM at the window's start is the thrust the firmware held: its mixer adds and subtracts
+    # the same torque commands (unless a motor was clipped)
+    thrust = np.array([f.pwm[k[0]].mean() for f, k in zip(flights, windows, strict=True)])
     motor = np.clip(pwm_to_rpm(thrust), sim.params.min_rpm, sim.params.max_rpm)
     state = sim.reset(state, motor_rpm=np.tile(motor[:, None], (1, 4)))
     ends = np.array([g[-1] for g in grids])

@@ -37,6 +37,7 @@ class SetpointStream:
                               "positions (m), one per time")
         object.__setattr__(self, "times", t - t[0])
         object.__setattr__(self, "positions", p)
+        object.__setattr__(self, "_slope", np.diff(p, axis=0) / np.diff(self.times)[:, None])  # per interval (m/s)
 
     @property
     def duration(self) -> float:
@@ -48,9 +49,8 @@ class SetpointStream:
         t = _times(t)
         k = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.size - 1)
         pos = self.positions[k]
-        slope = np.diff(self.positions, axis=0) / np.diff(self.times)[:, None]
         inside = (t >= 0) & (t < self.duration)
-        vel = np.where(inside[:, None], slope[np.minimum(k, slope.shape[0] - 1)], 0.0)
+        vel = np.where(inside[:, None], self._slope[np.minimum(k, self._slope.shape[0] - 1)], 0.0)
         zeros = np.zeros_like(pos)
         m = t.size
         return TrajectorySample(pos, vel, zeros, zeros.copy(), np.full(m, self.yaw), np.zeros(m))
