@@ -116,7 +116,8 @@ Q := quadmppi
 SIM_SRC := $(Q)/__init__.py $(Q)/assets/cf2x.urdf $(foreach d,core sim tasks data,$(wildcard $(Q)/$(d)/*.py)) \
 	$(Q)/control/pid.py $(Q)/pipeline/params.py $(Q)/report/figures.py $(Q)/evaluation/demo.py
 MODEL_SRC := $(SIM_SRC) $(wildcard $(Q)/models/*.py $(Q)/learning/*.py)
-EVAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/control/*.py $(Q)/evaluation/*.py)
+# notebook 06's driver, evaluation/closed_loop.py, is no input of the evaluation (evaluation.cache.NOT_EVALUATED)
+EVAL_SRC := $(MODEL_SRC) $(filter-out $(Q)/evaluation/closed_loop.py,$(wildcard $(Q)/control/*.py $(Q)/evaluation/*.py))
 REPORT_SRC := $(EVAL_SRC) $(wildcard $(Q)/report/*.py)
 
 # A stage's Make target is its completion stamp $(BUILD)/<stage>.done, which the runner (--done)
@@ -269,20 +270,22 @@ REAL_SRC := $(MODEL_SRC) $(wildcard $(Q)/real/*.py $(Q)/real/data/*) $(Q)/report
 P05 := -p per_family $(REAL_PER_FAMILY) -p paper_epochs $(REAL_PAPER_EPOCHS) -p residual_epochs $(REAL_RESIDUAL_EPOCHS) \
 	-p rollout_iters $(REAL_ROLLOUT_ITERS) -p n_boot $(REAL_BOOT) -p results_dir $(RESULTS)
 A05 := $(foreach f,split fitted_params fit_grid prediction_error vertical_acc_rmse replay training_history targets,\
-	$(RESULTS)/real/$(f).csv)
+	$(RESULTS)/real/$(f).csv) $(RESULTS)/real/residual.pt
 $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(call stamp,05,$(P05)) \
 		$(call need,$(A05) $(OUT)/05_real_flights.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/05_real_flights.ipynb --html $(OUT)/05_real_flights.html --stage 05_real_flights $(TIMINGS) \
 		--done $@ $(call artifacts,$(A05)) $(P05)
 
 # ---- 06: real flights in closed loop (the nanobench world calibrated on the training flights, the replay check,
-# MPPI on the held-out setpoint streams; quadmppi/evaluation/closed_loop.py)
+# MPPI on the held-out setpoint streams, also with notebook 05's models of the real flights;
+# quadmppi/evaluation/closed_loop.py)
 CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation/closed_loop.py $(Q)/evaluation/stats.py \
 	$(Q)/report/closed_loop.py
 P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p results_dir $(RESULTS)
-A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired trace,\
+A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired model_response trace,\
 	$(RESULTS)/closed_loop/$(f).csv)
-$(BUILD)/06_closed_loop.done: notebooks/06_closed_loop.ipynb $(CLOSED_SRC) $(call stamp,06,$(P06)) \
+$(BUILD)/06_closed_loop.done: notebooks/06_closed_loop.ipynb $(BUILD)/05_real_flights.done $(CLOSED_SRC) \
+		$(call stamp,06,$(P06)) \
 		$(call need,$(A06) $(OUT)/06_closed_loop.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/06_closed_loop.ipynb --html $(OUT)/06_closed_loop.html --stage 06_closed_loop $(TIMINGS) \
 		--done $@ $(call artifacts,$(A06)) $(P06)

@@ -123,7 +123,25 @@ def test_every_part_of_the_key_changes_it(world, tmp_path):
     src2 = tmp_path / "pkg2"
     shutil.copytree(src, src2)
     (src2 / "report" / "findings.py").write_text("# the report is not part of the evaluation\n")
+    (src2 / "evaluation" / "closed_loop.py").write_text("# nor is notebook 06's driver\n")
     assert source_hash(src2) == source_hash(src)
+
+
+def test_no_evaluated_module_imports_what_the_key_leaves_out():
+    """``NOT_EVALUATED`` may leave a module out of the key only if no module of the evaluated subpackages imports it."""
+    import re
+
+    from quadmppi.evaluation.cache import NOT_EVALUATED, SOURCE_PACKAGES
+
+    root = Path(runner.__file__).parents[1]
+    for left_out in NOT_EVALUATED:
+        module = "quadmppi." + left_out.removesuffix(".py").replace("/", ".")
+        stem = module.rsplit(".", 1)[1]
+        pattern = re.compile(rf"{re.escape(module)}\b|from quadmppi\.evaluation import[^\n]*\b{stem}\b")
+        for pkg in SOURCE_PACKAGES:
+            for f in (root / pkg).glob("*.py"):
+                if f"{pkg}/{f.name}" not in NOT_EVALUATED:
+                    assert not pattern.search(f.read_text()), f"{pkg}/{f.name} imports {module}"
 
 
 def test_an_unreadable_or_foreign_entry_is_flown_again(world, tmp_path):

@@ -43,7 +43,9 @@ Entry = tuple  # what run_tables stores: (episodes frame, wall s, task columns, 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 SOURCE_PACKAGES = ("core", "sim", "tasks", "data", "control", "evaluation", "models", "learning")
 """The subpackages of ``quadmppi`` an evaluation runs; their ``.py`` files, the package's ``__init__.py`` and its
-``assets`` are hashed into every key."""
+``assets`` are hashed into every key, but for :data:`NOT_EVALUATED`."""
+NOT_EVALUATED = ("evaluation/closed_loop.py",)
+"""Modules of those subpackages that no evaluation imports: notebook 06's driver (tested: nothing else imports it)."""
 LIBRARIES = ("torch", "numpy", "scipy", "pandas", "pybullet", "crazyflow", "jax", "jaxlib", "mujoco", "mujoco-mjx")
 """Distributions whose version is part of every key (one that is not installed counts as absent)."""
 FORMAT = 1
@@ -55,7 +57,7 @@ def source_hash(root: Path = PACKAGE_DIR) -> str:
     """sha256 over the relative paths and bytes of the evaluation's source under ``root`` (once per process)."""
     files = [root / "__init__.py", *sorted((root / "assets").glob("*"))]
     for pkg in SOURCE_PACKAGES:
-        files += sorted((root / pkg).glob("*.py"))
+        files += sorted(f for f in (root / pkg).glob("*.py") if f"{pkg}/{f.name}" not in NOT_EVALUATED)
     h = hashlib.sha256()
     for f in files:
         if f.is_file():

@@ -6,8 +6,10 @@
    PID in the calibrated world and in ``realistic`` (literature values); measure both like the real flights
    (``quadmppi.real.replay``); the check of the held-out families.
 3. **MPPI** on the held-out families' setpoint streams in the calibrated world: with the analytical model of the
-   nominal CF2X and with the calibrated one, beside the firmware PID in the same world and the real firmware's
-   measured error; paired comparisons over the same flights.
+   nominal CF2X and with the calibrated one, and with the models learned from the real flights by notebook 05 (the
+   fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), beside the firmware PID in the
+   same world and the real firmware's measured error; paired comparisons over the same flights. What each model
+   predicts a command does (``command_response``) explains the rows.
 """
 
 from __future__ import annotations
@@ -24,9 +26,12 @@ from quadmppi.core.io import atomic_write
 from quadmppi.core.params import QuadParams, cf2x
 from quadmppi.core.progress import progress_line
 from quadmppi.core.validation import check_fields
+from quadmppi.models.base import DynamicsModel
 from quadmppi.real import flights as flight_data
 from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effects, world_values
+from quadmppi.real.learn import RealResidual
 from quadmppi.real.replay import MARGIN_S, Track, metrics_table, real_track, replay, replay_check
+from quadmppi.real.rpm_model import command_response
 
 WORLD = "nanobench"
 FLOWN_BY = "pid"
@@ -68,6 +73,7 @@ class ClosedLoopResult:
     replay_check: pd.DataFrame
     mppi_metrics: pd.DataFrame
     mppi_paired: pd.DataFrame
+    model_response: pd.DataFrame
     trace: pd.DataFrame
     timings: pd.DataFrame
 
@@ -106,19 +112,41 @@ def _trace(tracks: dict[str, Track]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def mppi_controller(model_params: QuadParams | None, K: int, compile: bool, seed: int):  # noqa: ANN201
-    """A factory of our MPPI (notebook 03's configuration at ``K``) over the analytical model of ``model_params``."""
+def mppi_controller(model: DynamicsModel, params: QuadParams, K: int, compile: bool, seed: int):  # noqa: ANN201
+    """A factory of our MPPI (notebook 03's configuration at ``K``) over ``model``, for the drone ``params``."""
     from quadmppi.control.quad import EXTENDED_MPPI
     from quadmppi.control.tracker import MPPITracker
-    from quadmppi.models.analytical import AnalyticalModel
 
     cfg = replace(EXTENDED_MPPI, K=K, seed=seed)
-    return lambda: MPPITracker(AnalyticalModel(params=model_params), cfg, params=model_params or cf2x(),
-                               compile=compile)
+    return lambda: MPPITracker(model, cfg, params=params, compile=compile)
 
 
-def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
-    """The whole study (see the module docstring)."""
+def mppi_models(values: dict[str, float], residual: RealResidual | None) -> dict[str, tuple[DynamicsModel, QuadParams]]:
+    """MPPI's models in the study, by row name: (model, the drone MPPI assumes with it).
+
+    The analytical model of the nominal CF2X and of the calibrated one; with ``residual`` (notebook 05's), the
+    fitted physics it is built on and the residual itself, at the flights' typical loaded voltage.
+    """
+    from quadmppi.models.analytical import AnalyticalModel
+    from quadmppi.real.rpm_model import RealFlightModel, hover_params
+
+    nominal, calibrated = cf2x(), calibrated_params(values)
+    out = {"mppi-analytical": (AnalyticalModel(params=nominal), nominal),
+           "mppi-calibrated": (AnalyticalModel(params=calibrated), calibrated)}
+    if residual is not None:
+        learned = [("mppi-real-fitted", residual.base), ("mppi-real-residual", residual)]
+        if residual.history:  # its past commands come every 2 samples of 100 Hz: no 48 Hz form
+            progress_line(f"closed loop: the real-flight residual has history={residual.history}; only history=0 "
+                          "steps at 48 Hz, so its row is left out")
+            learned = learned[:1]
+        for name, model in learned:
+            wrapped = RealFlightModel(model, volt=TYPICAL_LOADED_V)
+            out[name] = (wrapped, hover_params(wrapped))
+    return out
+
+
+def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual | None = None) -> ClosedLoopResult:
+    """The whole study (see the module docstring); ``residual``: notebook 05's network (None: its rows are left out)."""
     from quadmppi.evaluation.stats import paired_comparison
     from quadmppi.sim.nanobench import CALIBRATED
 
@@ -164,8 +192,9 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
     test_effects = effects[len(train):]
     rows = [real[real["split"] == "test"], sim[sim["split"] == "test"]]
     tracks: dict[str, list[Track]] = {}
-    for name, model_params in (("mppi-analytical", None), ("mppi-calibrated", calibrated_params(values))):
-        tr = replay(test, WORLD, controller=mppi_controller(model_params, cfg.K, cfg.compile, cfg.seed),
+    models = mppi_models(values, residual)
+    for name, (model, params) in models.items():
+        tr = replay(test, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
                     effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
         tracks[name] = tr
         rows.append(_rows(tr, name, "test", cat))
@@ -177,21 +206,30 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None) -> ClosedLoopResult:
     paired = []
     for name in tracks:
         m = mppi[mppi["controller"] == name].set_index("flight").loc[pid.index]
+        row = {"controller": name, "flights": len(m), "crashes": int(m["crashed"].sum()),
+               "du_rpm": float(m["du_rpm"].mean()), "pid_du_rpm": float(pid["du_rpm"].mean())}
         err = np.where(m["crashed"], np.nan, m["error_m"])
+        if np.isnan(err).all():  # crashed on every flight: nothing to pair
+            paired.append({**row, "n_paired": 0, "pid_error_m": float(pid["error_m"].mean())})
+            continue
         res = paired_comparison(pid["error_m"].to_numpy(), err, seed=cfg.seed)
-        paired.append({"controller": name, "flights": len(m), "crashes": int(m["crashed"].sum()), "n_paired": res.n,
-                       "pid_error_m": res.mean_a, "error_m": res.mean_b, "ratio": res.mean_b / res.mean_a,
-                       "diff_m": res.mean_diff, "diff_lo_m": res.diff_ci[0], "diff_hi_m": res.diff_ci[1],
-                       "du_rpm": float(m["du_rpm"].mean()), "pid_du_rpm": float(pid["du_rpm"].mean())})
-    paired_df = pd.DataFrame(paired)
+        paired.append({**row, "n_paired": res.n, "pid_error_m": res.mean_a, "error_m": res.mean_b,
+                       "ratio": res.mean_b / res.mean_a, "diff_m": res.mean_diff, "diff_lo_m": res.diff_ci[0],
+                       "diff_hi_m": res.diff_ci[1]})
+    columns = ["controller", "flights", "crashes", "n_paired", "pid_error_m", "error_m", "ratio", "diff_m", "diff_lo_m",
+               "diff_hi_m", "du_rpm", "pid_du_rpm"]
+    paired_df = pd.DataFrame(paired).reindex(columns=columns)
+    response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
 
-    crashed = {t.flight for trs in tracks.values() for t in trs if t.crashed}
-    shown = next((f for f in test if f.name not in crashed), test[0])  # the first one every controller flew
+    # the figure's flight: the first one that no controller crashed, of those that flew at least one flight
+    flying = {name: trs for name, trs in tracks.items() if not all(t.crashed for t in trs)}
+    crashed = {t.flight for trs in flying.values() for t in trs if t.crashed}
+    shown = next((f for f in test if f.name not in crashed), test[0])
     pick = {"real": real_track(shown, cfg.margin_s),
             "firmware-pid": next(t for t in sim_tracks if t.flight == shown.name),
-            **{name: next(t for t in trs if t.flight == shown.name) for name, trs in tracks.items()}}
+            **{name: next(t for t in trs if t.flight == shown.name) for name, trs in flying.items()}}
     trace = _trace(pick).assign(flight=shown.name)
-    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, trace, pd.DataFrame(timings))
+    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, response, trace, pd.DataFrame(timings))
 
 
 def write_results(result: ClosedLoopResult, results_dir: str | Path) -> list[Path]:
@@ -200,7 +238,7 @@ def write_results(result: ClosedLoopResult, results_dir: str | Path) -> list[Pat
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in ("calibration", "calibration_scores", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired",
-                 "trace", "timings"):
+                 "model_response", "trace", "timings"):
         df = getattr(result, name)
         p = out / f"{name}.csv"
         atomic_write(p, lambda tmp, df=df: df.to_csv(tmp, index=False))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -260,3 +261,34 @@ def train_residual(base: FittedPhysics, train: list[Flight], val: list[Flight], 
             sel = torch.randperm(len(vxs), generator=gen)[:1024]
             hist += _rollout_phase(model, model, (xs, us), (vxs[sel], vus[sel]), cfg, gen, model.name)
     return model.eval(), pd.DataFrame(hist)
+
+
+RESIDUAL_FILE = "residual.pt"
+"""The trained :class:`RealResidual` of notebook 05, under ``<results_dir>/real/`` (read by notebook 06)."""
+
+
+def save_residual(model: RealResidual, path: str | Path) -> Path:
+    """Write ``model`` (its weights, normalisers, fitted parameters, dt and history) to ``path`` atomically."""
+    from quadmppi.core.io import atomic_write
+
+    fitted = {k: float(v) for k, v in model.base.params.as_dict().items()}
+    blob = {"state_dict": model.state_dict(), "fitted": fitted, "dt": float(model.dt),
+            "history": model.history, "format": 1}
+    return atomic_write(path, lambda tmp: torch.save(blob, tmp))
+
+
+def load_residual(path: str | Path) -> RealResidual:
+    """The :class:`RealResidual` written by :func:`save_residual`, in eval mode."""
+    from quadmppi.real.fit import FittedParams
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no trained real-flight residual at {path}: notebook 05 (make report) writes it")
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != 1:
+        raise ConfigError(f"{path} is not a real-flight residual written by save_residual (format 1)")
+    d = dict(blob["fitted"])
+    d["bias"] = (d.pop("bias_x"), d.pop("bias_y"), d.pop("bias_z"))
+    model = RealResidual(FittedPhysics(FittedParams(**d), blob["dt"]), history=int(blob["history"]))
+    model.load_state_dict(blob["state_dict"])
+    return model.eval()

@@ -160,8 +160,10 @@ def targets(errors: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_results(result: StudyResult, results_dir: str | Path) -> list[Path]:
-    """Write the tables as ``<results_dir>/real/*.csv`` (atomically); returns the paths."""
+def write_results(result: StudyResult, results_dir: str | Path,
+                  models: dict[str, torch.nn.Module] | None = None) -> list[Path]:
+    """Write the tables as ``<results_dir>/real/*.csv`` (atomically), and with ``models`` the trained residual
+    network as ``<results_dir>/real/residual.pt`` (notebook 06 flies it); returns the paths."""
     out = Path(results_dir) / "real"
     out.mkdir(parents=True, exist_ok=True)
     tables = {"split": result.split, "fitted_params": result.params, "fit_grid": result.grid,
@@ -175,4 +177,7 @@ def write_results(result: StudyResult, results_dir: str | Path) -> list[Path]:
         paths.append(p)
     p = out / "windows.parquet"
     atomic_write(p, lambda tmp: result.windows.to_parquet(tmp, index=False))
-    return [*paths, p]
+    paths.append(p)
+    if models is not None:
+        paths.append(learn.save_residual(models["residual"], out / learn.RESIDUAL_FILE))
+    return paths

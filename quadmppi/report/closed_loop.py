@@ -7,10 +7,16 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-FILES = ("calibration", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired", "trace")
+FILES = ("calibration", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired", "model_response", "trace")
 SERIES_STYLE = {"real": ("k", "real Crazyflie"), "firmware-pid": ("C0", "firmware PID, nanobench"),
                 "mppi-analytical": ("C2", "MPPI · analytical, nanobench"),
-                "mppi-calibrated": ("C1", "MPPI · calibrated analytical, nanobench")}
+                "mppi-calibrated": ("C1", "MPPI · calibrated analytical, nanobench"),
+                "mppi-real-fitted": ("C4", "MPPI · physics fitted on real flights, nanobench"),
+                "mppi-real-residual": ("C3", "MPPI · residual learned on real flights, nanobench")}
+MODEL_LABELS = {"mppi-analytical": "analytical (nominal CF2X)", "mppi-calibrated": "analytical (calibrated)",
+                "mppi-real-fitted": "physics fitted on the real flights", "mppi-real-residual":
+                "fitted physics + residual learned on the real flights"}
+"""MPPI's model in each row, in the report's words."""
 SHOWN_PARAMETERS = ("kf_factor", "speed_exponent", "r_internal_ohm", "dvoc_dq_v_per_c", "drag_factor", "tau_s",
                     "gyro_noise_scale", "gust_sigma_mps", "inertia_factor", "open_loop_delay_s",
                     "open_loop_inertia_x_factor")
@@ -64,13 +70,16 @@ def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
     for name, part in test.groupby("controller", sort=False):
         p = paired[paired.controller == name]
         rows.append({"controller": {"real firmware": "real Crazyflie (measured)",
-                                    "firmware-pid": "firmware PID (simulated)"}.get(name, name),
+                                    "firmware-pid": "firmware PID (simulated)",
+                                    **{k: f"MPPI · {v}" for k, v in MODEL_LABELS.items()}}.get(name, name),
                      "flights": len(part), "crashes": int(part.crashed.sum()),
-                     "mean error (m)": round(float(part.error_m[~part.crashed.astype(bool)].mean()), 3),
+                     "mean error (m)": (round(float(part.error_m[~part.crashed.astype(bool)].mean()), 3)
+                                        if (~part.crashed.astype(bool)).any() else "—"),
                      "mean |Δu| (RPM/step)": round(float(part.du_rpm.mean()), 1),
-                     "÷ firmware PID": f"{p.ratio.iloc[0]:.2f}" if len(p) else "—",
+                     "÷ firmware PID": f"{p.ratio.iloc[0]:.2f}" if len(p) and pd.notna(p.ratio.iloc[0]) else "—",
                      "paired difference (m, 95 %)": (f"{p.diff_m.iloc[0]:+.3f} [{p.diff_lo_m.iloc[0]:+.3f}, "
-                                                     f"{p.diff_hi_m.iloc[0]:+.3f}]") if len(p) else "—"})
+                                                     f"{p.diff_hi_m.iloc[0]:+.3f}]")
+                     if len(p) and pd.notna(p.diff_m.iloc[0]) else "—"})
     return pd.DataFrame(rows)
 
 
@@ -94,8 +103,49 @@ def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
     text += (f"the literature `realistic` world crashes the same firmware PID on {crashes} of {int(lit.flights.sum())} "
              "held-out flights and multiplies its |Δu| by "
              f"{lit.du_ratio.min():.0f}–{lit.du_ratio.max():.0f}: it is harsher than a real Crazyflie. ")
-    if len(paired):
-        best = paired.loc[paired.ratio.idxmin()]
-        text += (f"MPPI ({best.controller}) tracks the held-out setpoint streams at {best.ratio:.2f}× the simulated "
-                 f"firmware PID's mean error with {int(best.crashes)} crashes in {int(best.flights)} flights.")
+    flew = paired[paired.crashes == 0] if (paired.crashes == 0).any() else paired[paired.ratio.notna()]
+    if len(flew):
+        best = flew.loc[flew.ratio.idxmin()]
+        text += (f"MPPI ({MODEL_LABELS.get(best.controller, best.controller)}) tracks the held-out setpoint streams at "
+                 f"{best.ratio:.2f}× the simulated firmware PID's mean error with {int(best.crashes)} crashes in "
+                 f"{int(best.flights)} flights.")
     return text
+
+
+def real_model_conclusion(paired: pd.DataFrame, response: pd.DataFrame) -> str:
+    """What the models learned on the real flights did as MPPI's model, and the command response behind it."""
+    rows = paired.set_index("controller")
+    parts = []
+    for name in ("mppi-real-fitted", "mppi-real-residual"):
+        if name not in rows.index:
+            continue
+        r = rows.loc[name]
+        flown = (f"{r.ratio:.2f}× the firmware PID's error over the {int(r.n_paired)} flights it flew"
+                 if pd.notna(r.ratio) else "no flight to the end")
+        parts.append(f"with the {MODEL_LABELS[name]} MPPI crashes {int(r.crashes)} of {int(r.flights)} held-out "
+                     f"flights ({flown})")
+    if not parts:
+        return ""
+    roll = response[response.axis == "roll"].set_index("model").response
+    ref = roll.get("mppi-calibrated")
+    text = "; ".join(parts).capitalize() + ". "
+    if ref is not None and {"mppi-real-fitted", "mppi-real-residual"} <= set(roll.index):
+        text += (f"These models predict {roll['mppi-real-fitted'] / ref:.2f}× (fitted physics) and "
+                 f"{roll['mppi-real-residual'] / ref:.2f}× (with the residual) of the roll rate that the calibrated "
+                 "world's drone gains from the same roll command: learned from flights whose commands the onboard "
+                 "rate loop chose from the state, they barely know what a command does, and MPPI, which chooses "
+                 "commands by their predicted effect, loses the attitude.")
+    return text
+
+
+def response_table(response: pd.DataFrame) -> pd.DataFrame:
+    """Each model's predicted response to a held roll, pitch, yaw and thrust command, as rows per model."""
+    wide = response.pivot(index="model", columns="axis", values="response")
+    wide = wide.loc[[m for m in MODEL_LABELS if m in wide.index]]
+    ref = response.iloc[0]
+    out = pd.DataFrame({"MPPI's model": [MODEL_LABELS[m] for m in wide.index]})
+    for axis, unit in (("roll", "rad/s"), ("pitch", "rad/s"), ("yaw", "rad/s"), ("thrust", "m/s")):
+        out[f"{axis} ({unit})"] = [f"{v:.3f}" for v in wide[axis]]
+    out.attrs["caption"] = (f"{ref.delta_rpm:.0f} RPM on each axis's motor pattern, held {ref.seconds:.2f} s from "
+                            "hover: the body rate (thrust: the vertical velocity) gained over hovering.")
+    return out
