@@ -162,8 +162,11 @@ def targets(errors: pd.DataFrame) -> pd.DataFrame:
 
 def write_results(result: StudyResult, results_dir: str | Path,
                   models: dict[str, torch.nn.Module] | None = None) -> list[Path]:
-    """Write the tables as ``<results_dir>/real/*.csv`` (atomically), and with ``models`` the trained residual
-    network as ``<results_dir>/real/residual.pt`` (notebook 06 flies it); returns the paths."""
+    """Write the tables as ``<results_dir>/real/*.csv`` (atomically); returns the paths.
+
+    With ``models`` (``run_study``'s), also the trained residual network as ``<results_dir>/real/residual.pt``,
+    which notebook 06 flies.
+    """
     out = Path(results_dir) / "real"
     out.mkdir(parents=True, exist_ok=True)
     tables = {"split": result.split, "fitted_params": result.params, "fit_grid": result.grid,
