@@ -106,10 +106,20 @@ def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
     flew = paired[paired.crashes == 0] if (paired.crashes == 0).any() else paired[paired.ratio.notna()]
     if len(flew):
         best = flew.loc[flew.ratio.idxmin()]
-        text += (f"MPPI ({MODEL_LABELS.get(best.controller, best.controller)}) tracks the held-out setpoint streams at "
+        text += (f"MPPI · {MODEL_LABELS.get(best.controller, best.controller)} tracks the held-out setpoint streams at "
                  f"{best.ratio:.2f}× the simulated firmware PID's mean error with {int(best.crashes)} crashes in "
                  f"{int(best.flights)} flights.")
     return text
+
+
+def mppi_summary(paired: pd.DataFrame) -> str:
+    """One sentence on the MPPI rows: each model's ratio to the firmware PID and its crashes."""
+    parts = []
+    for r in paired.itertuples():
+        label = MODEL_LABELS.get(r.controller, r.controller)
+        ratio = f"{r.ratio:.2f}×" if pd.notna(r.ratio) else "no flight without a crash"
+        parts.append(f"{label} {ratio} ({r.crashes} of {r.flights} crashed)")
+    return "Against the firmware PID's error: " + "; ".join(parts) + "." if parts else ""
 
 
 def real_model_conclusion(paired: pd.DataFrame, response: pd.DataFrame) -> str:
@@ -121,20 +131,22 @@ def real_model_conclusion(paired: pd.DataFrame, response: pd.DataFrame) -> str:
             continue
         r = rows.loc[name]
         flown = (f"{r.ratio:.2f}× the firmware PID's error over the {int(r.n_paired)} flights it flew"
-                 if pd.notna(r.ratio) else "no flight to the end")
+                 if pd.notna(r.ratio) else "no flight without a crash")
         parts.append(f"with the {MODEL_LABELS[name]} MPPI crashes {int(r.crashes)} of {int(r.flights)} held-out "
                      f"flights ({flown})")
     if not parts:
         return ""
     roll = response[response.axis == "roll"].set_index("model").response
     ref = roll.get("mppi-calibrated")
-    text = "; ".join(parts).capitalize() + ". "
+    text = "; ".join(parts)
+    text = text[0].upper() + text[1:] + ". "
     if ref is not None and {"mppi-real-fitted", "mppi-real-residual"} <= set(roll.index):
-        text += (f"These models predict {roll['mppi-real-fitted'] / ref:.2f}× (fitted physics) and "
-                 f"{roll['mppi-real-residual'] / ref:.2f}× (with the residual) of the roll rate that the calibrated "
-                 "world's drone gains from the same roll command: learned from flights whose commands the onboard "
-                 "rate loop chose from the state, they barely know what a command does, and MPPI, which chooses "
-                 "commands by their predicted effect, loses the attitude.")
+        fitted, res = roll["mppi-real-fitted"] / ref, roll["mppi-real-residual"] / ref
+        text += (f"These models predict {fitted:.2f}× (fitted physics) and {res:.2f}× (with the residual) of the roll "
+                 "rate that the calibrated world's drone gains from the same roll command")
+        weak = max(fitted, res) < 0.5
+        text += (": learned from flights whose commands the onboard rate loop chose from the state, they barely know "
+                 "what a command does, and MPPI chooses its commands by their predicted effect." if weak else ".")
     return text
 
 
