@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from quadmppi.control.mellinger import GRAVITY_FIRMWARE, MellingerGains
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, DT_PHYSICS
 from quadmppi.core.state import DroneState
@@ -14,6 +15,7 @@ from quadmppi.real.replay import (
     Track,
     best_lag,
     du_per_step,
+    firmware_controller,
     metrics_table,
     real_track,
     replay,
@@ -60,6 +62,28 @@ def test_replay_in_the_same_world_returns_the_recorded_flight(recorded):
     np.testing.assert_allclose(sim.vbat, real.vbat, atol=5e-3)  # the replay samples it at 48 Hz, the log at 240
     m_sim, m_real = track_metrics(sim), track_metrics(real)
     assert abs(m_sim["error_m"] - m_real["error_m"]) < 1e-3 and m_sim["lag_s"] == m_real["lag_s"]
+
+
+def test_a_mellinger_flight_replayed_by_the_mellinger_returns_the_recorded_flight():
+    effects = effects_from_values(QUIET, v_full=4.1, drawn_c=20.0)
+    t, sp = _stream()
+    g = MellingerGains()
+    # the thrust it commands at rest on the setpoint with its z integral full: the replay starts the motors at the
+    # first logged command, so the log must start there too (the PID's integral holds any thrust, this one's ±0.4 m·s)
+    thrust = g.mass_thrust * (g.mass * GRAVITY_FIRMWARE + g.ki_z * g.i_range_z)
+    log = simulated_log("nanobench", effects, t, sp, DroneState.hover([[0.0, 0.0, 1.0]]), thrust=thrust,
+                        controller="mellinger")
+    flight = to_flight(log, "sim_helix_mell", "helix", dt=DT_PHYSICS)
+    real = real_track(flight, margin_s=0.0)
+    same = replay([flight], "nanobench", controller=firmware_controller("mellinger"), effects=[effects],
+                  margin_s=0.0)[0]
+    assert not same.crashed
+    assert np.linalg.norm(same.pos - real.pos, axis=1).max() < 2e-3
+    # the PID on the Mellinger's log is another controller: it trails the stream by 1/k_p, not K_d/K_p
+    pid = replay([flight], "nanobench", effects=[effects], margin_s=0.0)[0]
+    assert np.linalg.norm(pid.pos - real.pos, axis=1).max() > 1e-2
+    with pytest.raises(ConfigError, match="lee"):
+        firmware_controller("lee")
 
 
 def test_replay_in_another_world_differs(recorded):

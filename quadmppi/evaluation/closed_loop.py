@@ -2,9 +2,10 @@
 
 1. **Calibrate** on the training families (``quadmppi.real.calibrate.calibrate``), and compare the fitted values
    with the registry's (``quadmppi.sim.nanobench.CALIBRATED``).
-2. **Replay** every flight the firmware's PID flew (all but one, a Mellinger flight) with the firmware-equivalent
-   PID in the calibrated world and in ``realistic`` (literature values); measure both like the real flights
-   (``quadmppi.real.replay``); the check of the held-out families.
+2. **Replay** every flight the firmware's PID flew with the firmware-equivalent PID in the calibrated world and in
+   ``realistic`` (literature values); measure both like the real flights (``quadmppi.real.replay``); the check of
+   the held-out families. The flights its Mellinger controller flew (always all of them: one held-out helix) are
+   replayed by the firmware-equivalent Mellinger and checked as a family of their own.
 3. **MPPI** on the held-out families' setpoint streams in the calibrated world: with the analytical model of the
    nominal CF2X and with the calibrated one, and with the models learned from the real flights by notebook 05 (the
    fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), beside the firmware PID in the
@@ -30,12 +31,15 @@ from quadmppi.models.base import DynamicsModel
 from quadmppi.real import flights as flight_data
 from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effects, world_values
 from quadmppi.real.learn import RealResidual
-from quadmppi.real.replay import MARGIN_S, Track, metrics_table, real_track, replay, replay_check
+from quadmppi.real.replay import MARGIN_S, Track, firmware_controller, metrics_table, real_track, replay, replay_check
 from quadmppi.real.rpm_model import command_response
 
 WORLD = "nanobench"
 FLOWN_BY = "pid"
-"""The onboard controller of the flights the study replays (the catalogue's ``controller``): the firmware's PID."""
+"""The onboard controller of the flights the calibration, the check and MPPI fly (the catalogue's ``controller``): the
+firmware's PID. The flights its Mellinger controller flew (held out) are replayed by
+:class:`~quadmppi.control.mellinger.FirmwareMellinger` and checked on their own."""
+MELLINGER = "mellinger"
 LITERATURE_WORLD = "realistic"
 TYPICAL_LOADED_V = 3.45
 """The loaded in-flight voltage of the shipped flights (V, their median): where the calibrated model is evaluated."""
@@ -184,7 +188,21 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
         for part in ("train", "test"):
             r, m = real[real["split"] == part], s[s["split"] == part]
             checks.append(replay_check(r, m).assign(world=world, split=part))
+    mell_names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == MELLINGER]
+    if mell_names:
+        mell = flight_data.flights(mell_names)
+        real_m = _rows([real_track(f, cfg.margin_s) for f in mell], "real firmware", "test", cat)
+        fly_m = firmware_controller(MELLINGER)
+        mell_effects = [nanobench_effects(values, f, cfg.margin_s) for f in mell]
+        for world, eff in ((WORLD, mell_effects), (LITERATURE_WORLD, None)):
+            s_m = _rows(replay(mell, world, controller=fly_m, effects=eff, margin_s=cfg.margin_s, seed=cfg.seed),
+                        "firmware-mellinger", "test", cat)
+            metrics = pd.concat([metrics, s_m], ignore_index=True)
+            labelled = [d.assign(family=d["family"] + " (Mellinger)") for d in (real_m, s_m)]
+            checks.append(replay_check(*labelled).assign(world=world, split="test", controller=MELLINGER))
+        metrics = pd.concat([metrics, real_m], ignore_index=True)
     check = pd.concat(checks, ignore_index=True)
+    check["controller"] = check["controller"].fillna(FLOWN_BY) if "controller" in check else FLOWN_BY
     timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
     progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
 

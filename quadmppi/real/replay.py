@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from quadmppi.control.firmware import FirmwarePID
+from quadmppi.control.mellinger import FirmwareMellinger
 from quadmppi.control.tracker import Controller
 from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
@@ -40,6 +41,18 @@ MARGIN_S = 2.0
 """Seconds dropped after take-off and before landing (s)."""
 LAGS_S = np.round(np.arange(0.0, 1.501, 0.01), 2)
 """Time shifts searched for the best-fit lag (s)."""
+
+
+FIRMWARE_CONTROLLERS = {"pid": FirmwarePID, "mellinger": FirmwareMellinger}
+"""The firmware's controllers by the flights' catalogue name (``controller``): they start holding the real flight's
+thrust and log their motor PWM."""
+
+
+def firmware_controller(name: str, params: QuadParams | None = None) -> Callable[[], Controller]:
+    """A factory of the firmware controller the catalogue names ``name`` ('pid', 'mellinger'), for ``params``."""
+    if name not in FIRMWARE_CONTROLLERS:
+        raise ConfigError(f"controller={name!r} is not a firmware controller; known: {sorted(FIRMWARE_CONTROLLERS)}")
+    return lambda: FIRMWARE_CONTROLLERS[name](params)
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,8 +110,9 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         flights: the real flights (``quadmppi.real.flights.flights``); one may appear more than once (with other
             ``effects``: a grid of worlds flown in one batch).
         physics: a registered physics name.
-        controller: makes the controller (default :class:`FirmwarePID` with ``params``); a FirmwarePID starts with
-            the thrust the real one held at the window's start (``FirmwarePID.reset(thrust=...)``).
+        controller: makes the controller (default :class:`FirmwarePID` with ``params``); a firmware controller
+            (:data:`FIRMWARE_CONTROLLERS`) starts with the thrust the real one held at the window's start
+            (``reset(thrust=...)``) and logs its motor PWM.
         effects: one ``Effects`` per flight (e.g. its battery's charge), default the physics' own.
         margin_s: seconds dropped after take-off and before landing (:func:`window`).
         seed: the simulator's seed (gusts, estimate noise).
@@ -128,7 +142,8 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
     motor = np.clip(pwm_to_rpm(thrust), sim.params.min_rpm, sim.params.max_rpm)
     state = sim.reset(state, motor_rpm=np.tile(motor[:, None], (1, 4)))
     ends = np.array([g[-1] for g in grids])
-    if isinstance(ctrl, FirmwarePID):
+    firmware = isinstance(ctrl, tuple(FIRMWARE_CONTROLLERS.values()))
+    if firmware:
         ctrl.reset(state, streams, end_s=ends, thrust=thrust)
     else:
         ctrl.reset(state, streams, end_s=ends)
@@ -140,7 +155,7 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         crashed.append(state.crashed.copy())
         volt.append(sim.battery_voltage.copy())
         rpm = ctrl.command(sim.observe(state), k * DT_CTRL)
-        pwm.append(ctrl.last_pwm.copy() if isinstance(ctrl, FirmwarePID) else _rpm_to_pwm(rpm))
+        pwm.append(ctrl.last_pwm.copy() if firmware else _rpm_to_pwm(rpm))
         state = sim.step(rpm, inner=ctrl.inner_loop)
     sim.close()
     t_sim = np.arange(n_steps) * DT_CTRL
@@ -244,9 +259,11 @@ def replay_check(real: pd.DataFrame, sim: pd.DataFrame) -> pd.DataFrame:
 
 
 def simulated_log(physics: str, effects: Effects | None, times: np.ndarray, setpoints: np.ndarray,
-                  start: DroneState, thrust: float, idle_s: float = 0.5, seed: int = 0) -> pd.DataFrame:
-    """A flight flown in simulation by the firmware PID, logged in NanoBench's source columns at the physics rate.
+                  start: DroneState, thrust: float, idle_s: float = 0.5, seed: int = 0,
+                  controller: str = "pid") -> pd.DataFrame:
+    """A flight flown in simulation by a firmware controller, logged in NanoBench's source columns at the physics rate.
 
+    ``controller`` names one of :data:`FIRMWARE_CONTROLLERS` (default the PID).
     The drone starts at ``start`` holding ``thrust`` (PWM) and flies the setpoint stream (``times`` (M,) s,
     ``setpoints`` (M, 3) m); every physics substep logs the state the controller saw, its motor PWM and the
     loaded voltage; ``idle_s`` seconds of idle rows (motors off, the pack's open-circuit voltage) come first, as
@@ -261,7 +278,7 @@ def simulated_log(physics: str, effects: Effects | None, times: np.ndarray, setp
     sim = make_sim(physics, 1, effects=effects, seed=seed)
     motor = np.clip(pwm_to_rpm(np.array([thrust])), sim.params.min_rpm, sim.params.max_rpm)
     state = sim.reset(start, motor_rpm=np.tile(motor[:, None], (1, 4)))
-    ctrl = FirmwarePID(sim.params)
+    ctrl = firmware_controller(controller, sim.params)()
     ctrl.reset(state, [stream], end_s=[stream.duration], thrust=[thrust])
     pack = effects.battery if effects is not None else None
     v_idle = pack.v_full - pack.dvoc_dq * pack.initial_drawn if pack is not None else 3.9  # open circuit (V)

@@ -94,8 +94,9 @@ def calibration_table(calibration: pd.DataFrame) -> pd.DataFrame:
 
 def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
     """One paragraph: the replay check on the held-out families, the literature world, MPPI's ratio."""
-    test = check[(check.world == "nanobench") & (check.split == "test")]
-    lit = check[(check.world == "realistic") & (check.split == "test")]
+    pid = check[check.controller == "pid"] if "controller" in check else check
+    test = pid[(pid.world == "nanobench") & (pid.split == "test")]
+    lit = pid[(pid.world == "realistic") & (pid.split == "test")]
     passed = [f for f, ok in zip(test.family, test.passed, strict=True) if ok]
     text = (f"The calibrated world passes the replay check on {len(passed)} of {len(test)} held-out families"
             + (f" ({', '.join(passed)})" if passed else "") + "; ")
@@ -103,6 +104,12 @@ def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
     text += (f"the literature `realistic` world crashes the same firmware PID on {crashes} of {int(lit.flights.sum())} "
              "held-out flights and multiplies its |Δu| by "
              f"{lit.du_ratio.min():.0f}–{lit.du_ratio.max():.0f}: it is harsher than a real Crazyflie. ")
+    mell = check[(check.controller == "mellinger") & (check.world == "nanobench")] if "controller" in check \
+        else check[:0]
+    for r in mell.itertuples():
+        text += (f"The firmware's Mellinger controller, replayed on the {r.flights} held-out flight it flew, "
+                 f"{'passes' if r.passed else 'does not pass'} the same check (error ratio {r.error_ratio:.2f}, "
+                 f"lag {r.real_lag_s:.2f} s real against {r.sim_lag_s:.2f} s, |Δu| ratio {r.du_ratio:.2f}). ")
     flew = paired[paired.crashes == 0] if (paired.crashes == 0).any() else paired[paired.ratio.notna()]
     if len(flew):
         best = flew.loc[flew.ratio.idxmin()]
