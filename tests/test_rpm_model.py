@@ -149,3 +149,23 @@ def test_mppi_flies_the_wrapped_model_in_its_own_loop():
         rpm = tracker.command(DroneState.from_array(xe[:, :13].numpy().astype(np.float64)), k * DT_CTRL)
         xe = world.step(xe, torch.as_tensor(rpm, dtype=torch.float32))
     assert float((xe[0, :3] - torch.tensor([0.0, 0.0, 1.0])).norm()) < 0.05
+
+
+@pytest.mark.parametrize(("tau", "delay"), [(0.0, 0.04), (0.03, 0.01)])
+def test_the_component_form_steps_as_the_tensor_form(tau, delay):
+    """MPPI's component form (``step_soa``) of the fitted physics equals ``step`` (one 48 Hz step, float32)."""
+    params = replace(PLAIN, tau=tau, delay=delay, damp_xy=1.3, damp_z=2.3, bias=(-1.1, 0.8, -0.03), kfv=0.5)
+    model = RealFlightModel(FittedPhysics(params, 0.01), volt=3.45)
+    gen = torch.Generator().manual_seed(0)
+    x = _hover_state(64)
+    x[:, :3] += torch.randn(64, 3, generator=gen)
+    x[:, 7:13] = torch.randn(64, 6, generator=gen)
+    x[:, 3:7] = torch.nn.functional.normalize(torch.randn(64, 4, generator=gen), dim=-1)
+    x = torch.cat([x, model.initial_extra(x)], -1)
+    x[:, 13:-1] += 0.05 * torch.rand(64, model.extra_dim - 1, generator=gen)
+    rpm = 14000.0 + 8000.0 * torch.rand(64, 4, generator=gen)
+    for _ in range(3):
+        tensor = model.step(x, rpm)
+        soa = torch.stack(model.step_soa(list(x.unbind(-1)), list(rpm.unbind(-1))), -1)
+        torch.testing.assert_close(soa, tensor, rtol=1e-5, atol=1e-5)
+        x = tensor

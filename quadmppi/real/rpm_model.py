@@ -27,6 +27,7 @@ from dataclasses import replace
 import pandas as pd
 import torch
 
+from quadmppi.core import rotations
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, QuadParams, cf2x
 from quadmppi.models.base import Components, DynamicsModel
@@ -106,6 +107,54 @@ class RealFlightModel(DynamicsModel):
             m = m + self.alpha * (commands[-(-(d - j) // SUBSTEPS) if d > j else 0] - m)
             kin = self.inner.step(kin, torch.cat([m, volt, p_now], -1))
         return torch.cat([kin, m, *commands[:self.n_past], volt], -1)
+
+    def step_soa(self, s: Components, u: list[torch.Tensor]) -> Components:
+        """:meth:`step` on components (MPPI's layout); the fitted physics alone in component arithmetic.
+
+        The same equations as ``FittedPhysics.accelerations`` and ``fit.integrate`` written per component, without
+        the batched 3×3 products (on a CPU those cost more than the arithmetic); a residual network steps through
+        :meth:`step`.
+        """
+        if isinstance(self.inner, RealResidual):
+            return super().step_soa(s, u)
+        a, b = PWM_TO_RPM
+        p_now = [torch.clamp((c - b) / (a * PWM_MAX), 0.0, 1.0) for c in u]
+        kin, m, volt = list(s[:13]), list(s[13:17]), s[-1]
+        past = [s[17 + 4 * i:21 + 4 * i] for i in range(self.n_past)]
+        commands = [p_now, *past]
+        d, alpha, dt, fp = self.delay_substeps, self.alpha, self.sub_dt, self.fitted
+        dv = volt - fp.v_ref
+        kf, shape = fp.kf + fp.kfv * dv, 1 + fp.kv * dv
+        for j in range(SUBSTEPS):
+            cmd = commands[-(-(d - j) // SUBSTEPS) if d > j else 0]
+            m = [mi + alpha * (ci - mi) for mi, ci in zip(m, cmd, strict=True)]
+            px, py, pz, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz = kin
+            m2 = [mi * mi for mi in m]
+            thrust = kf * (m2[0] + m2[1] + m2[2] + m2[3]) + fp.k1 * (m[0] + m[1] + m[2] + m[3])
+            r = rotations.quat_to_matrix_parts(qx, qy, qz, qw)
+            vbx = r[0] * vx + r[3] * vy + r[6] * vz  # Rᵀv
+            vby = r[1] * vx + r[4] * vy + r[7] * vz
+            vbz = r[2] * vx + r[5] * vy + r[8] * vz
+            fbx, fby, fbz = -fp.drag_xy * vbx, -fp.drag_xy * vby, thrust - fp.drag_z * vbz
+            ax = r[0] * fbx + r[1] * fby + r[2] * fbz
+            ay = r[3] * fbx + r[4] * fby + r[5] * fbz
+            az = r[6] * fbx + r[7] * fby + r[8] * fbz - fp.gravity
+            g = [mi * shape for mi in m2]
+            roll = sum(float(c) * gi for c, gi in zip(ROLL_MIX, g, strict=True))
+            pitch = sum(float(c) * gi for c, gi in zip(PITCH_MIX, g, strict=True))
+            yaw = sum(float(c) * gi for c, gi in zip(YAW_MIX, g, strict=True))
+            alx = fp.c_roll * roll - fp.damp_xy * wx + fp.bias[0]
+            aly = fp.c_pitch * pitch - fp.damp_xy * wy + fp.bias[1]
+            alz = fp.c_yaw * yaw - fp.damp_z * wz + fp.bias[2]
+            vx1, vy1, vz1 = vx + ax * dt, vy + ay * dt, vz + az * dt
+            wx1, wy1, wz1 = wx + alx * dt, wy + aly * dt, wz + alz * dt
+            q1 = rotations.integrate_body_rates_parts(qx, qy, qz, qw, wx1, wy1, wz1, dt)
+            kin = [px + 0.5 * (vx + vx1) * dt, py + 0.5 * (vy + vy1) * dt, pz + 0.5 * (vz + vz1) * dt, *q1,
+                   vx1, vy1, vz1, wx1, wy1, wz1]
+        out = kin + m
+        for c in commands[:self.n_past]:
+            out = out + list(c)
+        return out + [volt]
 
 
 def hover_params(model: RealFlightModel, params: QuadParams | None = None) -> QuadParams:
