@@ -137,7 +137,9 @@ def test_no_evaluated_module_imports_what_the_key_leaves_out():
     for left_out in NOT_EVALUATED:
         module = "quadmppi." + left_out.removesuffix(".py").replace("/", ".")
         stem = module.rsplit(".", 1)[1]
-        pattern = re.compile(rf"{re.escape(module)}\b|from quadmppi\.evaluation import[^\n]*\b{stem}\b")
+        package = module.rsplit(".", 1)[0]
+        pattern = re.compile(rf"{re.escape(module)}\b|from {re.escape(package)} import[^\n]*\b{stem}\b"
+                             rf"|from \.{stem}\b|from \. import[^\n]*\b{stem}\b")
         for pkg in SOURCE_PACKAGES:
             for f in (root / pkg).glob("*.py"):
                 if f"{pkg}/{f.name}" not in NOT_EVALUATED:

@@ -90,7 +90,7 @@ def test_step_signs():
 
 
 def test_ramp_lag_is_kd_over_kp():
-    """A PD on position with no velocity set follows a ramp at v with e = k_d·v/k_p: a lag of k_d/k_p = 0.5 s."""
+    """A PD on position with no velocity set follows a ramp at v with e = k_d·v/k_p: a lag of k_d/k_p = 0.5 s in x."""
     gains = replace(MellingerGains(), ki_xy=0.0)
     v, t = 0.3, np.arange(0.0, 12.0, 0.01)
     sp = np.stack([v * t, np.zeros_like(t), np.ones_like(t)], axis=1)
@@ -100,6 +100,35 @@ def test_ramp_lag_is_kd_over_kp():
     lag = (v * times[late] - pos[late, 0, 0]) / v
     assert not st.crashed.any()
     assert np.mean(lag) == pytest.approx(gains.kd_xy / gains.kp_xy, abs=0.03)
+
+
+def test_yaw_is_held_and_a_yaw_error_is_turned_back():
+    """0.2 rad off the held heading (the held heading is moved, the drone starts at 0): it turns the right way, arrives
+    and does not overshoot far."""
+    sim = make_sim("explicit", 1, effects=LAGGED)
+    st = sim.reset(DroneState.hover([[0.0, 0.0, 1.0]]))
+    ctrl = FirmwareMellinger()
+    ctrl.reset(st, [Hover((0.0, 0.0, 1.0), 6.0)])
+    ctrl._yaw_d = np.array([0.2])  # the heading it must turn to
+    yaw = []
+    for k in range(ctrl._episode.n_steps):
+        st = sim.step(ctrl.command(st, k * DT_CTRL), inner=ctrl.inner_loop)
+        yaw.append(float(st.rpy[0, 2]))
+    yaw = np.array(yaw)
+    assert not st.crashed.any()
+    assert yaw[5] > 0.0 and abs(yaw[-1] - 0.2) < 0.01  # turns the right way and arrives
+    assert yaw.max() < 0.2 * 1.3  # without a large overshoot
+
+
+def test_no_thrust_resets_the_integrals():
+    st = DroneState.hover([[0.0, 0.0, 1.0]])
+    c = FirmwareMellinger()
+    c.reset(st, [Hover((0.0, 0.0, 3.0), 1.0)], thrust=40000.0)
+    assert c._i_pos[0, 2] > 0
+    falling = DroneState.from_array(st.as_array().copy())
+    falling.vel[:] = [0.0, 0.0, 50.0]  # rising so fast that F_z < 0: no thrust
+    c.command(falling, 0.0)
+    assert np.all(c.last_pwm == 0.0) and np.all(c._i_pos == 0.0) and np.all(c._i_att == 0.0)
 
 
 def test_a_batch_flies_as_single_drones():

@@ -4,11 +4,13 @@ One loop (the firmware runs it at 500 Hz; here at the physics rate, 240 Hz), in 
 
 1. **Force** (N): F = m·(a_sp + g·e_z) + K_p·e_p + K_d·e_v + K_i·∫e_p dt with e_p = p_sp − p, e_v = v_sp − v,
    the integral clamped per axis (±2 m·s in x, y; ±0.4 m·s in z). A position setpoint stream carries no velocity
-   or acceleration (v_sp = a_sp = 0), so a ramp at v is followed K_d·v/K_p behind: a lag of K_d/K_p = 0.5 s.
+   or acceleration (v_sp = a_sp = 0), so a ramp at v is followed K_d·v/K_p behind: a lag of K_d/K_p, 0.5 s in x and
+   y (0.32 s in z).
 2. **Thrust** (PWM): 132000 PWM per N of F·z_B, z_B the body z axis: the tilt is compensated by projecting F.
 3. **Attitude**: z_d = F/‖F‖, x_d from the held heading ψ_d (y_d = z_d × [cos ψ_d, sin ψ_d, 0] normalised,
    x_d = y_d × z_d), e_R = vee(R_dᵀR − RᵀR_d) (no ½: the gains absorb it), and the moments (PWM units)
-   M = −k_R·e_R − k_ω·ω + k_iM·∫(−e_R) dt + k_dω·d(−ω)/dt, the last on roll and pitch only, each clamped to ±32000.
+   M = −k_R·e_R − k_ω·ω + k_iM·∫(−e_R) dt + k_dω·d(−ω)/dt, the last on roll and pitch only, each clamped to ±32000;
+   with no thrust, no moments and the integrals reset.
 4. **Mixing** as the PID's (``control.firmware``): PWM_i = thrust + ½·M_x·r_i + ½·M_y·p_i + M_z·s_i, each motor clamped
    to [0, 65535] and mapped to RPM by the drone's motor map.
 
@@ -26,7 +28,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import numpy.typing as npt
 
-from quadmppi.control.pid import _vee_skew_part, mixer_matrix
+from quadmppi.control.pid import _unit, _vee_skew_part, mixer_matrix
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, DT_PHYSICS, PWM_FULL, QuadParams, cf2x
 from quadmppi.core.state import DroneState
@@ -89,10 +91,6 @@ class MellingerGains:
             if not math.isfinite(v) or v < 0 or (f.name in ("mass", "mass_thrust", "moment_limit") and v == 0):
                 raise ConfigError(f"MellingerGains.{f.name}={v!r} must be a finite number ≥ 0 (> 0 for mass, "
                                   "mass_thrust and moment_limit)")
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 class FirmwareMellinger:
@@ -184,9 +182,9 @@ class FirmwareMellinger:
         force[:, 2] += g.mass * GRAVITY_FIRMWARE
         rot = state.rotation
         thrust = g.mass_thrust * np.einsum("ni,ni->n", force, rot[:, :, 2])
-        z_d = _unit(force)
+        z_d = _unit(force)[0]
         x_c = np.stack([np.cos(self._yaw_d), np.sin(self._yaw_d), np.zeros(self._n)], axis=1)
-        y_d = _unit(np.cross(z_d, x_c))
+        y_d = _unit(np.cross(z_d, x_c))[0]
         rot_d = np.stack([np.cross(y_d, z_d), y_d, z_d], axis=2)  # columns x_d, y_d, z_d
         e_r = _vee_skew_part(np.swapaxes(rot_d, 1, 2) @ rot - np.swapaxes(rot, 1, 2) @ rot_d)
         self._i_att = np.clip(self._i_att - e_r * dt, -self._i_range_m, self._i_range_m)
@@ -194,7 +192,9 @@ class FirmwareMellinger:
         dw = np.zeros_like(w) if self._prev_w is None else (w - self._prev_w) / dt
         self._prev_w = w.copy()
         moment = -self._kR * e_r - self._kw * w + self._ki_m * self._i_att - self._kd_w * dw
-        moment = np.where(thrust[:, None] > 0, np.clip(moment, -g.moment_limit, g.moment_limit), 0.0)
+        off = thrust <= 0  # no thrust: no moments, and the integrals start again (as the firmware resets them)
+        moment = np.where(off[:, None], 0.0, np.clip(moment, -g.moment_limit, g.moment_limit))
+        self._i_pos[off], self._i_att[off] = 0.0, 0.0
         pwm = np.clip(thrust[:, None] + moment @ self.mixer.T, 0.0, PWM_FULL)
         self.last_pwm = pwm
         slope, offset = self.params.pwm_to_rpm

@@ -32,7 +32,7 @@ from quadmppi.real import flights as flight_data
 from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effects, world_values
 from quadmppi.real.learn import RealResidual
 from quadmppi.real.replay import MARGIN_S, Track, firmware_controller, metrics_table, real_track, replay, replay_check
-from quadmppi.real.rpm_model import command_response
+from quadmppi.real.rpm_model import TYPICAL_LOADED_V, command_response
 
 WORLD = "nanobench"
 FLOWN_BY = "pid"
@@ -41,8 +41,6 @@ firmware's PID. The flights its Mellinger controller flew (held out) are replaye
 :class:`~quadmppi.control.mellinger.FirmwareMellinger` and checked on their own."""
 MELLINGER = "mellinger"
 LITERATURE_WORLD = "realistic"
-TYPICAL_LOADED_V = 3.45
-"""The loaded in-flight voltage of the shipped flights (V, their median): where the calibrated model is evaluated."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +103,7 @@ def _rows(tracks: list[Track], controller: str, split: str | list[str], catalogu
     m.insert(3, "controller", controller)
     m.insert(4, "split", split)
     m.insert(2, "speed", m["flight"].map(catalogue["speed"]).fillna("-"))
+    m.insert(3, "onboard", m["flight"].map(catalogue["controller"]).fillna("-"))  # the firmware controller flown
     return m
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -268,11 +269,11 @@ RESIDUAL_FILE = "residual.pt"
 
 
 def save_residual(model: RealResidual, path: str | Path) -> Path:
-    """Write ``model`` (its weights, normalisers, fitted parameters, dt and history) to ``path`` atomically."""
+    """Write ``model`` (weights, normalisers, network config, fitted parameters, dt, history) atomically."""
     from quadmppi.core.io import atomic_write
 
     fitted = {k: float(v) for k, v in model.base.params.as_dict().items()}
-    blob = {"state_dict": model.state_dict(), "fitted": fitted, "dt": float(model.dt),
+    blob = {"state_dict": model.state_dict(), "fitted": fitted, "dt": float(model.dt), "cfg": asdict(model.cfg),
             "history": model.history, "format": 1}
     return atomic_write(path, lambda tmp: torch.save(blob, tmp))
 
@@ -289,6 +290,7 @@ def load_residual(path: str | Path) -> RealResidual:
         raise ConfigError(f"{path} is not a real-flight residual written by save_residual (format 1)")
     d = dict(blob["fitted"])
     d["bias"] = (d.pop("bias_x"), d.pop("bias_y"), d.pop("bias_z"))
-    model = RealResidual(FittedPhysics(FittedParams(**d), blob["dt"]), history=int(blob["history"]))
+    model = RealResidual(FittedPhysics(FittedParams(**d), blob["dt"]), MLPConfig(**blob["cfg"]),
+                         history=int(blob["history"]))
     model.load_state_dict(blob["state_dict"])
     return model.eval()

@@ -12,8 +12,8 @@ battery voltage. :class:`RealFlightModel` wraps one as a :class:`~quadmppi.model
   k − ⌈(d − j)/2⌉, so the state carries the last ⌈d/2⌉ commands;
 * the lag state m follows m ← m + α·(u_delayed − m), α = 1 − exp(−(1/96 s)/τ) (τ = 0: α = 1), as
   ``quadmppi.real.fit.lag_filter`` does at 100 Hz;
-* the battery voltage is held at ``volt`` (the drone measures it, MPPI's state does not): it sits in the carried
-  state, and the model-error estimates of the controller absorb the sag.
+* the battery voltage is held at ``volt`` (default :data:`TYPICAL_LOADED_V`; the drone measures it, MPPI's state
+  does not): it sits in the carried state, and the model-error estimates of the controller absorb the sag.
 
 State: [13 kinematic values, m (4), past commands p = PWM/65535 (4 each, most recent first), V (1)].
 """
@@ -37,6 +37,8 @@ from quadmppi.real.learn import RealResidual
 
 SUBSTEPS = 2
 """Substeps of the wrapped 100 Hz model per 48 Hz control step (1/96 s each)."""
+TYPICAL_LOADED_V = 3.45
+"""The loaded in-flight voltage of the shipped flights (V, their median): where a wrapped model holds its battery."""
 
 
 def rpm_to_command(rpm: torch.Tensor) -> torch.Tensor:
@@ -56,7 +58,8 @@ class RealFlightModel(DynamicsModel):
 
     observes = False
 
-    def __init__(self, model: FittedPhysics | RealResidual, volt: float = 3.45, name: str | None = None) -> None:
+    def __init__(self, model: FittedPhysics | RealResidual, volt: float = TYPICAL_LOADED_V,
+                 name: str | None = None) -> None:
         super().__init__()
         if not isinstance(model, FittedPhysics | RealResidual):
             raise ConfigError(f"model={type(model).__name__} must be a FittedPhysics or a RealResidual")
@@ -117,8 +120,7 @@ class RealFlightModel(DynamicsModel):
         """
         if isinstance(self.inner, RealResidual):
             return super().step_soa(s, u)
-        a, b = PWM_TO_RPM
-        p_now = [torch.clamp((c - b) / (a * PWM_MAX), 0.0, 1.0) for c in u]
+        p_now = [rpm_to_command(c) for c in u]
         kin, m, volt = list(s[:13]), list(s[13:17]), s[-1]
         past = [s[17 + 4 * i:21 + 4 * i] for i in range(self.n_past)]
         commands = [p_now, *past]

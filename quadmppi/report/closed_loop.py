@@ -107,7 +107,8 @@ def conclusion(check: pd.DataFrame, paired: pd.DataFrame) -> str:
     mell = check[(check.controller == "mellinger") & (check.world == "nanobench")] if "controller" in check \
         else check[:0]
     for r in mell.itertuples():
-        text += (f"The firmware's Mellinger controller, replayed on the {r.flights} held-out flight it flew, "
+        flights = f"{r.flights} held-out flight" + ("" if r.flights == 1 else "s")
+        text += (f"The firmware's Mellinger controller, replayed on the {flights} it flew, "
                  f"{'passes' if r.passed else 'does not pass'} the same check (error ratio {r.error_ratio:.2f}, "
                  f"lag {r.real_lag_s:.2f} s real against {r.sim_lag_s:.2f} s, |Δu| ratio {r.du_ratio:.2f}). ")
     flew = paired[paired.crashes == 0] if (paired.crashes == 0).any() else paired[paired.ratio.notna()]
@@ -143,17 +144,23 @@ def real_model_conclusion(paired: pd.DataFrame, response: pd.DataFrame) -> str:
                      f"flights ({flown})")
     if not parts:
         return ""
-    roll = response[response.axis == "roll"].set_index("model").response
-    ref = roll.get("mppi-calibrated")
+    ratio = {}  # the largest share, over roll, pitch and yaw, of MPPI's calibrated model's response to a command
+    wide = response[response.axis.isin(["roll", "pitch", "yaw"])].pivot(index="model", columns="axis",
+                                                                          values="response")
     text = "; ".join(parts)
     text = text[0].upper() + text[1:] + ". "
-    if ref is not None and {"mppi-real-fitted", "mppi-real-residual"} <= set(roll.index):
-        fitted, res = roll["mppi-real-fitted"] / ref, roll["mppi-real-residual"] / ref
-        text += (f"These models predict {fitted:.2f}× (fitted physics) and {res:.2f}× (with the residual) of the roll "
-                 "rate that the calibrated world's drone gains from the same roll command")
-        weak = max(fitted, res) < 0.5
-        text += (": learned from flights whose commands the onboard rate loop chose from the state, they barely know "
-                 "what a command does, and MPPI chooses its commands by their predicted effect." if weak else ".")
+    if "mppi-calibrated" in wide.index:
+        ref = wide.loc["mppi-calibrated"]
+        ratio = {m: float((wide.loc[m].abs() / ref.abs()).max()) for m in ("mppi-real-fitted", "mppi-real-residual")
+                 if m in wide.index}
+    if len(ratio) == 2:
+        text += (f"On every axis these models predict at most {ratio['mppi-real-fitted']:.2f}× (fitted physics) and "
+                 f"{ratio['mppi-real-residual']:.2f}× (with the residual) of the body rate that MPPI's calibrated "
+                 "analytical model predicts for the same command")
+        flew_worse = all(rows.loc[m].crashes > 0 or rows.loc[m].ratio > 1 for m in ratio if m in rows.index)
+        text += (": learned from flights whose commands the onboard rate loop chose from the state, they likely "
+                 "barely know what a command does, and MPPI chooses its commands by their predicted effect."
+                 if max(ratio.values()) < 0.5 and flew_worse else ".")
     return text
 
 
