@@ -21,11 +21,12 @@ LAGGED = Effects(motor=MotorLag(0.03))
 """A 30 ms motor: the firmware's rate loop needs a motor that lags (see test_ideal_rate_loop_poles)."""
 
 
-def _fly(trajs, physics="explicit", effects=LAGGED, start=None, steps=None):
+def _fly(trajs, physics="explicit", effects=LAGGED, start=None, steps=None, controller=None):
+    """Fly ``trajs`` with a firmware controller (default a FirmwarePID): positions, attitudes, the last state."""
     n = len(trajs)
     sim = make_sim(physics, n, effects=effects)
     st = sim.reset(start or DroneState.hover(np.tile([0.0, 0.0, 1.0], (n, 1))))
-    ctrl = FirmwarePID()
+    ctrl = controller or FirmwarePID()
     ctrl.reset(st, trajs)
     pos, att = [st.pos.copy()], [st.rpy.copy()]
     for k in range(steps or ctrl._episode.n_steps):

@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_firmware import LAGGED
+from test_firmware import _fly as fly_firmware
 
 from quadmppi.control.mellinger import GRAVITY_FIRMWARE, FirmwareMellinger, MellingerGains
 from quadmppi.control.tracker import Controller
@@ -14,25 +16,12 @@ from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, cf2x
 from quadmppi.core.state import DroneState
 from quadmppi.sim import make_sim
-from quadmppi.sim.effects import Effects, MotorLag
 from quadmppi.tasks.sampled import SetpointStream
 from quadmppi.tasks.trajectories import Hover
 
-LAGGED = Effects(motor=MotorLag(0.03))
 
-
-def _fly(trajs, gains=None, effects=LAGGED, steps=None, start=None):
-    n = len(trajs)
-    sim = make_sim("explicit", n, effects=effects)
-    st = sim.reset(start or DroneState.hover(np.tile([0.0, 0.0, 1.0], (n, 1))))
-    ctrl = FirmwareMellinger(gains=gains)
-    ctrl.reset(st, trajs)
-    pos, att = [st.pos.copy()], [st.rpy.copy()]
-    for k in range(steps or ctrl._episode.n_steps):
-        st = sim.step(ctrl.command(st, k * DT_CTRL), inner=ctrl.inner_loop)
-        pos.append(st.pos.copy())
-        att.append(st.rpy.copy())
-    return np.array(pos), np.array(att), st
+def _fly(trajs, gains=None, **kw):
+    return fly_firmware(trajs, controller=FirmwareMellinger(gains=gains), **kw)
 
 
 def test_is_a_controller_with_firmware_defaults():

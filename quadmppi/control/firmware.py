@@ -137,7 +137,47 @@ def euler_deg(state: DroneState) -> np.ndarray:
     return np.degrees(state.rpy)
 
 
-class FirmwarePID:
+class FirmwareController:
+    """What the firmware's controllers share (a :class:`Controller` each): the loop clock and the motor map.
+
+    ``command`` runs the loops at each 48 Hz control step, ``inner_loop`` at every physics substep (1/inner_hz
+    later each); a subclass's ``reset`` sets ``_episode``, ``_t`` and ``_n`` and its ``_loop(state)`` returns RPM
+    through :meth:`_motor_rpm`, which keeps the motor PWM in ``last_pwm``.
+    """
+
+    params: QuadParams
+    inner_hz: float
+    _n: int = 0
+
+    def command(self, state: DroneState, t: float) -> np.ndarray:
+        """Motor speeds (N, 4) (RPM) for the first physics substep of control step t (s)."""
+        if self._n == 0:
+            raise ConfigError("call reset(state, trajectories) before command")
+        self._episode.step_of(t)
+        self._t = float(t)
+        return self._loop(state)
+
+    @property
+    def inner_loop(self) -> Callable[[DroneState], np.ndarray] | None:
+        """The controller's loops, one physics substep on (None before ``reset``)."""
+        return self._substep if self._n else None
+
+    def _substep(self, state: DroneState) -> np.ndarray:
+        self._t += 1.0 / self.inner_hz
+        return self._loop(state)
+
+    def _loop(self, state: DroneState) -> np.ndarray:
+        raise NotImplementedError
+
+    def _motor_rpm(self, pwm: np.ndarray) -> np.ndarray:
+        """RPM (N, 4) of motor PWM (N, 4) in [0, 65535] by the drone's motor map, clipped to its limits."""
+        self.last_pwm = pwm
+        slope, offset = self.params.pwm_to_rpm
+        rpm = np.where(pwm > 0, slope * pwm + offset, 0.0)
+        return np.clip(rpm, self.params.min_rpm, self.params.max_rpm)
+
+
+class FirmwarePID(FirmwareController):
     """The firmware's cascaded PID tracking trajectories' positions (a :class:`Controller`).
 
     Args:
@@ -204,23 +244,6 @@ class FirmwarePID:
     def _setpoint(self, t: float) -> np.ndarray:
         return stack_samples(self._trajectories, np.array([min(t, float(self._episode.end_s.max()))])).pos[0]
 
-    def command(self, state: DroneState, t: float) -> np.ndarray:
-        """Motor speeds (N, 4) (RPM) for the first physics substep of control step t (s)."""
-        if self._n == 0:
-            raise ConfigError("call reset(state, trajectories) before command")
-        self._episode.step_of(t)
-        self._t = float(t)
-        return self._loop(state)
-
-    @property
-    def inner_loop(self) -> Callable[[DroneState], np.ndarray] | None:
-        """The attitude and rate loops (and the position loop when a 100 Hz tick is due), one physics substep on."""
-        return self._substep if self._n else None
-
-    def _substep(self, state: DroneState) -> np.ndarray:
-        self._t += 1.0 / self.inner_hz
-        return self._loop(state)
-
     # -- the loops ------------------------------------------------------------------------------------
     def _loop(self, state: DroneState) -> np.ndarray:
         if state.n != self._n:
@@ -231,11 +254,7 @@ class FirmwarePID:
             self._next_position_t += 1.0 / self.position_hz
         rates_d = self._att.update(self._angles_d, angles)
         out = self._rate.update(rates_d, np.degrees(state.ang_vel))
-        pwm = np.clip(self._thrust[:, None] + out @ self.mixer.T, 0.0, PWM_FULL)
-        self.last_pwm = pwm
-        slope, offset = self.params.pwm_to_rpm
-        rpm = np.where(pwm > 0, slope * pwm + offset, 0.0)
-        return np.clip(rpm, self.params.min_rpm, self.params.max_rpm)
+        return self._motor_rpm(np.clip(self._thrust[:, None] + out @ self.mixer.T, 0.0, PWM_FULL))
 
     def _position_loop(self, state: DroneState, pos_sp: np.ndarray, yaw_deg: np.ndarray) -> None:
         g = self.gains

@@ -22,12 +22,13 @@ legacy pitch and yaw signs are absorbed in the mixer, as for the PID.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
 
+from quadmppi.control.firmware import FirmwareController
 from quadmppi.control.pid import _unit, _vee_skew_part, mixer_matrix
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, DT_PHYSICS, PWM_FULL, QuadParams, cf2x
@@ -93,7 +94,7 @@ class MellingerGains:
                                   "mass_thrust and moment_limit)")
 
 
-class FirmwareMellinger:
+class FirmwareMellinger(FirmwareController):
     """The firmware's Mellinger controller tracking trajectories' positions (a :class:`Controller`).
 
     Args:
@@ -153,23 +154,6 @@ class FirmwareMellinger:
         self.last_pwm = np.full((n, 4), g.mass * GRAVITY_FIRMWARE * g.mass_thrust)
         """The motor PWM of the last loop (N, 4)."""
 
-    def command(self, state: DroneState, t: float) -> np.ndarray:
-        """Motor speeds (N, 4) (RPM) for the first physics substep of control step t (s)."""
-        if self._n == 0:
-            raise ConfigError("call reset(state, trajectories) before command")
-        self._episode.step_of(t)
-        self._t = float(t)
-        return self._loop(state)
-
-    @property
-    def inner_loop(self) -> Callable[[DroneState], np.ndarray] | None:
-        """The whole controller, one physics substep on."""
-        return self._substep if self._n else None
-
-    def _substep(self, state: DroneState) -> np.ndarray:
-        self._t += 1.0 / self.inner_hz
-        return self._loop(state)
-
     def _loop(self, state: DroneState) -> np.ndarray:
         if state.n != self._n:
             raise ConfigError(f"state holds {state.n} drones; the episode has {self._n}")
@@ -195,8 +179,4 @@ class FirmwareMellinger:
         off = thrust <= 0  # no thrust: no moments, and the integrals start again (as the firmware resets them)
         moment = np.where(off[:, None], 0.0, np.clip(moment, -g.moment_limit, g.moment_limit))
         self._i_pos[off], self._i_att[off] = 0.0, 0.0
-        pwm = np.clip(thrust[:, None] + moment @ self.mixer.T, 0.0, PWM_FULL)
-        self.last_pwm = pwm
-        slope, offset = self.params.pwm_to_rpm
-        rpm = np.where(pwm > 0, slope * pwm + offset, 0.0)
-        return np.clip(rpm, self.params.min_rpm, self.params.max_rpm)
+        return self._motor_rpm(np.clip(thrust[:, None] + moment @ self.mixer.T, 0.0, PWM_FULL))

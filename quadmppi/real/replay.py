@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from quadmppi.control.firmware import FirmwarePID
+from quadmppi.control.firmware import FirmwareController, FirmwarePID
 from quadmppi.control.mellinger import FirmwareMellinger
 from quadmppi.control.tracker import Controller
 from quadmppi.core import rotations
@@ -142,7 +142,7 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
     motor = np.clip(pwm_to_rpm(thrust), sim.params.min_rpm, sim.params.max_rpm)
     state = sim.reset(state, motor_rpm=np.tile(motor[:, None], (1, 4)))
     ends = np.array([g[-1] for g in grids])
-    firmware = isinstance(ctrl, tuple(FIRMWARE_CONTROLLERS.values()))
+    firmware = isinstance(ctrl, FirmwareController)
     if firmware:
         ctrl.reset(state, streams, end_s=ends, thrust=thrust)
     else:
