@@ -34,7 +34,7 @@ def trace_figure(trace: pd.DataFrame) -> Figure:
     """One held-out flight seen from above and its height: the setpoint, the real flight and the simulated ones."""
     import matplotlib.pyplot as plt
 
-    fig, (top, side) = plt.subplots(1, 2, figsize=(10, 4.2), gridspec_kw={"width_ratios": [1.1, 1.6]})
+    fig, (top, side) = plt.subplots(1, 2, figsize=(10, 4.8), gridspec_kw={"width_ratios": [1.1, 1.6]})
     first = trace[trace.series == trace.series.iloc[0]]
     top.plot(first.sp_x, first.sp_y, color="0.6", lw=3, alpha=0.5, label="setpoint stream")
     side.plot(first.t, first.sp_x, color="0.6", lw=3, alpha=0.5, label="setpoint x")
@@ -44,8 +44,9 @@ def trace_figure(trace: pd.DataFrame) -> Figure:
         side.plot(part.t, part.x, color=color, lw=1.2)
     top.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=str(trace.flight.iloc[0]))
     side.set(xlabel="time in the window (s)", ylabel="x (m)", title="x against time: the firmware's lag")
-    top.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    handles, labels = top.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3, frameon=False)  # below both panels
+    fig.tight_layout(rect=(0.0, 0.13, 1.0, 1.0))
     return fig
 
 
