@@ -14,7 +14,8 @@ def _paired(fitted_crashes: int = 4, fitted_ratio: float = 2.05) -> pd.DataFrame
             {"controller": "mppi-calibrated", "flights": 26, "crashes": 0, "n_paired": 26, "ratio": 0.52,
              "diff_m": -0.18, "diff_lo_m": -0.2, "diff_hi_m": -0.16},
             {"controller": "mppi-real-fitted", "flights": 26, "crashes": fitted_crashes,
-             "n_paired": 26 - fitted_crashes, "ratio": fitted_ratio, "diff_m": 0.39, "diff_lo_m": 0.36, "diff_hi_m": 0.43},
+             "n_paired": 26 - fitted_crashes, "ratio": fitted_ratio, "diff_m": 0.39, "diff_lo_m": 0.36,
+             "diff_hi_m": 0.43},
             {"controller": "mppi-real-residual", "flights": 26, "crashes": 26, "n_paired": 0, "ratio": np.nan,
              "diff_m": np.nan, "diff_lo_m": np.nan, "diff_hi_m": np.nan}]
     return pd.DataFrame(rows)
