@@ -186,7 +186,7 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     for world, s in ((WORLD, sim), (LITERATURE_WORLD, lit)):
         for part in ("train", "test"):
             r, m = real[real["split"] == part], s[s["split"] == part]
-            checks.append(replay_check(r, m).assign(world=world, split=part))
+            checks.append(replay_check(r, m).assign(world=world, split=part, controller=FLOWN_BY))
     mell_names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == MELLINGER]
     if mell_names:
         mell = flight_data.flights(mell_names)
@@ -201,7 +201,6 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
             checks.append(replay_check(*labelled).assign(world=world, split="test", controller=MELLINGER))
         metrics = pd.concat([metrics, real_m], ignore_index=True)
     check = pd.concat(checks, ignore_index=True)
-    check["controller"] = check["controller"].fillna(FLOWN_BY) if "controller" in check else FLOWN_BY
     timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
     progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
 
