@@ -43,6 +43,7 @@ SWEEP_EPISODES ?= 0
 PRESET_EPISODES ?= 2
 PLAIN_EPISODES ?= 1
 GEN_EPISODES ?= 4
+SLOW_EPISODES ?= 3
 VIDEO_FRAMES ?= 12
 REAL_PER_FAMILY ?= 1
 REAL_PAPER_EPOCHS ?= 1
@@ -69,6 +70,7 @@ PRESET_EPISODES ?= 20
 # rows flown with the paper's plain MPPI, and the report half of the generalisation set (docs/design.md)
 PLAIN_EPISODES ?= 20
 GEN_EPISODES ?= 50
+SLOW_EPISODES ?= 30
 VIDEO_FRAMES ?= 120
 # notebook 05 (real flights): flights per family (0: all), epochs, rollout steps, bootstrap resamples
 REAL_PER_FAMILY ?= 0
@@ -238,7 +240,7 @@ TRAINED := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(BUILD)/02_train-$(p)-
 # ---- 03: evaluation ---------------------------------------------------------------------------------
 P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) -p plain_episodes $(PLAIN_EPISODES) \
-	-p gen_episodes $(GEN_EPISODES) -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
+	-p gen_episodes $(GEN_EPISODES) -p slow_episodes $(SLOW_EPISODES) -p data_dir $(DATA) -p models_dir $(MODELS) -p results_dir $(RESULTS)
 # `make PHYSICS="explicit"` restricts every stage to those physics (make verify does); the evaluation
 # is then told the list (by default it evaluates every registered physics), as with STAGED=1.
 ifneq ($(filter command line,$(origin PHYSICS))$(filter 1,$(STAGED)),)
@@ -246,7 +248,8 @@ P03 += -p physics "[$(subst $(space),$(comma),$(patsubst %,'%',$(PHYSICS)))]"
 endif
 A03 := $(RESULTS)/table1.csv $(RESULTS)/table1_extra.csv $(RESULTS)/episodes.parquet $(RESULTS)/eval_timings.csv \
 	$(RESULTS)/sweep.csv $(RESULTS)/table1_plain.csv $(RESULTS)/gen_table.csv $(RESULTS)/gen_families.csv \
-	$(RESULTS)/gen_episodes.parquet $(RESULTS)/plain_episodes.parquet $(RESULTS)/actuators.csv
+	$(RESULTS)/gen_episodes.parquet $(RESULTS)/plain_episodes.parquet $(RESULTS)/actuators.csv \
+	$(RESULTS)/slow_table.csv $(RESULTS)/slow_episodes.parquet
 # The committed search results (make tune) are flown as Table 1's "searched" rows: a new one reruns the evaluation.
 SEARCHED := $(wildcard experiments/recorded/searched/*.json)
 # What the report reads but `make report` does not rebuild (benchmarks, the search, frozen experiment tables;

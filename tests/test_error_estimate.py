@@ -125,7 +125,8 @@ def test_notebook_03_flies_our_mppi():
     cell = next(c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", []))
     values = {t.id: ast.literal_eval(n.value) for n in ast.parse("".join(cell["source"])).body
               if isinstance(n, ast.Assign) for t in n.targets}
-    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "error_gain", "error_slope"):
+    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "error_gain", "error_slope",
+                 "error_gain_min", "sigma_floor", "sigma_full_error"):
         assert values[name] == getattr(EXTENDED_MPPI, name), name
 
 

@@ -15,8 +15,13 @@ from quadmppi.tasks.generalisation import (
     GEN_SPEED_RANGE,
     GEN_SPLITS,
     MAX_ACC,
+    SLOW_MAX_ACC,
+    SLOW_SHAPES,
+    SLOW_SPEED_RANGE,
+    SLOW_SPLITS,
     GenTask,
     gen_tasks,
+    slow_tasks,
 )
 from quadmppi.tasks.trajectories import SineCurve, ramped_phase
 
@@ -98,3 +103,24 @@ def test_task_set_columns_and_bad_names():
         gen_tasks(4, "test")
     with pytest.raises(ConfigError, match="shape='line' unknown"):
         GenTask("line", "rest", 1.0, 1.0, 1.0, 0.0, 0.0, "tune")
+
+
+def test_the_slow_family_is_slow_smooth_from_rest_and_its_own_draw():
+    tune, report = slow_tasks(N, "tune"), slow_tasks(N, "report")
+    assert slow_tasks(N, "tune") == tune
+    assert not set(SLOW_SPLITS.values()) & set(GEN_SPLITS.values())
+    key = lambda t: (t.shape, round(t.speed, 9), round(t.height, 9))  # noqa: E731
+    assert not {key(t) for t in tune} & {key(t) for t in report}
+    assert not {key(t) for t in tune + report} & {key(t) for t in gen_tasks(N, "tune") + gen_tasks(N, "report")}
+    for t in tune + report:
+        tr = t.trajectory()
+        s = tr.sample(np.linspace(0.0, tr.duration, 1500))
+        assert SLOW_SPEED_RANGE[0] <= t.speed <= SLOW_SPEED_RANGE[1] and t.start == "rest"
+        assert np.linalg.norm(s.vel[0]) < 1e-9 and np.linalg.norm(s.vel[-1]) < 1e-9  # from rest, to rest
+        assert np.linalg.norm(s.acc, axis=-1).max() <= SLOW_MAX_ACC * 1.01 < MAX_ACC  # smooth: a tilt of ≈ 17°
+        assert tr.duration <= 7.5  # a cruise of at most 6 s between two 1 s ramps
+    assert [t.shape for t in tune[:3]] == list(SLOW_SHAPES) and set(SLOW_SHAPES) < set(GEN_SHAPES)
+    trajs, cols = task_set_trajectories("slow-report", 3, 0, "explicit")
+    assert len(trajs) == 3 and cols["start"] == ["rest"] * 3 and cols["task"] == list(SLOW_SHAPES)
+    with pytest.raises(ConfigError, match="split='gen' unknown"):
+        slow_tasks(2, "gen")

@@ -285,3 +285,33 @@ def test_smoothness_against_the_pid_counts_all_episodes_and_those_neither_crashe
     assert list(out.index) == ["controlled", "hand-tuned"]
 
 
+
+
+def test_slow_family_pairs_every_mppi_row_with_the_pid_and_names_the_best_model():
+    from quadmppi.report import findings
+
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0.002, 0.004, 30)
+    rows = []
+    for ph, per_model in (("explicit", {"none": base, "analytical": 0.8 * base}),
+                          ("realistic", {"none": 10 * base, "analytical": 30 * base, "oracle": 12 * base,
+                                         "mlp-residual": 9 * base})):
+        for m, err in per_model.items():
+            crashed = np.zeros(30, bool)
+            if m == "analytical" and ph == "realistic":
+                crashed[0] = True  # a crashed model is never the best
+            rows += [{"physics": ph, "model": m, "q_preset": "none" if m == "none" else "controlled", "episode": i,
+                      "pos_err": e, "crashed": c} for i, (e, c) in enumerate(zip(err, crashed, strict=True))]
+    slow = findings.slow_family(pd.DataFrame(rows))
+    assert list(slow["world"]) == ["explicit"] + ["realistic"] * 3
+    np.testing.assert_allclose(slow["ratio"], [0.8, 3.0, 1.2, 0.9])
+    assert slow["ratio_hi"].ge(slow["ratio"] - 1e-12).all() and slow["episodes"].eq(30).all()
+    np.testing.assert_allclose(slow["MPPI ≤ PID (share of episodes)"], [1.0, 0.0, 0.0, 1.0])
+    best = findings.slow_best(slow)
+    assert list(zip(best["world"], best["controller · model"], strict=True)) == \
+        [("explicit", "MPPI · analytical"), ("realistic", "MPPI · mlp-residual")]
+    text = findings.slow_sentence(best)
+    assert "0.800–0.900×" in text and "at or below the PID's in every world" in text
+    worse = best.assign(ratio=[0.8, 1.2])
+    assert "above the PID's on `realistic`" in findings.slow_sentence(worse)
+    assert findings.slow_family(None).empty

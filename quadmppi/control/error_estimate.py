@@ -35,6 +35,86 @@ def blend_error(d: torch.Tensor, err: torch.Tensor, ok: torch.Tensor, gain: floa
     return torch.where(ok, (1.0 - gain) * d + gain * err, d)
 
 
+GAIN_CANDIDATES = 5
+"""Gains a :class:`GainBank` runs side by side: geometric from the largest to the smallest."""
+GAIN_HORIZON = 8
+"""Control steps ahead on which each candidate's estimate is scored (≈ half MPPI's horizon, which holds d)."""
+GAIN_MEMORY = 0.02
+"""Forgetting rate per step of the candidates' scores (memory ≈ 50 steps ≈ 1 s)."""
+
+
+def gain_candidates(largest: float, smallest: float) -> tuple[float, ...]:
+    """:data:`GAIN_CANDIDATES` gains from ``largest`` down to ``smallest``, geometrically spaced."""
+    if not 0.0 < smallest <= largest < 1.0:
+        raise ConfigError(f"gains must satisfy 0 < smallest={smallest!r} ≤ largest={largest!r} < 1")
+    return tuple(float(g) for g in np.geomspace(largest, smallest, GAIN_CANDIDATES))
+
+
+class GainBank:
+    """The model-error estimate with its gain chosen online: the candidate that predicts the coming errors best.
+
+    Every candidate gain β_j low-passes the one-step errors as :func:`blend_error` does. Each estimate is kept for
+    :data:`GAIN_HORIZON` steps and scored against the errors that follow it, (e_{k+h} − d_j,k)² for h = 1 … H,
+    exponentially forgotten at :data:`GAIN_MEMORY`; per observed component and drone the estimate is the best
+    scored candidate's. Where the errors are measurement noise a small gain wins (its estimate averages the noise
+    away); where they are a disturbance that persists, a large one (it follows it sooner). Before any score exists,
+    and on ties, the largest gain's (the first candidate). Shapes: d (n_obs, N); drones are addressed by index.
+    """
+
+    def __init__(self, gains: Sequence[float], n_obs: int, n: int, device: torch.device | str = "cpu",
+                 dtype: torch.dtype = torch.float32) -> None:
+        if not gains or any(not 0.0 < g < 1.0 for g in gains):
+            raise ConfigError(f"gains={tuple(gains)!r} must be one or more numbers in (0, 1)")
+        G, H = len(gains), GAIN_HORIZON
+        self.gains = torch.as_tensor([float(g) for g in gains], dtype=dtype, device=device)[:, None, None]
+        self.candidates = torch.zeros(G, n_obs, n, dtype=dtype, device=device)  # each gain's estimate
+        self.past = torch.zeros(H, G, n_obs, n, dtype=dtype, device=device)  # [h − 1]: the estimates h steps ago
+        self.score = torch.zeros(G, n_obs, n, dtype=dtype, device=device)
+        self.count = torch.zeros(n, dtype=torch.int64, device=device)  # updates seen per drone (capped at H)
+        self.d = torch.zeros(n_obs, n, dtype=dtype, device=device)
+
+    def update(self, err: torch.Tensor, ok: torch.Tensor, sel: torch.Tensor | None = None) -> torch.Tensor:
+        """One step's errors (n_obs, n) of drones ``sel`` (indices; None: all N, in order); their estimates.
+
+        Drones where ``ok`` (n,) is False keep their state.
+        """
+        idx = slice(None) if sel is None else sel
+        cand, past, score, count = (self.candidates[:, :, idx], self.past[:, :, :, idx], self.score[:, :, idx],
+                                    self.count[idx])
+        H = past.shape[0]
+        # score the estimates of the last H steps on this error (only those that exist)
+        have = (torch.arange(1, H + 1, device=count.device)[:, None] <= count[None, :])[:, None, None, :]  # (H,1,1,n)
+        sq = torch.where(have, (err[None, None] - past) ** 2, torch.zeros_like(past)).sum(0)
+        n_have = have.sum(0).clamp(min=1)
+        new_score = torch.where((count > 0)[None, None], (1 - GAIN_MEMORY) * score + GAIN_MEMORY * sq / n_have, score)
+        new_cand = (1.0 - self.gains) * cand + self.gains * err[None]
+        new_past = torch.cat([new_cand[None], past[:-1]], 0)
+        keep = ok[None, None]
+        cand = torch.where(keep, new_cand, cand)
+        past = torch.where(keep[None], new_past, past)
+        score = torch.where(keep, new_score, score)
+        count = torch.where(ok, (count + 1).clamp(max=H), count)
+        best = score.argmin(0, keepdim=True)  # (1, n_obs, n): ties → the first, the largest gain
+        d = cand.gather(0, best)[0]
+        if sel is None:
+            self.candidates, self.past, self.score, self.count, self.d = cand, past, score, count, d
+        else:
+            self.candidates[:, :, sel], self.past[:, :, :, sel], self.score[:, :, sel] = cand, past, score
+            self.count[sel], self.d[:, sel] = count, d
+        return d
+
+    @property
+    def gain(self) -> torch.Tensor:
+        """The gain in use (n_obs, N) per component and drone."""
+        return self.gains[:, 0, 0][self.score.argmin(0)]
+
+    def select(self, sel: torch.Tensor) -> None:
+        """Keep the drones ``sel`` (indices) only."""
+        self.candidates, self.past = self.candidates[:, :, sel].contiguous(), self.past[:, :, :, sel].contiguous()
+        self.score, self.count = self.score[:, :, sel].contiguous(), self.count[sel]
+        self.d = self.d[:, sel].contiguous()
+
+
 SLOPE_RIDGE = 0.05
 """Ridge added to var(z) in the estimate's slope regression ((m/s)² for velocities, (rad/s)² for body rates):
 a component that varied by less than ≈ 0.2 m/s (rad/s) within the regression's memory gets a slope near 0."""
@@ -140,19 +220,22 @@ class ReferencePlusTransient:
 class ErrorEstimate:
     """The low-passed one-step error of a model on some state components, for N drones.
 
-    d ← (1 − β)·d + β·(x − f(x_prev, u_prev)) on the ``observe`` components, per drone; a drone whose
-    prediction is not finite keeps its estimate; with ``slope`` > 0 a :class:`SlopeEstimate` of the
-    ``sloped`` components runs beside it (``slopes``). ``applied`` records the state a command was computed at
-    and the command; ``update`` measures the next state. Drones are addressed by index (a batch may
-    shrink as episodes end).
+    d ← (1 − β)·d + β·(x − f(x_prev, u_prev)) on the ``observe`` components, per drone (with ``gain_min``, β chosen
+    online in [gain_min, gain] by a :class:`GainBank`); a drone whose prediction is not finite keeps its estimate;
+    with ``slope`` > 0 a :class:`SlopeEstimate` of the ``sloped`` components runs beside it (``slopes``).
+    ``applied`` records the state a command was computed at and the command; ``update`` measures the next state.
+    Drones are addressed by index (a batch may shrink as episodes end).
     """
 
     def __init__(self, model: RolloutModel, observe: Sequence[int], gain: float, n: int, slope: float = 0.0,
-                 sloped: Sequence[int] | None = None) -> None:
+                 sloped: Sequence[int] | None = None, gain_min: float | None = None) -> None:
         if not 0.0 < gain < 1.0:
             raise ConfigError(f"gain={gain!r} must be in (0, 1)")
         self.model, self.observe, self.gain = model, [int(i) for i in observe], float(gain)
         self.d = torch.zeros(len(self.observe), n)
+        # with gain_min the gain is chosen online in [gain_min, gain] (MPPIConfig.error_gain_min)
+        self.bank = (GainBank(gain_candidates(self.gain, gain_min), len(self.observe), n)
+                     if gain_min is not None else None)
         # with slope > 0 also how the error changes with the ``sloped`` components (MPPIConfig.error_slope)
         self.slope = (SlopeEstimate(slope, len(self.observe), n, active=sloped_mask(self.observe, sloped))
                       if slope else None)
@@ -177,7 +260,10 @@ class ErrorEstimate:
         if seen.any():
             pred = one_step(self.model, self._x[sel], self._u[sel])
             err, ok = observed_error(x, pred, self.observe)
-            self.d[:, sel] = blend_error(self.d[:, sel], err, ok & seen, self.gain)
+            if self.bank is not None:
+                self.d[:, sel] = self.bank.update(err, ok & seen, sel)
+            else:
+                self.d[:, sel] = blend_error(self.d[:, sel], err, ok & seen, self.gain)
             if self.slope is not None:
                 self.slope.update(self._x[sel][:, self.observe].T, err, ok & seen, sel)
         return self.d[:, sel]

@@ -18,7 +18,15 @@ import numpy.typing as npt
 import torch
 
 from quadmppi.control.cost import RolloutCost
-from quadmppi.control.error_estimate import SlopeEstimate, blend_error, observed_error, one_step, sloped_mask
+from quadmppi.control.error_estimate import (
+    GainBank,
+    SlopeEstimate,
+    blend_error,
+    gain_candidates,
+    observed_error,
+    one_step,
+    sloped_mask,
+)
 from quadmppi.core.devices import resolve_device
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.validation import check_fields
@@ -63,6 +71,11 @@ class MPPIConfig:
     and every rollout step adds d to them: a constant or slowly varying model error (an unmodelled
     drag, a wrong mass) is then cancelled the way a PID's integral cancels it. Time constant
     ≈ dt/β (β = 0.2 at 48 Hz: 0.1 s)."""
+    error_gain_min: float | None = None
+    """With a value in (0, ``error_gain``]: the estimate's gain is chosen online, per observed component and drone,
+    among gains from ``error_gain`` down to it — the one whose estimates best predict the errors of the next steps
+    (:class:`~quadmppi.control.error_estimate.GainBank`): a noisy state estimate gets a small gain that averages the
+    noise away, a clean one keeps β (None: β fixed)."""
     error_slope: float = 0.0
     """Rate γ ∈ [0, 1) of the regression that lets the estimate vary along the horizon (0: d constant).
     Per sloped component (``MPPI(sloped=...)``: by default every observed one; for the quadcopter the
@@ -73,6 +86,14 @@ class MPPIConfig:
     z₀ its value now. Needs ``error_gain`` > 0."""
     include_nominal: bool = True
     """Sample 0 of every episode is the unperturbed nominal sequence."""
+    sigma_floor: float = 1.0
+    """Exploration that follows the tracking error, in (0, 1] (1: a constant σ, the paper's). An episode whose
+    position error is e samples with σ·(floor + (1 − floor)·min(1, e / ``sigma_full_error``)): close on a smooth
+    reference, where the feed-forward is nearly right, the weighted average of fewer, smaller perturbations jitters
+    less; off it, MPPI explores as wide as before. Applied by :class:`~quadmppi.control.tracker.MPPITracker`
+    (``MPPI.command(sigma_scale=...)`` takes any per-episode factor)."""
+    sigma_full_error: float = 0.02
+    """Position error (m) at and above which the full σ is sampled (with ``sigma_floor`` < 1)."""
     seed: int = 0
     """Base seed; episode e draws its noise from seed + e."""
 
@@ -99,11 +120,18 @@ class MPPIConfig:
         if not 0.0 <= self.error_slope < 1.0:
             raise ConfigError(f"MPPIConfig.error_slope={self.error_slope!r} must be in [0, 1) (0: a constant "
                               "estimate over the horizon)")
+        if self.error_gain_min is not None and not 0.0 < self.error_gain_min <= self.error_gain:
+            raise ConfigError(f"MPPIConfig.error_gain_min={self.error_gain_min!r} must be None or in (0, error_gain="
+                              f"{self.error_gain}] (the smallest gain the estimate may choose)")
         if self.error_slope and not self.error_gain:
             raise ConfigError(f"MPPIConfig.error_slope={self.error_slope!r} needs error_gain > 0 (the slope "
                               "refines the model-error estimate, which is off)")
         if self.nominal not in NOMINALS:
             raise ConfigError(f"MPPIConfig.nominal={self.nominal!r} unknown; allowed: {NOMINALS}")
+        if not 0.0 < self.sigma_floor <= 1.0:
+            raise ConfigError(f"MPPIConfig.sigma_floor={self.sigma_floor!r} must be in (0, 1] (1: a constant σ)")
+        if not self.sigma_full_error > 0.0:
+            raise ConfigError(f"MPPIConfig.sigma_full_error={self.sigma_full_error!r} must be a length > 0 (m)")
 
 
 def _per_channel(name: str, value: npt.ArrayLike | torch.Tensor, allow_inf: bool = False) -> np.ndarray:
@@ -329,6 +357,8 @@ class MPPI:
         # the model-error estimate d (n_obs, E); the last rollout state (E, n_x + extra) and command (E, n_u)
         # that it and the model's carried extra state (``extra_dim``) are predicted from
         self.d = torch.zeros(len(self.observe), self.E, dtype=self.dtype, device=self.device)
+        self.gain_bank = (GainBank(gain_candidates(self.cfg.error_gain, self.cfg.error_gain_min), len(self.observe),
+                                   self.E, self.device, self.dtype) if self.cfg.error_gain_min is not None else None)
         self.slope = (SlopeEstimate(self.cfg.error_slope, len(self.observe), self.E, self.device, self.dtype,
                                     active=self._sloped) if self.cfg.error_slope else None)
         self._x_prev: torch.Tensor | None = None
@@ -350,6 +380,8 @@ class MPPI:
         self.last_ess = self.last_ess[sel.cpu()]
         self.nonfinite = self.nonfinite[sel.cpu()]
         self.d = self.d[:, sel].contiguous()
+        if self.gain_bank is not None:
+            self.gain_bank.select(sel)
         if self.slope is not None:
             self.slope.select(sel)
         if self._x_prev is not None:
@@ -363,8 +395,11 @@ class MPPI:
         """The nominal control sequence (E, T, n_u) ('feedforward': the correction added to u_ff)."""
         return self.U.permute(2, 0, 1)
 
-    def sample_noise(self) -> torch.Tensor:
-        """Noise ε (T, n_u, E, K), independent per episode; sample 0 is zero if include_nominal."""
+    def sample_noise(self, sigma_scale: torch.Tensor | None = None) -> torch.Tensor:
+        """Noise ε (T, n_u, E, K), independent per episode; sample 0 is zero if include_nominal.
+
+        With ``sigma_scale`` (E,) each episode's noise std is σ times its factor.
+        """
         K, T = self.cfg.K, self.cfg.T
         eps = torch.stack([torch.randn(T, self.nu, K, generator=g, device=self.device, dtype=self.dtype)
                            for g in self.gens], dim=2)
@@ -374,6 +409,8 @@ class MPPI:
             for t in range(1, T):
                 eps[t] = rho * eps[t - 1] + c * eps[t]
         eps.mul_(self.sigma[None, :, None, None])
+        if sigma_scale is not None:
+            eps.mul_(sigma_scale[None, None, :, None])
         if self.cfg.include_nominal:
             eps[..., 0] = 0.0
         return eps
@@ -484,20 +521,24 @@ class MPPI:
 
     @torch.inference_mode()
     def command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor,
-                u_ff: np.ndarray | torch.Tensor | None = None) -> np.ndarray:
+                u_ff: np.ndarray | torch.Tensor | None = None,
+                sigma_scale: npt.ArrayLike | torch.Tensor | None = None) -> np.ndarray:
         """Controls (E, n_u) for states x (E, n_x) and references ref (E, T, n_ref) of the next T steps.
 
         ``u_ff`` (E, T, n_u): the feed-forward controls of the next T steps, required with
         ``cfg.nominal='feedforward'`` (the samples are drawn around u_ff + the carried correction) and
-        refused otherwise. Runs with float32 subnormals flushed to zero (restored afterwards): a
+        refused otherwise. ``sigma_scale`` (E,), each in (0, 1]: this step's noise std of each episode as a
+        fraction of σ (None: σ; MPPITracker passes the one ``cfg.sigma_floor`` asks for). Runs with float32
+        subnormals flushed to zero (restored afterwards): a
         poorly trained network's subnormal activations made an eager rollout 18× slower without it
         (docs/decisions.md).
         """
         with flush_denormal():
-            return self._command(x, ref, u_ff)
+            return self._command(x, ref, u_ff, sigma_scale)
 
     def _command(self, x: np.ndarray | torch.Tensor, ref: np.ndarray | torch.Tensor,
-                 u_ff: np.ndarray | torch.Tensor | None) -> np.ndarray:
+                 u_ff: np.ndarray | torch.Tensor | None, sigma_scale: npt.ArrayLike | torch.Tensor | None = None
+                 ) -> np.ndarray:
         x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
         ref = torch.as_tensor(ref, dtype=self.dtype, device=self.device)
         feedforward = self.cfg.nominal == "feedforward"
@@ -519,11 +560,17 @@ class MPPI:
                               f"({self.E}, {self.cfg.T}, {nr or 'n_ref'})")
         if not (torch.isfinite(x).all() and torch.isfinite(ref).all()):
             raise ConfigError("x or ref contains NaN or inf")
+        scale = None
+        if sigma_scale is not None:
+            scale = torch.as_tensor(sigma_scale, dtype=self.dtype, device=self.device)
+            if scale.shape != (self.E,) or not ((scale > 0) & (scale <= 1)).all():
+                raise ConfigError(f"sigma_scale {tuple(scale.shape)} must hold one factor in (0, 1] per episode "
+                                  f"({self.E},)")
         x = self._x_now if self._x_now is not None else self._advance(x)
         self._x_now = None
         lo, hi = self.u_min[:, None], self.u_max[:, None]
         U = self.U if base is None else self.U + base
-        eps = self.sample_noise()
+        eps = self.sample_noise() if scale is None else self.sample_noise(scale)
         v = torch.clamp(U[..., None] + eps, lo[..., None], hi[..., None])
         S = self._total_cost(x, v, ref, base)
         w = self.weights(S)
@@ -574,7 +621,8 @@ class MPPI:
         pred = one_step(self.model, self._x_prev, self._u_prev)
         if self.cfg.error_gain:
             err, ok = observed_error(x, pred, self.observe)
-            self.d = blend_error(self.d, err, ok, self.cfg.error_gain)
+            self.d = (blend_error(self.d, err, ok, self.cfg.error_gain) if self.gain_bank is None
+                      else self.gain_bank.update(err, ok))
             if self.slope is not None:
                 self.slope.update(self._x_prev[:, self.observe].T, err, ok)
         if self.extra_dim:

@@ -13,10 +13,11 @@ from quadmppi.control.mppi import MPPI, MPPIConfig, RolloutModel
 from quadmppi.core.params import QuadParams, cf2x
 
 EXTENDED_MPPI = MPPIConfig(sigma=0.0075, nominal="feedforward", noise_rho=0.8, du_weight=6.0, error_gain=0.5,
-                  error_slope=0.02)
+                           error_gain_min=0.05, error_slope=0.05, sigma_floor=0.1, sigma_full_error=0.02)
 """Our MPPI (notebook 03's defaults, docs/decisions.md): K 512, T 16, ESS 20, the flatness warm
-start, AR(1) noise ρ 0.8 at σ 0.75 % of hover, the control-rate weight 6 (relative to Q), the model-error
-estimate β 0.5 and its velocity slope (memory ≈ 50 steps ≈ 1 s); the paper's plain form is ``MPPIConfig()``."""
+start, AR(1) noise ρ 0.8 at σ 0.75 % of hover, narrowed to 10 % of it as the position error goes to 0 (full from
+2 cm), the control-rate weight 6 (relative to Q), the model-error estimate with its gain chosen online in
+[0.05, 0.5] and its velocity slope (memory ≈ 20 steps ≈ 0.4 s); the paper's plain form is ``MPPIConfig()``."""
 
 OBSERVED = (7, 8, 9, 10, 11, 12)
 """State components whose model error ``MPPIConfig.error_gain`` estimates: the velocity (world, m/s)

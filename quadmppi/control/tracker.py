@@ -198,7 +198,8 @@ class MPPITracker:
 
             ff_ref = AnalyticalModel(p)
             self._ff_est = ErrorEstimate(ReferencePlusTransient(ff_ref, mppi.model) if mppi.extra_dim else ff_ref,
-                                         OBSERVED, cfg.error_gain, E, slope=cfg.error_slope, sloped=SLOPED)
+                                         OBSERVED, cfg.error_gain, E, slope=cfg.error_slope, sloped=SLOPED,
+                                         gain_min=cfg.error_gain_min)
             # where MPPI's own model is that analytical model, its estimate is the same numbers: read it, once
             self._shared = same_physics(mppi.model, ff_ref)
             self._obs_ref = [i - 1 for i in OBSERVED]  # the observed state components' columns of the reference rows
@@ -262,7 +263,11 @@ class MPPITracker:
             sel = torch.as_tensor(active)
             r_k = self._ref_t[sel, k + 1:k + 1 + horizon]
             u_ff = None if self._ff_t is None else self._ff_t[sel, k:k + horizon]
-        rpm[active] = mppi.command(x, r_k, u_ff)
+        scale = None
+        if cfg.sigma_floor < 1.0:  # exploration that follows the position error (MPPIConfig.sigma_floor)
+            e = np.linalg.norm(now[:, :3] - self._ref[k, active, :3], axis=-1)
+            scale = cfg.sigma_floor + (1.0 - cfg.sigma_floor) * np.minimum(1.0, e / cfg.sigma_full_error)
+        rpm[active] = mppi.command(x, r_k, u_ff, sigma_scale=scale)
         if self._plan is not None and not self._shared:
             self._ff_est.applied(mppi.last_state if mppi.extra_dim else x, rpm[active], active)
         if len(active) == ep.E:

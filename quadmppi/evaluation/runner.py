@@ -383,8 +383,9 @@ def first_figure8(tasks: list[TaskSpec]) -> int:
     return next((i for i, t in enumerate(tasks) if t.kind == "figure8"), 0)
 
 
-TASK_SETS = ("eval", "gen-tune", "gen-report")
-"""Task sets of :func:`run_table`: the evaluation set (Table 1) and the two halves of the generalisation set."""
+TASK_SETS = ("eval", "gen-tune", "gen-report", "slow-tune", "slow-report")
+"""Task sets of :func:`run_table`: the evaluation set (Table 1), the two halves of the generalisation set and the
+two halves of its slow, smooth family (``tasks.generalisation.slow_tasks``)."""
 
 
 def task_set_trajectories(name: str, n: int, seed: int, physics: str) -> tuple[list[Trajectory], dict[str, list]]:
@@ -395,9 +396,10 @@ def task_set_trajectories(name: str, n: int, seed: int, physics: str) -> tuple[l
         return [t.trajectory() for t in tasks], cols
     if name not in TASK_SETS:
         raise ConfigError(f"task_set={name!r} unknown; allowed: {TASK_SETS}")
-    from quadmppi.tasks.generalisation import gen_tasks
+    from quadmppi.tasks.generalisation import gen_tasks, slow_tasks
 
-    gen = gen_tasks(n, name.removeprefix("gen-"))
+    family, split = name.split("-")
+    gen = (gen_tasks if family == "gen" else slow_tasks)(n, split)
     cols = {"task": [t.shape for t in gen], "start": [t.start for t in gen], "speed": [t.speed for t in gen],
             "height": [t.height for t in gen]}
     return [t.trajectory() for t in gen], cols
@@ -436,7 +438,8 @@ def run_table(
     """Evaluate every setup on a seeded task set.
 
     ``task_set``: 'eval' (Table 1's set, drawn with ``seed``, at low altitude where the physics says
-    so) or a half of the generalisation set ('gen-tune', 'gen-report'; ``seed`` unused).
+    so) or a half of the generalisation set ('gen-tune', 'gen-report') or of its slow family ('slow-tune',
+    'slow-report'; ``seed`` unused).
     ``load_model(physics, name)`` returns a dynamics model. Returns (per-episode metrics, wall time per
     setup). With ``trace_dir`` the first figure-8 episode of each setup is saved as
     ``<physics>-<model>-<controller>-<q_preset>.npz`` (t, states, rpm, ref over its metrics window).

@@ -155,6 +155,49 @@ def generalisation_ratios(gen_table: pd.DataFrame, model: str = "analytical") ->
     return pd.DataFrame(rows)
 
 
+def slow_family(slow_episodes: pd.DataFrame | None) -> pd.DataFrame:
+    """The slow, smooth family (``results/slow_episodes.parquet``): every MPPI row against the PID, paired.
+
+    Per world and model: episodes, both mean position errors, MPPI ÷ PID with its 95 % interval, the share of
+    episodes where MPPI's error is at or below the PID's, both crash rates.
+    """
+    rows: list[dict] = []
+    if slow_episodes is None or not len(slow_episodes):
+        return pd.DataFrame(rows)
+    for ph, g in slow_episodes.groupby("physics", sort=False):
+        pid = g[g.model == PID].set_index("episode")
+        for m in [m for m in dict.fromkeys(g.model) if m != PID]:
+            r = paired(slow_episodes, ph, PID, m)
+            if r is None:
+                continue
+            mp = g[g.model == m].set_index("episode").reindex(pid.index)
+            rows.append({"world": ph, "controller · model": setup_label(m), "episodes": r.n,
+                         "PID (m)": r.mean_a, "MPPI (m)": r.mean_b, "MPPI ÷ PID [95 % CI]": ratio_text(r),
+                         "ratio": 1 - r.rel_improvement, "ratio_hi": 1 - r.rel_ci[0],
+                         "MPPI ≤ PID (share of episodes)": float(np.mean(mp["pos_err"] <= pid["pos_err"])),
+                         "MPPI crash rate": float(mp["crashed"].mean()),
+                         "PID crash rate": float(pid["crashed"].mean())})
+    return pd.DataFrame(rows)
+
+
+def slow_best(slow: pd.DataFrame) -> pd.DataFrame:
+    """Per world, the row of :func:`slow_family` of MPPI's best model there (the lowest mean error, no crash)."""
+    if not len(slow):
+        return slow
+    ok = slow[slow["MPPI crash rate"] == 0]
+    return ok.loc[ok.groupby("world", sort=False)["MPPI (m)"].idxmin()].reset_index(drop=True)
+
+
+def slow_sentence(best: pd.DataFrame) -> str:
+    """The slow family's finding in one sentence, from :func:`slow_best`'s rows."""
+    above = best[best["ratio"] > 1]
+    where = ("at or below the PID's in every world" if not len(above) else
+             "above the PID's on " + ", ".join(f"`{w}`" for w in above["world"]))
+    return (f"**On slow, smooth references** (0.2–1 m/s, from rest) MPPI with its best model flies "
+            f"{fmt_number(best['ratio'].min())}–{fmt_number(best['ratio'].max())}× the PID's mean error, paired per "
+            f"world over {int(best['episodes'].min())} episodes: {where}.")
+
+
 def peer_speedup(bench: pd.DataFrame | None, model: str, episodes: int = 1) -> tuple[float, float]:
     """The range of (fastest peer's ms per step) ÷ (our compiled MPPI's) over the benchmark's K × T rows."""
     if bench is None or not len(bench):
@@ -166,10 +209,11 @@ def peer_speedup(bench: pd.DataFrame | None, model: str, episodes: int = 1) -> t
 
 def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFrame | None,
                 targets: pd.DataFrame | None, bench: pd.DataFrame | None,
-                actuators: pd.DataFrame | None = None) -> list[str]:
+                actuators: pd.DataFrame | None = None, slow: pd.DataFrame | None = None) -> list[str]:
     """The key results as short markdown sentences, every number from the build's results.
 
     ``actuators``: results/actuators.csv (the identified actuator of each world), named where a world has one.
+    ``slow``: :func:`slow_family`'s table.
     """
     out = []
     rep = reproduction_table(t1)
@@ -212,6 +256,8 @@ def key_results(t1: pd.DataFrame, episodes: pd.DataFrame, gen_table: pd.DataFram
                            "PID's in the ideal worlds"
                            + (f" and {fmt_number(g['MPPI ÷ PID'].max())}× at most in every world" if len(g) > len(ideal)
                               else "") + ".")
+    if slow is not None and len(slow):
+        out.append(slow_sentence(slow_best(slow)))
     lo, hi = peer_speedup(bench, "analytical")
     if np.isfinite(lo):
         out.append(f"**Speed**: one compiled MPPI step with the analytical model is {fmt_number(lo, 2)}–"

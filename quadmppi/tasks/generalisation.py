@@ -10,6 +10,11 @@ stays within :data:`MAX_ACC` (a Crazyflie tilts ≈ 40° for it).
 
 Two disjoint halves with their own seeds: ``tune`` (choose controller settings on it) and
 ``report`` (the table of the report); never tune on the second.
+
+A second family, the slow set (:func:`slow_tasks`), flies the three sinusoid shapes slowly and smoothly — mean
+speeds 0.2–1.0 m/s, always from rest with the speed ramped in, peak acceleration within :data:`SLOW_MAX_ACC` (a
+tilt of ≈ 17°) — where a feedback law is precise and what remains of MPPI's error is its own noise; it has its own
+two halves and seeds.
 """
 
 from __future__ import annotations
@@ -30,12 +35,20 @@ GEN_SPLITS: dict[str, int] = {"tune": 20270, "report": 20271}
 """Seed of each half of the set (the dataset draws with 0, the evaluation set with 12345)."""
 GEN_SPEED_RANGE: tuple[float, float] = (0.5, 2.5)
 """Mean path speeds (m/s)."""
+SLOW_SPLITS: dict[str, int] = {"tune": 20272, "report": 20273}
+"""Seed of each half of the slow set (:func:`slow_tasks`)."""
+SLOW_SPEED_RANGE: tuple[float, float] = (0.2, 1.0)
+"""Mean path speeds of the slow set (m/s)."""
 GEN_HEIGHT_RANGE: tuple[float, float] = (0.05, 2.0)
 """Start heights (m); every shape's path stays at or above its start height, and below 2.5 m."""
 GEN_SIZE_RANGE: tuple[float, float] = (0.5, 1.5)
 """Radius of circles, helices and polygons, half-width of Lissajous curves (m), before the MAX_ACC enlargement."""
 MAX_ACC: float = 8.0
 """Peak reference acceleration (m/s²); larger shapes are scaled up until they respect it."""
+SLOW_SHAPES: tuple[str, ...] = ("circle", "helix", "lissajous")
+"""The slow set's shapes: the smooth ones (a polygon stops at every corner)."""
+SLOW_MAX_ACC: float = 3.0
+"""Peak reference acceleration of the slow set (m/s²)."""
 MAX_CRUISE_S: float = 6.0
 """Cruise time cap (s): slow, large shapes fly part of a lap."""
 RAMP_S: float = 1.0
@@ -110,16 +123,30 @@ def gen_tasks(n: int = 50, split: str = "report") -> list[GenTask]:
     Task i has shape GEN_SHAPES[i % 4]; the sinusoid shapes alternate 'rest' and 'moving' starts
     every 4 tasks, polygons always start at rest.
     """
+    return _draw(n, split, GEN_SPLITS, GEN_SPEED_RANGE, GEN_SHAPES, MAX_ACC, slow=False)
+
+
+def slow_tasks(n: int = 40, split: str = "report") -> list[GenTask]:
+    """``n`` seeded tasks of one half of the slow set: :data:`SLOW_SHAPES` in turn at :data:`SLOW_SPEED_RANGE`.
+
+    Every task starts from rest with the speed ramped in; sizes, heights, headings and details are drawn as
+    :func:`gen_tasks` draws them, with the seeds :data:`SLOW_SPLITS`, and sizes enlarged to :data:`SLOW_MAX_ACC`.
+    """
+    return _draw(n, split, SLOW_SPLITS, SLOW_SPEED_RANGE, SLOW_SHAPES, SLOW_MAX_ACC, slow=True)
+
+
+def _draw(n: int, split: str, seeds: dict[str, int], speeds: tuple[float, float], shapes: tuple[str, ...],
+          max_acc: float, slow: bool) -> list[GenTask]:
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ConfigError(f"n={n!r} must be an integer ≥ 1")
-    if split not in GEN_SPLITS:
-        raise ConfigError(f"split={split!r} unknown; allowed: {tuple(GEN_SPLITS)}")
-    rng = np.random.default_rng(GEN_SPLITS[split])
+    if split not in seeds:
+        raise ConfigError(f"split={split!r} unknown; allowed: {tuple(seeds)}")
+    rng = np.random.default_rng(seeds[split])
     out = []
     for i in range(int(n)):
-        shape = GEN_SHAPES[i % len(GEN_SHAPES)]
-        start = "rest" if shape == "polygon" else GEN_STARTS[(i // len(GEN_SHAPES)) % 2]
-        speed, height = rng.uniform(*GEN_SPEED_RANGE), rng.uniform(*GEN_HEIGHT_RANGE)
+        shape = shapes[i % len(shapes)]
+        start = "rest" if shape == "polygon" or slow else GEN_STARTS[(i // len(GEN_SHAPES)) % 2]
+        speed, height = rng.uniform(*speeds), rng.uniform(*GEN_HEIGHT_RANGE)
         size, heading = rng.uniform(*GEN_SIZE_RANGE), rng.uniform(-np.pi, np.pi)
         detail = {"circle": 0.0, "helix": rng.uniform(0.2, 0.5) * (1 if height < 1.0 else -1),
                   "lissajous": rng.uniform(0.1, 0.4), "polygon": float(rng.integers(3, 7))}[shape]
@@ -127,9 +154,9 @@ def gen_tasks(n: int = 50, split: str = "report") -> list[GenTask]:
             detail = -detail
         for _ in range(8):  # enlarge until the peak acceleration fits (acc ∝ 1/size at a given speed)
             a = _peak_acc(_build(shape, start, speed, height, size, heading, detail))
-            if a <= MAX_ACC * 1.001:
+            if a <= max_acc * 1.001:
                 break
-            size *= a / MAX_ACC
+            size *= a / max_acc
         out.append(GenTask(shape, start, float(speed), float(height), float(size), float(heading), float(detail),
                            split))
     return out

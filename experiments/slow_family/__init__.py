@@ -1,0 +1,1 @@
+"""The experiment slow_family (see its README.md)."""
