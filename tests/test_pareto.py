@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_sweep_flies_table_1s_mppi_setting():
     nb = notebook_parameters(ROOT / "notebooks" / "03_evaluate.ipynb")
     cfg = asdict(TABLE1_MPPI)
-    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "error_gain", "error_slope"):
+    for name in ("K", "T", "sigma", "ess", "nominal", "noise_rho", "du_weight", "error_gain", "error_slope",
+                 "error_gain_min", "sigma_floor", "sigma_full_error"):
         assert cfg[name] == nb[name], name
 
 

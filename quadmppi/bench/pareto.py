@@ -33,7 +33,7 @@ import pandas as pd
 import torch
 
 from quadmppi.control.cost import CRASH_COST, Q_PRESETS, crashed, quadratic_cost, state_error
-from quadmppi.control.mppi import MPPIConfig
+from quadmppi.control.quad import EXTENDED_MPPI
 from quadmppi.control.tracker import _Episode
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.io import atomic_write
@@ -42,9 +42,10 @@ from quadmppi.core.state import DroneState
 from quadmppi.models.base import DynamicsModel
 from quadmppi.tasks.trajectories import Trajectory, reference
 
-TABLE1_MPPI = MPPIConfig(K=512, T=16, sigma=0.0075, ess=20.0, nominal="feedforward", noise_rho=0.8, du_weight=6.0,
-                         error_gain=0.5, error_slope=0.02)
-"""Table 1's MPPI (notebook 03's parameters; a test keeps them equal)."""
+TABLE1_MPPI = replace(EXTENDED_MPPI, K=512, T=16, ess=20.0)
+"""Table 1's MPPI (notebook 03's parameters; a test keeps them equal). The recorded sweep
+(experiments/recorded/pareto.csv) names the commit it flew; a sweep before the σ floor and the online gain flew σ
+constant, β 0.5 and slope 0.02."""
 CASES = (("explicit", "analytical"), ("pybullet-aero", "mlp-residual"))
 """(physics, model) of the sweep: the physical model where it is exact, the learned residual where it is needed."""
 KS = (64, 128, 256, 512, 1024)
