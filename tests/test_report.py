@@ -305,13 +305,15 @@ def test_slow_family_pairs_every_mppi_row_with_the_pid_and_names_the_best_model(
     slow = findings.slow_family(pd.DataFrame(rows))
     assert list(slow["world"]) == ["explicit"] + ["realistic"] * 3
     np.testing.assert_allclose(slow["ratio"], [0.8, 3.0, 1.2, 0.9])
-    assert slow["ratio_hi"].ge(slow["ratio"] - 1e-12).all() and slow["episodes"].eq(30).all()
+    assert (slow["ratio_lo"] <= slow["ratio"] + 1e-12).all() and (slow["ratio_hi"] >= slow["ratio"] - 1e-12).all()
+    assert slow["paired episodes"].eq(30).all()
     np.testing.assert_allclose(slow["MPPI ≤ PID (share of episodes)"], [1.0, 0.0, 0.0, 1.0])
     best = findings.slow_best(slow)
     assert list(zip(best["world"], best["controller · model"], strict=True)) == \
         [("explicit", "MPPI · analytical"), ("realistic", "MPPI · mlp-residual")]
     text = findings.slow_sentence(best)
     assert "0.800–0.900×" in text and "at or below the PID's in every world" in text
-    worse = best.assign(ratio=[0.8, 1.2])
-    assert "above the PID's on `realistic`" in findings.slow_sentence(worse)
+    worse = best.assign(ratio=[0.8, 1.2], ratio_lo=[0.7, 1.1])
+    assert "above the PID's on `realistic` (0.900× [" in findings.slow_sentence(worse)  # its interval's text
+    assert "not significant" in findings.slow_sentence(worse.assign(ratio_lo=[0.7, 0.95]))
     assert findings.slow_family(None).empty

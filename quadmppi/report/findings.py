@@ -158,7 +158,7 @@ def generalisation_ratios(gen_table: pd.DataFrame, model: str = "analytical") ->
 def slow_family(slow_episodes: pd.DataFrame | None) -> pd.DataFrame:
     """The slow, smooth family (``results/slow_episodes.parquet``): every MPPI row against the PID, paired.
 
-    Per world and model: episodes, both mean position errors, MPPI ÷ PID with its 95 % interval, the share of
+    Per world and model: the episodes paired, both mean position errors, MPPI ÷ PID with its 95 % interval, the share of
     episodes where MPPI's error is at or below the PID's, both crash rates.
     """
     rows: list[dict] = []
@@ -171,9 +171,9 @@ def slow_family(slow_episodes: pd.DataFrame | None) -> pd.DataFrame:
             if r is None:
                 continue
             mp = g[g.model == m].set_index("episode").reindex(pid.index)
-            rows.append({"world": ph, "controller · model": setup_label(m), "episodes": r.n,
+            rows.append({"world": ph, "controller · model": setup_label(m), "paired episodes": r.n,
                          "PID (m)": r.mean_a, "MPPI (m)": r.mean_b, "MPPI ÷ PID [95 % CI]": ratio_text(r),
-                         "ratio": 1 - r.rel_improvement, "ratio_hi": 1 - r.rel_ci[0],
+                         "ratio": 1 - r.rel_improvement, "ratio_lo": 1 - r.rel_ci[1], "ratio_hi": 1 - r.rel_ci[0],
                          "MPPI ≤ PID (share of episodes)": float(np.mean(mp["pos_err"] <= pid["pos_err"])),
                          "MPPI crash rate": float(mp["crashed"].mean()),
                          "PID crash rate": float(pid["crashed"].mean())})
@@ -192,10 +192,12 @@ def slow_sentence(best: pd.DataFrame) -> str:
     """The slow family's finding in one sentence, from :func:`slow_best`'s rows."""
     above = best[best["ratio"] > 1]
     where = ("at or below the PID's in every world" if not len(above) else
-             "above the PID's on " + ", ".join(f"`{w}`" for w in above["world"]))
+             "above the PID's on " + ", ".join(
+                 f"`{r['world']}` ({r['MPPI ÷ PID [95 % CI]']}" + (", not significant)" if r["ratio_lo"] <= 1 else ")")
+                 for _, r in above.iterrows()))
     return (f"**On slow, smooth references** (0.2–1 m/s, from rest) MPPI with its best model flies "
             f"{fmt_number(best['ratio'].min())}–{fmt_number(best['ratio'].max())}× the PID's mean error, paired per "
-            f"world over {int(best['episodes'].min())} episodes: {where}.")
+            f"world over {int(best['paired episodes'].min())} episodes: {where}.")
 
 
 def peer_speedup(bench: pd.DataFrame | None, model: str, episodes: int = 1) -> tuple[float, float]:
