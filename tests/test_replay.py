@@ -21,9 +21,12 @@ from quadmppi.real.replay import (
     replay,
     replay_check,
     simulated_log,
+    smooth_reference,
     track_metrics,
+    window,
 )
 from quadmppi.sim.nanobench import CALIBRATED, effects_from_values
+from quadmppi.tasks.sampled import SetpointStream
 
 QUIET = {**CALIBRATED, "gust_sigma_mps": 0.0, **{f"noise_{k}_{a}": 0.0 for k in ("gyro", "pos", "vel") for a in "xyz"}}
 """The calibrated world without its random parts: a replay must then give back the recorded flight."""
@@ -133,3 +136,37 @@ def test_bad_inputs_are_named(recorded):
                   np.zeros((100, 4)), np.zeros(100), np.zeros(100))
     with pytest.raises(ConfigError, match="too short"):
         metrics_table([short])
+
+
+def test_replay_flies_the_references_it_is_given(recorded):
+    effects, _, flight = recorded
+    k = window(flight, 0.0)
+    logged = replay([flight], "nanobench", effects=[effects], margin_s=0.0)[0]
+    same = replay([flight], "nanobench", effects=[effects], margin_s=0.0,
+                  references=[SetpointStream(flight.t[k], flight.setpoint[k])])[0]
+    np.testing.assert_array_equal(same.pos, logged.pos)  # the firmware PID reads positions: the same flight
+    lifted = flight.setpoint[k] + np.array([0.0, 0.0, 0.3])
+    up = replay([flight], "nanobench", effects=[effects], margin_s=0.0,
+                references=[SetpointStream(flight.t[k], lifted)])[0]
+    np.testing.assert_allclose(up.setpoint, lifted)  # the track's setpoint is the reference flown
+    assert np.mean(up.pos[-100:, 2] - logged.pos[-100:, 2]) == pytest.approx(0.3, abs=0.05)
+    with pytest.raises(ConfigError, match="one each"):
+        replay([flight], "nanobench", references=[], margin_s=0.0)
+    with pytest.raises(ConfigError, match="lasts"):
+        replay([flight], "nanobench", margin_s=0.0, references=[SetpointStream(flight.t[k][:50],
+                                                                               flight.setpoint[k][:50])])
+
+
+def test_smooth_reference_only_for_sampled_curves(recorded):
+    _, log, flight = recorded
+    with pytest.raises(ConfigError, match="not a sampled smooth curve"):
+        smooth_reference(flight, margin_s=0.0)  # a 'circle' flight: not among SMOOTH_FAMILIES
+    helix = to_flight(log, "sim_helix", "helix", dt=DT_PHYSICS)
+    ref = smooth_reference(helix, margin_s=0.0)
+    k = window(helix, 0.0)
+    g = helix.t[k] - helix.t[k[0]]
+    assert ref.duration == pytest.approx(g[-1])
+    # the log holds each 48 Hz setpoint for 5 samples: the curve passes through the staircase, within half a step's
+    # motion at the stream's 0.4 m/s
+    gap = np.linalg.norm(ref.sample(g[10:-10]).pos - helix.setpoint[k][10:-10], axis=1)
+    assert gap.max() < 0.5 * 0.4 * DT_CTRL + 1e-3, gap.max()

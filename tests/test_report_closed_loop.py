@@ -83,3 +83,24 @@ def test_the_trace_figure_names_every_series_once():
     fig = report.trace_figure(pd.concat(parts, ignore_index=True))
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels == ["setpoint stream", "real Crazyflie", "firmware PID, nanobench", "MPPI · analytical, nanobench"]
+
+
+def test_the_smooth_curves_table_and_sentence():
+    paired = _paired()[:2]
+    curves = [f"f{i}" for i in range(2)]
+    smooth = pd.DataFrame([{"controller": c, "split": "test", "flight": f, "crashed": False, "error_m": e,
+                            "du_rpm": 40.0}
+                           for c, e in (("firmware-pid", 0.4), ("mppi-analytical", 0.04), ("mppi-calibrated", 0.08))
+                           for f in curves])
+    logged = pd.DataFrame([{"controller": c, "split": "test", "flight": f, "error_m": e, "du_rpm": 50.0,
+                            "crashed": c == "mppi-calibrated" and f == "f0"}
+                           for c, e in (("firmware-pid", 0.4), ("mppi-analytical", 0.1), ("mppi-calibrated", 0.2))
+                           for f in [*curves, "star"]])
+    logged.loc[logged.flight == "star", "error_m"] = 9.0  # another family: not in the curves' ratio
+    table = report.smooth_table(paired.assign(ratio=[0.1, 0.2]), smooth)
+    assert list(table.columns[:2]) == ["reference", "controller"] and set(table.reference) == {"smooth curve"}
+    text = report.smooth_summary(paired.assign(ratio=[0.1, 0.2]), smooth, logged)
+    assert "analytical (nominal CF2X) 0.10× (0 of 26 crashed; 0.25× on their logged streams)" in text
+    assert "analytical (calibrated) 0.20× (0 of 26 crashed; 0.50× on their logged streams)" in text  # f1 only
+    assert report.smooth_summary(paired[:0], smooth[:0], logged) == ("No held-out flight samples a smooth curve in "
+                                                                     "this build.")

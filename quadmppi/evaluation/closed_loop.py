@@ -10,7 +10,9 @@
    nominal CF2X and with the calibrated one, and with the models learned from the real flights by notebook 05 (the
    fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), beside the firmware PID in the
    same world and the real firmware's measured error; paired comparisons over the same flights. What each model
-   predicts a command does (``command_response``) explains the rows.
+   predicts a command does (``command_response``) explains the rows. The same on the smooth curves behind the
+   held-out streams that sample one (``quadmppi.real.replay.smooth_reference``), MPPI with both analytical models
+   beside the firmware PID flying the same curves.
 """
 
 from __future__ import annotations
@@ -31,7 +33,17 @@ from quadmppi.models.base import DynamicsModel
 from quadmppi.real import flights as flight_data
 from quadmppi.real.calibrate import CalibrationConfig, calibrate, nanobench_effects, world_values
 from quadmppi.real.learn import RealResidual
-from quadmppi.real.replay import MARGIN_S, Track, firmware_controller, metrics_table, real_track, replay, replay_check
+from quadmppi.real.replay import (
+    MARGIN_S,
+    SMOOTH_FAMILIES,
+    Track,
+    firmware_controller,
+    metrics_table,
+    real_track,
+    replay,
+    replay_check,
+    smooth_reference,
+)
 from quadmppi.real.rpm_model import TYPICAL_LOADED_V, command_response
 
 WORLD = "nanobench"
@@ -41,6 +53,8 @@ firmware's PID. The flights its Mellinger controller flew (held out) are replaye
 :class:`~quadmppi.control.mellinger.FirmwareMellinger` and checked on their own."""
 MELLINGER = "mellinger"
 LITERATURE_WORLD = "realistic"
+SMOOTH_MODELS = ("mppi-analytical", "mppi-calibrated")
+"""MPPI's models flown on the smooth curves (the ones that fly the logged streams)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,9 @@ class ClosedLoopResult:
     replay_check: pd.DataFrame
     mppi_metrics: pd.DataFrame
     mppi_paired: pd.DataFrame
+    smooth_metrics: pd.DataFrame
+    """The firmware PID's and MPPI's rows on the smooth curves behind the held-out streams (:data:`SMOOTH_FAMILIES`)."""
+    smooth_paired: pd.DataFrame
     model_response: pd.DataFrame
     trace: pd.DataFrame
     timings: pd.DataFrame
@@ -150,7 +167,6 @@ def mppi_models(values: dict[str, float], residual: RealResidual | None) -> dict
 
 def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual | None = None) -> ClosedLoopResult:
     """The whole study (see the module docstring); ``residual``: notebook 05's network (None: its rows are left out)."""
-    from quadmppi.evaluation.stats import paired_comparison
     from quadmppi.sim.nanobench import CALIBRATED
 
     cfg = cfg or ClosedLoopConfig()
@@ -218,23 +234,26 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     mppi = pd.concat(rows, ignore_index=True)
     timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
 
-    pid = mppi[mppi["controller"] == "firmware-pid"].set_index("flight")
-    paired = []
-    for name in tracks:
-        m = mppi[mppi["controller"] == name].set_index("flight").loc[pid.index]
-        row = {"controller": name, "flights": len(m), "crashes": int(m["crashed"].sum()),
-               "du_rpm": float(m["du_rpm"].mean()), "pid_du_rpm": float(pid["du_rpm"].mean())}
-        err = np.where(m["crashed"], np.nan, m["error_m"])
-        if np.isnan(err).all():  # crashed on every flight: nothing to pair
-            paired.append({**row, "n_paired": 0, "pid_error_m": float(pid["error_m"].mean())})
-            continue
-        res = paired_comparison(pid["error_m"].to_numpy(), err, seed=cfg.seed)
-        paired.append({**row, "n_paired": res.n, "pid_error_m": res.mean_a, "error_m": res.mean_b,
-                       "ratio": res.mean_b / res.mean_a, "diff_m": res.mean_diff, "diff_lo_m": res.diff_ci[0],
-                       "diff_hi_m": res.diff_ci[1]})
-    columns = ["controller", "flights", "crashes", "n_paired", "pid_error_m", "error_m", "ratio", "diff_m", "diff_lo_m",
-               "diff_hi_m", "du_rpm", "pid_du_rpm"]
-    paired_df = pd.DataFrame(paired).reindex(columns=columns)
+    paired_df = _paired(mppi, list(tracks), cfg.seed)
+
+    t0 = time.perf_counter()
+    curved = [(f, e) for f, e in zip(test, test_effects, strict=True) if f.family in SMOOTH_FAMILIES]
+    smooth_rows = []
+    if curved:
+        flights_c, effects_c = [f for f, _ in curved], [e for _, e in curved]
+        refs = [smooth_reference(f, cfg.margin_s) for f in flights_c]
+        smooth_rows.append(_rows(replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed,
+                                        references=refs), "firmware-pid", "test", cat))
+        for name in SMOOTH_MODELS:
+            model, params = models[name]
+            tr = replay(flights_c, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
+                        effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
+            smooth_rows.append(_rows(tr, name, "test", cat))
+        progress_line(f"closed loop: the firmware PID and MPPI flew the smooth curves of {len(curved)} held-out "
+                      "flights")
+    smooth = pd.concat(smooth_rows, ignore_index=True) if smooth_rows else mppi[:0]
+    smooth_paired = _paired(smooth, list(SMOOTH_MODELS) if curved else [], cfg.seed)
+    timings.append({"step": "smooth", "wall_s": time.perf_counter() - t0})
     response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
 
     # the figure's flight: the first one that no controller crashed, of those that flew at least one flight
@@ -245,7 +264,36 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
             "firmware-pid": next(t for t in sim_tracks if t.flight == shown.name),
             **{name: next(t for t in trs if t.flight == shown.name) for name, trs in flying.items()}}
     trace = _trace(pick).assign(flight=shown.name)
-    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, response, trace, pd.DataFrame(timings))
+    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, smooth, smooth_paired, response, trace,
+                            pd.DataFrame(timings))
+
+
+PAIRED_COLUMNS = ["controller", "flights", "crashes", "n_paired", "pid_error_m", "error_m", "ratio", "diff_m",
+                  "diff_lo_m", "diff_hi_m", "du_rpm", "pid_du_rpm"]
+
+
+def _paired(rows: pd.DataFrame, names: list[str], seed: int) -> pd.DataFrame:
+    """Each controller of ``names`` against the firmware PID over the same flights (``rows``: both's metrics rows).
+
+    A crashed flight is left out of the pairs; a controller that crashed on every flight has no pair.
+    """
+    from quadmppi.evaluation.stats import paired_comparison
+
+    pid = rows[rows["controller"] == "firmware-pid"].set_index("flight")
+    paired = []
+    for name in names:
+        m = rows[rows["controller"] == name].set_index("flight").loc[pid.index]
+        row = {"controller": name, "flights": len(m), "crashes": int(m["crashed"].sum()),
+               "du_rpm": float(m["du_rpm"].mean()), "pid_du_rpm": float(pid["du_rpm"].mean())}
+        err = np.where(m["crashed"], np.nan, m["error_m"])
+        if np.isnan(err).all():  # crashed on every flight: nothing to pair
+            paired.append({**row, "n_paired": 0, "pid_error_m": float(pid["error_m"].mean())})
+            continue
+        res = paired_comparison(pid["error_m"].to_numpy(), err, seed=seed)
+        paired.append({**row, "n_paired": res.n, "pid_error_m": res.mean_a, "error_m": res.mean_b,
+                       "ratio": res.mean_b / res.mean_a, "diff_m": res.mean_diff, "diff_lo_m": res.diff_ci[0],
+                       "diff_hi_m": res.diff_ci[1]})
+    return pd.DataFrame(paired).reindex(columns=PAIRED_COLUMNS)
 
 
 def write_results(result: ClosedLoopResult, results_dir: str | Path) -> list[Path]:
@@ -254,7 +302,7 @@ def write_results(result: ClosedLoopResult, results_dir: str | Path) -> list[Pat
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in ("calibration", "calibration_scores", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired",
-                 "model_response", "trace", "timings"):
+                 "smooth_metrics", "smooth_paired", "model_response", "trace", "timings"):
         df = getattr(result, name)
         p = out / f"{name}.csv"
         atomic_write(p, lambda tmp, df=df: df.to_csv(tmp, index=False))

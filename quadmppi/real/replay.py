@@ -35,10 +35,18 @@ from quadmppi.core.state import DroneState
 from quadmppi.real.fit import PWM_TO_RPM, pwm_to_rpm
 from quadmppi.real.flights import PWM_MAX, Flight
 from quadmppi.sim.effects import Effects
-from quadmppi.tasks.sampled import SetpointStream
+from quadmppi.tasks.sampled import SetpointStream, SmoothedStream
+from quadmppi.tasks.trajectories import Trajectory
 
 MARGIN_S = 2.0
 """Seconds dropped after take-off and before landing (s)."""
+STEP_SPEED = 5.0
+"""A logged setpoint moving faster than this between two samples jumped (m/s; ``SetpointStream.max_speed``): the
+jumps to a flight's start and landing points move 5–100 m/s, its curves at most 3.2 m/s (99.5th percentile of
+every window's sample-to-sample speed). A firmware controller reads positions only; MPPI reads the velocity too."""
+SMOOTH_FAMILIES = ("figure_eight", "helix")
+"""Families whose setpoint stream samples a smooth curve (:func:`smooth_reference`); the others' (a star, ramps,
+steps) have corners."""
 LAGS_S = np.round(np.arange(0.0, 1.501, 0.01), 2)
 """Time shifts searched for the best-fit lag (s)."""
 
@@ -90,6 +98,26 @@ def window(f: Flight, margin_s: float = MARGIN_S) -> np.ndarray:
     return keep
 
 
+def logged_stream(f: Flight, margin_s: float = MARGIN_S) -> SetpointStream:
+    """The flight's setpoint stream over its window, as the replay feeds it (steps above :data:`STEP_SPEED`)."""
+    k = window(f, margin_s)
+    return SetpointStream(f.t[k], f.setpoint[k], max_speed=STEP_SPEED)
+
+
+def smooth_reference(f: Flight, margin_s: float = MARGIN_S) -> SmoothedStream:
+    """The smooth curve behind the flight's setpoint stream over its window, its steps kept as steps.
+
+    ``tasks.sampled.SmoothedStream`` with ``max_speed`` :data:`STEP_SPEED`.
+
+    ConfigError for a flight whose family is not in :data:`SMOOTH_FAMILIES`: its corners are not a smooth curve.
+    """
+    if f.family not in SMOOTH_FAMILIES:
+        raise ConfigError(f"flight {f.name!r} is of family {f.family!r}, whose setpoints are not a sampled smooth "
+                          f"curve; smooth references exist for {SMOOTH_FAMILIES}")
+    k = window(f, margin_s)
+    return SmoothedStream(f.t[k], f.setpoint[k], max_speed=STEP_SPEED)
+
+
 def _tilt(quat: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(rotations.body_z_up_parts(quat[..., 0], quat[..., 1]), -1.0, 1.0)))
 
@@ -103,7 +131,7 @@ def real_track(f: Flight, margin_s: float = MARGIN_S) -> Track:
 
 def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Controller] | None = None,
            effects: Sequence[Effects] | None = None, margin_s: float = MARGIN_S, seed: int = 0,
-           params: QuadParams | None = None) -> list[Track]:
+           params: QuadParams | None = None, references: Sequence[Trajectory] | None = None) -> list[Track]:
     """Fly each flight's setpoint stream in ``physics``, all flights side by side in one simulator.
 
     Args:
@@ -117,6 +145,8 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         margin_s: seconds dropped after take-off and before landing (:func:`window`).
         seed: the simulator's seed (gusts, estimate noise).
         params: the drone the default controller believes it flies (default the physics' or the CF2X).
+        references: what each flight flies instead of its logged stream (:func:`logged_stream`), one per flight and
+            as long as its window, e.g. :func:`smooth_reference`; the tracks' setpoints are then these.
     """
     from quadmppi.sim import make_sim
     from quadmppi.sim.physics import get_physics
@@ -126,8 +156,18 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
     if not flights:
         raise ConfigError("replay needs at least one flight")
     windows = [window(f, margin_s) for f in flights]
-    streams = [SetpointStream(f.t[k], f.setpoint[k]) for f, k in zip(flights, windows, strict=True)]
     grids = [f.t[k] - f.t[k[0]] for f, k in zip(flights, windows, strict=True)]
+    if references is None:
+        streams: list[Trajectory] = [SetpointStream(f.t[k], f.setpoint[k], max_speed=STEP_SPEED)
+                                     for f, k in zip(flights, windows, strict=True)]
+    else:
+        streams = list(references)
+        if len(streams) != len(flights):
+            raise ConfigError(f"references holds {len(streams)} trajectories for {len(flights)} flights (one each)")
+        for f, r, g in zip(flights, streams, grids, strict=True):
+            if abs(r.duration - g[-1]) > 1e-6:
+                raise ConfigError(f"the reference of flight {f.name!r} lasts {r.duration:.3f} s; its window lasts "
+                                  f"{g[-1]:.3f} s")
     kwargs: dict = {"seed": seed}
     if effects is not None:
         if len(effects) != len(flights):

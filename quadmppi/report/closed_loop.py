@@ -7,7 +7,8 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-FILES = ("calibration", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired", "model_response", "trace")
+FILES = ("calibration", "replay_metrics", "replay_check", "mppi_metrics", "mppi_paired", "smooth_metrics",
+         "smooth_paired", "model_response", "trace")
 SERIES_STYLE = {"real": ("k", "real Crazyflie"), "firmware-pid": ("C0", "firmware PID, nanobench"),
                 "mppi-analytical": ("C2", "MPPI · analytical, nanobench"),
                 "mppi-calibrated": ("C1", "MPPI · calibrated analytical, nanobench"),
@@ -82,6 +83,35 @@ def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
                                                      f"{p.diff_hi_m.iloc[0]:+.3f}]")
                      if len(p) and pd.notna(p.diff_m.iloc[0]) else "—"})
     return pd.DataFrame(rows)
+
+
+def smooth_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
+    """:func:`mppi_table` of the rows on the smooth curves behind the held-out streams, led by the reference flown."""
+    table = mppi_table(paired, metrics)
+    table.insert(0, "reference", "smooth curve")
+    return table
+
+
+def smooth_summary(smooth: pd.DataFrame, smooth_metrics: pd.DataFrame, logged_metrics: pd.DataFrame) -> str:
+    """One sentence: each model's ratio to the firmware PID on the smooth curves, and on the same flights' streams.
+
+    ``smooth`` holds the paired rows on the curves, ``smooth_metrics`` their flights, ``logged_metrics`` every
+    held-out flight on its logged stream (the ratio there: of the means over the flights neither crashed).
+    """
+    if not len(smooth):
+        return "No held-out flight samples a smooth curve in this build."
+    flights = set(smooth_metrics.flight)
+    logged = logged_metrics[logged_metrics.flight.isin(flights) & (logged_metrics.split == "test")]
+    pid = logged[logged.controller == "firmware-pid"].set_index("flight").error_m
+    parts = []
+    for r in smooth.itertuples():
+        label = MODEL_LABELS.get(r.controller, r.controller)
+        ratio = f"{r.ratio:.2f}×" if pd.notna(r.ratio) else "no flight without a crash"
+        m = logged[logged.controller == r.controller].set_index("flight")
+        flown = m.index[~m.crashed.astype(bool)]
+        was = f"; {m.error_m[flown].mean() / pid[flown].mean():.2f}× on their logged streams" if len(flown) else ""
+        parts.append(f"{label} {ratio} ({r.crashes} of {r.flights} crashed{was})")
+    return "Against the firmware PID flying the same curves: " + "; ".join(parts) + "."
 
 
 def calibration_table(calibration: pd.DataFrame) -> pd.DataFrame:
