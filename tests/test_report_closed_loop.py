@@ -70,8 +70,9 @@ def test_the_conclusion_counts_the_pid_families_and_names_the_mellinger_flight()
 
 
 def test_the_response_table_has_one_row_per_model_in_the_report_words():
-    table = report.response_table(_response(0.07))
-    assert list(table["MPPI's model"]) == list(report.MODEL_LABELS.values())
+    response = _response(0.07)
+    table = report.response_table(response)
+    assert list(table["MPPI's model"]) == [report.MODEL_LABELS[m] for m in dict.fromkeys(response.model)]
     assert list(table.columns[1:]) == ["roll (rad/s)", "pitch (rad/s)", "yaw (rad/s)", "thrust (m/s)"]
     assert "200 RPM" in table.attrs["caption"]
 

@@ -16,7 +16,8 @@ SERIES_STYLE = {"real": ("k", "real Crazyflie"), "firmware-pid": ("C0", "firmwar
                 "mppi-real-residual": ("C3", "MPPI · residual learned on real flights, nanobench")}
 MODEL_LABELS = {"mppi-analytical": "analytical (nominal CF2X)", "mppi-calibrated": "analytical (calibrated)",
                 "mppi-real-fitted": "physics fitted on the real flights", "mppi-real-residual":
-                "fitted physics + residual learned on the real flights"}
+                "fitted physics + residual learned on the real flights",
+                "mppi-sim-residual": "residual trained on nanobench's simulated flights"}
 """MPPI's model in each row, in the report's words."""
 SHOWN_PARAMETERS = ("kf_factor", "speed_exponent", "r_internal_ohm", "dvoc_dq_v_per_c", "drag_factor", "tau_s",
                     "gyro_noise_scale", "gust_sigma_mps", "inertia_factor", "open_loop_delay_s",
@@ -65,8 +66,11 @@ def check_table(check: pd.DataFrame, worlds: tuple[str, ...] = ("nanobench", "re
         "passed": ["yes" if p else "no" for p in c.passed]})
 
 
-def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
-    """Every controller on the held-out streams: error, crashes, |Δu|, the paired difference to the firmware PID."""
+def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame, lead: tuple[str, str] | None = None) -> pd.DataFrame:
+    """Every controller on the held-out streams: error, crashes, |Δu|, the paired difference to the firmware PID.
+
+    ``lead`` (column, value): a first column that tells the rows from another table's (e.g. the reference flown).
+    """
     test = metrics[metrics.split == "test"]
     rows = []
     for name, part in test.groupby("controller", sort=False):
@@ -82,14 +86,15 @@ def mppi_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
                      "paired difference (m, 95 %)": (f"{p.diff_m.iloc[0]:+.3f} [{p.diff_lo_m.iloc[0]:+.3f}, "
                                                      f"{p.diff_hi_m.iloc[0]:+.3f}]")
                      if len(p) and pd.notna(p.diff_m.iloc[0]) else "—"})
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    if lead is not None:
+        table.insert(0, *lead)
+    return table
 
 
 def smooth_table(paired: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
     """:func:`mppi_table` of the rows on the smooth curves behind the held-out streams, led by the reference flown."""
-    table = mppi_table(paired, metrics)
-    table.insert(0, "reference", "smooth curve")
-    return table
+    return mppi_table(paired, metrics, ("reference", "smooth curve"))
 
 
 def smooth_summary(smooth: pd.DataFrame, smooth_metrics: pd.DataFrame, logged_metrics: pd.DataFrame) -> str:

@@ -1,0 +1,1 @@
+"""The experiment nanobench_residual (see its README.md)."""
