@@ -4,7 +4,8 @@ The pipeline's recipe for a world it stages (``make report STAGED=1``: notebooks
 dataset of the ``nanobench`` world (``DatasetConfig``'s defaults, the pipeline's 100 episodes × 27 drones), the
 mlp-residual trained on it (``learning.training.recipe``, the pipeline's epochs and 400 rollout steps); then notebook
 06's MPPI (``evaluation.closed_loop.mppi_controller``, K 512) with that network on the held-out setpoint streams in
-the calibrated world, each flight with its battery (``real.calibrate.nanobench_effects``), beside the firmware PID on
+the calibrated world as notebook 06 refits it (its ``calibration.csv``), each flight with its battery
+(``real.calibrate.nanobench_effects``), beside the firmware PID on
 the same flights, paired as notebook 06 pairs (``evaluation.closed_loop._paired``). Writes ``metrics.csv`` (one row
 per flight and controller, notebook 06's ``mppi_metrics`` columns) and ``paired.csv`` (its ``mppi_paired`` columns)
 into --out.
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace) -> None:
     from quadmppi.learning.checkpoints import load_model, save_model
     from quadmppi.learning.training import recipe, train_model
     from quadmppi.real import flights as flight_data
-    from quadmppi.real.calibrate import nanobench_effects
+    from quadmppi.real.calibrate import nanobench_effects, world_values
     from quadmppi.real.replay import MARGIN_S, replay
     from quadmppi.sim.nanobench import CALIBRATED
 
@@ -61,7 +62,11 @@ def run(args: argparse.Namespace) -> None:
     cat = flight_data.catalogue().set_index("flight")
     names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == C.FLOWN_BY]
     test = flight_data.flights(names[:args.flights] if args.flights else names)
-    values = dict(CALIBRATED)  # the registry's world, which notebook 06 checks against its own refit
+    # notebook 06's world: its refit of the calibration (results/closed_loop/calibration.csv), else the registry's
+    calibration = Path(args.calibration)
+    values = world_values(pd.read_csv(calibration)) if calibration.exists() else dict(CALIBRATED)
+    print(f"[{time.perf_counter() - t0:5.0f} s] world values from "
+          f"{calibration if calibration.exists() else 'the registry (sim.nanobench.CALIBRATED)'}", flush=True)
     effects = [nanobench_effects(values, f, MARGIN_S) for f in test]
     pid = C._rows(replay(test, C.WORLD, effects=effects, seed=0), "firmware-pid", "test", cat)
     tracks = replay(test, C.WORLD, controller=C.mppi_controller(net, cf2x(), args.K, False, 0), effects=effects,
@@ -84,6 +89,8 @@ def main() -> None:
     ap.add_argument("--rollout-iters", type=int, default=400, help="rollout fine-tuning steps (the pipeline's 400)")
     ap.add_argument("--flights", type=int, default=0, help="held-out flights flown (0: all)")
     ap.add_argument("--K", type=int, default=512, help="MPPI's samples (notebook 06's 512)")
+    ap.add_argument("--calibration", default="results/closed_loop/calibration.csv",
+                    help="notebook 06's calibration table, whose world it flies (missing: the registry's values)")
     run(ap.parse_args())
 
 
