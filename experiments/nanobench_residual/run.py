@@ -5,9 +5,9 @@ dataset of the ``nanobench`` world (``DatasetConfig``'s defaults, the pipeline's
 mlp-residual trained on it (``learning.training.recipe``, the pipeline's epochs and 400 rollout steps); then notebook
 06's MPPI (``evaluation.closed_loop.mppi_controller``, K 512) with that network on the held-out setpoint streams in
 the calibrated world as notebook 06 refits it (its ``calibration.csv``), each flight with its battery
-(``real.calibrate.nanobench_effects``), beside the firmware PID on
-the same flights, paired as notebook 06 pairs (``evaluation.closed_loop._paired``). Writes ``metrics.csv`` (one row
-per flight and controller, notebook 06's ``mppi_metrics`` columns) and ``paired.csv`` (its ``mppi_paired`` columns)
+(``real.calibrate.nanobench_effects``), beside the firmware PID on the same flights in the same batch, paired as
+notebook 06 pairs (``evaluation.closed_loop.paired_with_pid``). Writes ``metrics.csv`` (one row per flight and
+controller, notebook 06's ``mppi_metrics`` columns) and ``paired.csv`` (its ``mppi_paired`` columns)
 into --out.
 """
 
@@ -68,11 +68,11 @@ def run(args: argparse.Namespace) -> None:
     print(f"[{time.perf_counter() - t0:5.0f} s] world values from "
           f"{calibration if calibration.exists() else 'the registry (sim.nanobench.CALIBRATED)'}", flush=True)
     effects = [nanobench_effects(values, f, MARGIN_S) for f in test]
-    pid = C._rows(replay(test, C.WORLD, effects=effects, seed=0), "firmware-pid", "test", cat)
+    pid = C.flight_rows(replay(test, C.WORLD, effects=effects, seed=0), "firmware-pid", "test", cat)
     tracks = replay(test, C.WORLD, controller=C.mppi_controller(net, cf2x(), args.K, False, 0), effects=effects,
                     seed=0)
-    rows = pd.concat([pid, C._rows(tracks, ROW, "test", cat)], ignore_index=True)
-    paired = C._paired(rows, [ROW], seed=0)
+    rows = pd.concat([pid, C.flight_rows(tracks, ROW, "test", cat)], ignore_index=True)
+    paired = C.paired_with_pid(rows, [ROW], seed=0)
     print(f"[{time.perf_counter() - t0:5.0f} s] flown {len(test)} held-out streams", flush=True)
     print(paired.to_string(index=False), flush=True)
     atomic_write(out / "metrics.csv", lambda p: rows.to_csv(p, index=False))

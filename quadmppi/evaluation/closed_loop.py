@@ -115,7 +115,12 @@ def calibrated_params(values: dict[str, float], volt: float = TYPICAL_LOADED_V) 
                    inertia=inertia)
 
 
-def _rows(tracks: list[Track], controller: str, split: str | list[str], catalogue: pd.DataFrame) -> pd.DataFrame:
+def flight_rows(tracks: list[Track], controller: str, split: str | list[str], catalogue: pd.DataFrame
+                ) -> pd.DataFrame:
+    """The tracks' measures (``real.replay.metrics_table``), one row per flight.
+
+    Labelled with ``controller``, ``split`` and the catalogue's speed and onboard controller.
+    """
     m = metrics_table(tracks)
     m.insert(3, "controller", controller)
     m.insert(4, "split", split)
@@ -192,11 +197,11 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     t0 = time.perf_counter()
     every = train + test
     split = ["train"] * len(train) + ["test"] * len(test)
-    real = _rows([real_track(f, cfg.margin_s) for f in every], "real firmware", split, cat)
+    real = flight_rows([real_track(f, cfg.margin_s) for f in every], "real firmware", split, cat)
     effects = [nanobench_effects(values, f, cfg.margin_s) for f in every]
     sim_tracks = replay(every, WORLD, effects=effects, margin_s=cfg.margin_s, seed=cfg.seed)
-    sim = _rows(sim_tracks, "firmware-pid", split, cat)
-    lit = _rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", split, cat)
+    sim = flight_rows(sim_tracks, "firmware-pid", split, cat)
+    lit = flight_rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", split, cat)
     metrics = pd.concat([real, sim, lit], ignore_index=True)
     checks = []
     for world, s in ((WORLD, sim), (LITERATURE_WORLD, lit)):
@@ -206,11 +211,11 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     mell_names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == MELLINGER]
     if mell_names:
         mell = flight_data.flights(mell_names)
-        real_m = _rows([real_track(f, cfg.margin_s) for f in mell], "real firmware", "test", cat)
+        real_m = flight_rows([real_track(f, cfg.margin_s) for f in mell], "real firmware", "test", cat)
         fly_m = firmware_controller(MELLINGER)
         mell_effects = [nanobench_effects(values, f, cfg.margin_s) for f in mell]
         for world, eff in ((WORLD, mell_effects), (LITERATURE_WORLD, None)):
-            s_m = _rows(replay(mell, world, controller=fly_m, effects=eff, margin_s=cfg.margin_s, seed=cfg.seed),
+            s_m = flight_rows(replay(mell, world, controller=fly_m, effects=eff, margin_s=cfg.margin_s, seed=cfg.seed),
                         "firmware-mellinger", "test", cat)
             metrics = pd.concat([metrics, s_m], ignore_index=True)
             labelled = [d.assign(family=d["family"] + " (Mellinger)") for d in (real_m, s_m)]
@@ -229,12 +234,12 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
         tr = replay(test, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
                     effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
         tracks[name] = tr
-        rows.append(_rows(tr, name, "test", cat))
+        rows.append(flight_rows(tr, name, "test", cat))
         progress_line(f"closed loop: {name} flew {len(test)} held-out flights")
     mppi = pd.concat(rows, ignore_index=True)
     timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
 
-    paired_df = _paired(mppi, list(tracks), cfg.seed)
+    paired_df = paired_with_pid(mppi, list(tracks), cfg.seed)
 
     t0 = time.perf_counter()
     curved = [(f, e) for f, e in zip(test, test_effects, strict=True) if f.family in SMOOTH_FAMILIES]
@@ -242,17 +247,17 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     if curved:
         flights_c, effects_c = [f for f, _ in curved], [e for _, e in curved]
         refs = [smooth_reference(f, cfg.margin_s) for f in flights_c]
-        smooth_rows.append(_rows(replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed,
+        smooth_rows.append(flight_rows(replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed,
                                         references=refs), "firmware-pid", "test", cat))
         for name in SMOOTH_MODELS:
             model, params = models[name]
             tr = replay(flights_c, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
                         effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
-            smooth_rows.append(_rows(tr, name, "test", cat))
+            smooth_rows.append(flight_rows(tr, name, "test", cat))
         progress_line(f"closed loop: the firmware PID and MPPI flew the smooth curves of {len(curved)} held-out "
                       "flights")
     smooth = pd.concat(smooth_rows, ignore_index=True) if smooth_rows else mppi[:0]
-    smooth_paired = _paired(smooth, list(SMOOTH_MODELS) if curved else [], cfg.seed)
+    smooth_paired = paired_with_pid(smooth, list(SMOOTH_MODELS) if curved else [], cfg.seed)
     timings.append({"step": "smooth", "wall_s": time.perf_counter() - t0})
     response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
 
@@ -272,7 +277,7 @@ PAIRED_COLUMNS = ["controller", "flights", "crashes", "n_paired", "pid_error_m",
                   "diff_lo_m", "diff_hi_m", "du_rpm", "pid_du_rpm"]
 
 
-def _paired(rows: pd.DataFrame, names: list[str], seed: int) -> pd.DataFrame:
+def paired_with_pid(rows: pd.DataFrame, names: list[str], seed: int) -> pd.DataFrame:
     """Each controller of ``names`` against the firmware PID over the same flights (``rows``: both's metrics rows).
 
     A crashed flight is left out of the pairs; a controller that crashed on every flight has no pair.

@@ -98,12 +98,6 @@ def window(f: Flight, margin_s: float = MARGIN_S) -> np.ndarray:
     return keep
 
 
-def logged_stream(f: Flight, margin_s: float = MARGIN_S) -> SetpointStream:
-    """The flight's setpoint stream over its window, as the replay feeds it (steps above :data:`STEP_SPEED`)."""
-    k = window(f, margin_s)
-    return SetpointStream(f.t[k], f.setpoint[k], max_speed=STEP_SPEED)
-
-
 def smooth_reference(f: Flight, margin_s: float = MARGIN_S) -> SmoothedStream:
     """The smooth curve behind the flight's setpoint stream over its window, its steps kept as steps.
 
@@ -145,8 +139,9 @@ def replay(flights: Sequence[Flight], physics: str, controller: Callable[[], Con
         margin_s: seconds dropped after take-off and before landing (:func:`window`).
         seed: the simulator's seed (gusts, estimate noise).
         params: the drone the default controller believes it flies (default the physics' or the CF2X).
-        references: what each flight flies instead of its logged stream (:func:`logged_stream`), one per flight and
-            as long as its window, e.g. :func:`smooth_reference`; the tracks' setpoints are then these.
+        references: what each flight flies instead of its logged stream (held, steps above :data:`STEP_SPEED`),
+            one per flight and as long as its window, e.g. :func:`smooth_reference`; the tracks' setpoints are then
+            these.
     """
     from quadmppi.sim import make_sim
     from quadmppi.sim.physics import get_physics
