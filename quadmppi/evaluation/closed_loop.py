@@ -247,8 +247,8 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     if curved:
         flights_c, effects_c = [f for f, _ in curved], [e for _, e in curved]
         refs = [smooth_reference(f, cfg.margin_s) for f in flights_c]
-        smooth_rows.append(flight_rows(replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed,
-                                        references=refs), "firmware-pid", "test", cat))
+        pid_tracks = replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
+        smooth_rows.append(flight_rows(pid_tracks, "firmware-pid", "test", cat))
         for name in SMOOTH_MODELS:
             model, params = models[name]
             tr = replay(flights_c, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),

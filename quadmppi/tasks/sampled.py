@@ -105,17 +105,14 @@ class SmoothedStream:
         if self.max_speed is not None:
             steps = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t) > self.max_speed
         bounds = np.concatenate([[0], np.flatnonzero(steps) + 1, [t.size]])
-        pieces = []  # (first sample, derivatives 0..3 or None where held)
+        pieces = []  # per piece: the spline and its derivatives 1..3, or None where held as logged
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            if b - a >= 5:
-                spline = make_smoothing_spline(t[a:b], p[a:b], lam=lam)
-                pieces.append((a, [spline] + [spline.derivative(n) for n in (1, 2, 3)]))
-            else:
-                pieces.append((a, None))
+            spline = make_smoothing_spline(t[a:b], p[a:b], lam=lam) if b - a >= 5 else None
+            pieces.append(None if spline is None else [spline] + [spline.derivative(n) for n in (1, 2, 3)])
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "positions", p)
         object.__setattr__(self, "_pieces", pieces)
-        object.__setattr__(self, "_starts", np.array([t[a] for a, _ in pieces]))
+        object.__setattr__(self, "_starts", t[bounds[:-1]])  # each piece's first time (s)
 
     @property
     def duration(self) -> float:
@@ -128,7 +125,7 @@ class SmoothedStream:
         at = np.clip(t, 0.0, self.duration)
         piece = np.searchsorted(self._starts, at, side="right") - 1
         out = np.zeros((4, t.size, 3))
-        for j, (_first, splines) in enumerate(self._pieces):
+        for j, splines in enumerate(self._pieces):
             here = piece == j
             if not here.any():
                 continue
