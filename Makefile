@@ -237,6 +237,17 @@ $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(eval $(call TRAIN_RULE,$(p),$(m)
 CHECKPOINTS := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(MODELS)/$(p)-$(m).pt))
 TRAINED := $(foreach p,$(PHYSICS),$(foreach m,$(LEARNED),$(BUILD)/02_train-$(p)-$(m).done))
 
+# ---- 01 and 02 for notebook 06: the calibrated world's dataset and the mlp-residual trained on it ---------------------
+# MPPI flies that network on the real held-out setpoint streams (notebook 06's row mppi-sim-residual). `nanobench` is
+# no Table 1 world: its two stages feed notebook 06 only (with STAGED=1 the staged worlds' rules above hold them).
+CLOSED_WORLD := nanobench
+CLOSED_MODEL := mlp-residual
+ifeq ($(filter $(CLOSED_WORLD),$(PHYSICS)),)
+$(eval $(call DATA_RULE,$(CLOSED_WORLD)))
+$(eval $(call TRAIN_RULE,$(CLOSED_WORLD),$(CLOSED_MODEL)))
+endif
+CLOSED_TRAINED := $(BUILD)/02_train-$(CLOSED_WORLD)-$(CLOSED_MODEL).done
+
 # ---- 03: evaluation ---------------------------------------------------------------------------------
 P03 := -p n_episodes $(EVAL_EPISODES) -p preset_episodes $(PRESET_EPISODES) -p K $(EVAL_K) -p sweep_episodes $(SWEEP_EPISODES) \
 	-p max_duration_s $(EVAL_SECONDS) -p compile $(EVAL_COMPILE) -p plain_episodes $(PLAIN_EPISODES) \
@@ -280,15 +291,17 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 		--done $@ $(call artifacts,$(A05)) $(P05)
 
 # ---- 06: real flights in closed loop (the nanobench world calibrated on the training flights, the replay check,
-# MPPI on the held-out setpoint streams, also with notebook 05's models of the real flights;
-# quadmppi/evaluation/closed_loop.py)
+# MPPI on the held-out setpoint streams, also with notebook 05's models of the real flights and the network notebook
+# 02 trained in nanobench; quadmppi/evaluation/closed_loop.py)
 CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation/closed_loop.py $(Q)/evaluation/stats.py \
 	$(Q)/report/closed_loop.py
-P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p results_dir $(RESULTS)
+P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p models_dir $(MODELS) \
+	-p results_dir $(RESULTS)
 A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired smooth_metrics \
 	smooth_paired model_response trace,\
 	$(RESULTS)/closed_loop/$(f).csv)
-$(BUILD)/06_closed_loop.done: notebooks/06_closed_loop.ipynb $(BUILD)/05_real_flights.done $(CLOSED_SRC) \
+$(BUILD)/06_closed_loop.done: notebooks/06_closed_loop.ipynb $(BUILD)/05_real_flights.done $(CLOSED_TRAINED) \
+		$(CLOSED_SRC) \
 		$(call stamp,06,$(P06)) \
 		$(call need,$(A06) $(OUT)/06_closed_loop.html) | $(STAMP)
 	$(RUN) $< $(BUILD)/06_closed_loop.ipynb --html $(OUT)/06_closed_loop.html --stage 06_closed_loop $(TIMINGS) \

@@ -49,8 +49,7 @@ def test_no_sys_path_and_no_default_into_tmp(path):
 
 
 RECORDED_FILES = {"README.md", "bench_mppi.csv", "bench_mppi_cuda.csv", "realistic_gap.csv", "realistic_ablation.csv",
-                  "build_time.json", "lag_survival.csv", "pareto.csv", "nanobench_residual.csv",
-                  "nanobench_residual_metrics.csv"}
+                  "build_time.json", "lag_survival.csv", "pareto.csv"}
 
 
 def test_recorded_holds_only_what_the_report_reads():

@@ -252,10 +252,28 @@ def test_stage_targets_are_completion_stamps(tmp_path):
     assert [_stage(c) for c in one] == ["01_dataset-explicit", "02_train-explicit-mlp-residual"]
 
 
+def test_closed_loop_stage_trains_its_network_in_nanobench_only(tmp_path):
+    """Notebook 06 needs notebook 05 and the mlp-residual of `nanobench` (dataset, training), and nothing of Table 1."""
+    closed = _dry(tmp_path, "-B", f"{tmp_path}/build/06_closed_loop.done")
+    assert sorted(_stage(c) for c in closed) == ["01_dataset-nanobench", "02_train-nanobench-mlp-residual",
+                                                 "05_real_flights", "06_closed_loop"]
+    assert f"-p models_dir {tmp_path}/models" in closed[-1]
+    train = next(c for c in closed if _stage(c) == "02_train-nanobench-mlp-residual")
+    assert f"--artifact {tmp_path}/models/nanobench-mlp-residual.pt" in train
+    # no Table 1 row of it: the evaluation neither waits for it nor is told of it
+    table1 = {_stage(c) for c in _dry(tmp_path, "-B", f"{tmp_path}/build/03_evaluate.done")}
+    assert not {s for s in table1 if "nanobench" in s}
+    # with the staged worlds, nanobench's rules are theirs (one rule per stage: make warns of a second recipe)
+    res = subprocess.run(["make", "-n", "-B", f"ART={tmp_path}", "STAGED=1", f"{tmp_path}/build/06_closed_loop.done"],
+                         cwd=ROOT, capture_output=True, text=True, check=True)
+    assert "overriding recipe" not in res.stderr and "ignoring old recipe" not in res.stderr, res.stderr
+    assert "--stage 02_train-nanobench-mlp-residual" in res.stdout
+
+
 def test_make_reruns_exactly_the_stages_that_changed(tmp_path):
     art = tmp_path
     cmds = _dry(art, "-B", "report")  # writes the parameter stamps
-    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3, "05": 0, "06": 0}
+    order = {"00": 0, "01": 0, "02": 1, "03": 2, "04": 3, "05": 0, "06": 2}
 
     def finish_all():
         """Pretend every stage ran, in order: outputs, then stamps (all newer than the sources)."""

@@ -8,8 +8,10 @@
    replayed by the firmware-equivalent Mellinger and checked as a family of their own.
 3. **MPPI** on the held-out families' setpoint streams in the calibrated world: with the analytical model of the
    nominal CF2X and with the calibrated one, and with the models learned from the real flights by notebook 05 (the
-   fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), beside the firmware PID in the
-   same world and the real firmware's measured error; paired comparisons over the same flights. What each model
+   fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), and with the residual network our
+   pipeline trained on the calibrated world's simulated flights (notebooks 01 and 02 for ``nanobench``), beside the
+   firmware PID flown in the same batch (the same gusts and noise) and the real firmware's measured error; paired
+   comparisons over the same flights. What each model
    predicts a command does (``command_response``) explains the rows. The same on the smooth curves behind the
    held-out streams that sample one (``quadmppi.real.replay.smooth_reference``), MPPI with both analytical models
    beside the firmware PID flying the same curves.
@@ -53,6 +55,10 @@ firmware's PID. The flights its Mellinger controller flew (held out) are replaye
 :class:`~quadmppi.control.mellinger.FirmwareMellinger` and checked on their own."""
 MELLINGER = "mellinger"
 LITERATURE_WORLD = "realistic"
+SIM_RESIDUAL = "mppi-sim-residual"
+"""The row of MPPI with the residual network trained on the calibrated world's simulated flights."""
+SIM_RESIDUAL_CHECKPOINT = "nanobench-mlp-residual.pt"
+"""That network's checkpoint in the models folder (notebook 02's ``<physics>-<model>.pt``)."""
 SMOOTH_MODELS = ("mppi-analytical", "mppi-calibrated")
 """MPPI's models flown on the smooth curves (the ones that fly the logged streams)."""
 
@@ -146,11 +152,13 @@ def mppi_controller(model: DynamicsModel, params: QuadParams, K: int, compile: b
     return lambda: MPPITracker(model, cfg, params=params, compile=compile)
 
 
-def mppi_models(values: dict[str, float], residual: RealResidual | None) -> dict[str, tuple[DynamicsModel, QuadParams]]:
+def mppi_models(values: dict[str, float], residual: RealResidual | None, sim_residual: DynamicsModel | None = None
+                ) -> dict[str, tuple[DynamicsModel, QuadParams]]:
     """MPPI's models in the study, by row name: (model, the drone MPPI assumes with it).
 
     The analytical model of the nominal CF2X and of the calibrated one; with ``residual`` (notebook 05's), the
-    fitted physics it is built on and the residual itself, at the flights' typical loaded voltage.
+    fitted physics it is built on and the residual itself, at the flights' typical loaded voltage; with
+    ``sim_residual`` (notebook 02's network of the ``nanobench`` world), that network over the nominal CF2X.
     """
     from quadmppi.models.analytical import AnalyticalModel
     from quadmppi.real.rpm_model import RealFlightModel, hover_params
@@ -167,13 +175,18 @@ def mppi_models(values: dict[str, float], residual: RealResidual | None) -> dict
         for name, model in learned:
             wrapped = RealFlightModel(model, volt=TYPICAL_LOADED_V)
             out[name] = (wrapped, hover_params(wrapped))
+    if sim_residual is not None:
+        out[SIM_RESIDUAL] = (sim_residual, nominal)
     return out
 
 
-def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual | None = None) -> ClosedLoopResult:
-    """The whole study (see the module docstring); ``residual``: notebook 05's network (None: its rows are left out)."""
-    from quadmppi.sim.nanobench import CALIBRATED
+def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual | None = None,
+                    sim_residual: DynamicsModel | None = None) -> ClosedLoopResult:
+    """The whole study (see the module docstring).
 
+    ``residual``: notebook 05's network learned on the real flights; ``sim_residual``: notebook 02's network of the
+    ``nanobench`` world (:data:`SIM_RESIDUAL_CHECKPOINT`); None leaves its rows out.
+    """
     cfg = cfg or ClosedLoopConfig()
     cat = flight_data.catalogue().set_index("flight")
 
@@ -185,12 +198,8 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     timings = []
 
     t0 = time.perf_counter()
-    table, scores = calibrate(train, CalibrationConfig(n_boot=cfg.n_boot, seed=cfg.seed, margin_s=cfg.margin_s))
+    table, scores = _calibration(train, cfg)
     values = world_values(table)
-    table["registry"] = table["parameter"].map(CALIBRATED)
-    has = table["registry"].notna() & table["ci_lo"].notna()
-    table["registry_in_interval"] = np.where(
-        has, (table["registry"] >= table["ci_lo"] - 1e-12) & (table["registry"] <= table["ci_hi"] + 1e-12), np.nan)
     timings.append({"step": "calibrate", "wall_s": time.perf_counter() - t0})
     progress_line(f"closed loop: calibrated on {len(train)} training flights")
 
@@ -198,38 +207,32 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     every = train + test
     split = ["train"] * len(train) + ["test"] * len(test)
     real = flight_rows([real_track(f, cfg.margin_s) for f in every], "real firmware", split, cat)
-    effects = [nanobench_effects(values, f, cfg.margin_s) for f in every]
-    sim_tracks = replay(every, WORLD, effects=effects, margin_s=cfg.margin_s, seed=cfg.seed)
-    sim = flight_rows(sim_tracks, "firmware-pid", split, cat)
-    lit = flight_rows(replay(every, LITERATURE_WORLD, margin_s=cfg.margin_s, seed=cfg.seed), "firmware-pid", split, cat)
+    train_effects = [nanobench_effects(values, f, cfg.margin_s) for f in train]
+    test_effects = [nanobench_effects(values, f, cfg.margin_s) for f in test]
+    # each split in a batch of its own: the held-out batch is the firmware PID every MPPI row is paired with (each
+    # MPPI row flies the same flights in a batch of the same size, so a pair meets the same gusts and noise)
+    sim_train = replay(train, WORLD, effects=train_effects, margin_s=cfg.margin_s, seed=cfg.seed)
+    pid_tracks = replay(test, WORLD, effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
+    sim = flight_rows(sim_train + pid_tracks, "firmware-pid", split, cat)
+    lit_tracks = [tr for part in (train, test) for tr in replay(part, LITERATURE_WORLD, margin_s=cfg.margin_s,
+                                                                seed=cfg.seed)]
+    lit = flight_rows(lit_tracks, "firmware-pid", split, cat)
     metrics = pd.concat([real, sim, lit], ignore_index=True)
     checks = []
     for world, s in ((WORLD, sim), (LITERATURE_WORLD, lit)):
         for part in ("train", "test"):
             r, m = real[real["split"] == part], s[s["split"] == part]
             checks.append(replay_check(r, m).assign(world=world, split=part, controller=FLOWN_BY))
-    mell_names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == MELLINGER]
-    if mell_names:
-        mell = flight_data.flights(mell_names)
-        real_m = flight_rows([real_track(f, cfg.margin_s) for f in mell], "real firmware", "test", cat)
-        fly_m = firmware_controller(MELLINGER)
-        mell_effects = [nanobench_effects(values, f, cfg.margin_s) for f in mell]
-        for world, eff in ((WORLD, mell_effects), (LITERATURE_WORLD, None)):
-            s_m = flight_rows(replay(mell, world, controller=fly_m, effects=eff, margin_s=cfg.margin_s, seed=cfg.seed),
-                        "firmware-mellinger", "test", cat)
-            metrics = pd.concat([metrics, s_m], ignore_index=True)
-            labelled = [d.assign(family=d["family"] + " (Mellinger)") for d in (real_m, s_m)]
-            checks.append(replay_check(*labelled).assign(world=world, split="test", controller=MELLINGER))
-        metrics = pd.concat([metrics, real_m], ignore_index=True)
-    check = pd.concat(checks, ignore_index=True)
+    mellinger_metrics, mellinger_checks = _mellinger_replays(values, cfg, cat)
+    metrics = pd.concat([metrics, *mellinger_metrics], ignore_index=True)
+    check = pd.concat(checks + mellinger_checks, ignore_index=True)
     timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
     progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
 
     t0 = time.perf_counter()
-    test_effects = effects[len(train):]
     rows = [real[real["split"] == "test"], sim[sim["split"] == "test"]]
     tracks: dict[str, list[Track]] = {}
-    models = mppi_models(values, residual)
+    models = mppi_models(values, residual, sim_residual)
     for name, (model, params) in models.items():
         tr = replay(test, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
                     effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
@@ -238,26 +241,12 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
         progress_line(f"closed loop: {name} flew {len(test)} held-out flights")
     mppi = pd.concat(rows, ignore_index=True)
     timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
-
     paired_df = paired_with_pid(mppi, list(tracks), cfg.seed)
 
     t0 = time.perf_counter()
-    curved = [(f, e) for f, e in zip(test, test_effects, strict=True) if f.family in SMOOTH_FAMILIES]
-    smooth_rows = []
-    if curved:
-        flights_c, effects_c = [f for f, _ in curved], [e for _, e in curved]
-        refs = [smooth_reference(f, cfg.margin_s) for f in flights_c]
-        pid_tracks = replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
-        smooth_rows.append(flight_rows(pid_tracks, "firmware-pid", "test", cat))
-        for name in SMOOTH_MODELS:
-            model, params = models[name]
-            tr = replay(flights_c, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
-                        effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
-            smooth_rows.append(flight_rows(tr, name, "test", cat))
-        progress_line(f"closed loop: the firmware PID and MPPI flew the smooth curves of {len(curved)} held-out "
-                      "flights")
-    smooth = pd.concat(smooth_rows, ignore_index=True) if smooth_rows else mppi[:0]
-    smooth_paired = paired_with_pid(smooth, list(SMOOTH_MODELS) if curved else [], cfg.seed)
+    curves = _smooth_curves(test, test_effects, models, cfg, cat)
+    smooth = mppi[:0] if curves is None else curves
+    smooth_paired = paired_with_pid(smooth, list(SMOOTH_MODELS) if curves is not None else [], cfg.seed)
     timings.append({"step": "smooth", "wall_s": time.perf_counter() - t0})
     response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
 
@@ -266,11 +255,68 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     crashed = {t.flight for trs in flying.values() for t in trs if t.crashed}
     shown = next((f for f in test if f.name not in crashed), test[0])
     pick = {"real": real_track(shown, cfg.margin_s),
-            "firmware-pid": next(t for t in sim_tracks if t.flight == shown.name),
+            "firmware-pid": next(t for t in pid_tracks if t.flight == shown.name),
             **{name: next(t for t in trs if t.flight == shown.name) for name, trs in flying.items()}}
     trace = _trace(pick).assign(flight=shown.name)
     return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, smooth, smooth_paired, response, trace,
                             pd.DataFrame(timings))
+
+
+def _calibration(train: list, cfg: ClosedLoopConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The calibration on the training flights, with the registry's value beside each and whether it is inside."""
+    from quadmppi.sim.nanobench import CALIBRATED
+
+    table, scores = calibrate(train, CalibrationConfig(n_boot=cfg.n_boot, seed=cfg.seed, margin_s=cfg.margin_s))
+    table["registry"] = table["parameter"].map(CALIBRATED)
+    has = table["registry"].notna() & table["ci_lo"].notna()
+    table["registry_in_interval"] = np.where(
+        has, (table["registry"] >= table["ci_lo"] - 1e-12) & (table["registry"] <= table["ci_hi"] + 1e-12), np.nan)
+    return table, scores
+
+
+def _mellinger_replays(values: dict[str, float], cfg: ClosedLoopConfig, cat: pd.DataFrame
+                       ) -> tuple[list[pd.DataFrame], list[pd.DataFrame]]:
+    """The held-out flights the firmware's Mellinger flew, replayed by its equivalent in both worlds, and checked.
+
+    Returns the metrics rows (simulated in each world, then real) and the check rows (one family per world).
+    """
+    names = [n for n in flight_data.select("test") if cat.loc[n, "controller"] == MELLINGER]
+    if not names:
+        return [], []
+    mell = flight_data.flights(names)
+    real_m = flight_rows([real_track(f, cfg.margin_s) for f in mell], "real firmware", "test", cat)
+    fly_m = firmware_controller(MELLINGER)
+    mell_effects = [nanobench_effects(values, f, cfg.margin_s) for f in mell]
+    metrics, checks = [], []
+    for world, eff in ((WORLD, mell_effects), (LITERATURE_WORLD, None)):
+        s_m = flight_rows(replay(mell, world, controller=fly_m, effects=eff, margin_s=cfg.margin_s, seed=cfg.seed),
+                          "firmware-mellinger", "test", cat)
+        metrics.append(s_m)
+        labelled = [d.assign(family=d["family"] + " (Mellinger)") for d in (real_m, s_m)]
+        checks.append(replay_check(*labelled).assign(world=world, split="test", controller=MELLINGER))
+    return [*metrics, real_m], checks
+
+
+def _smooth_curves(test: list, test_effects: list, models: dict[str, tuple[DynamicsModel, QuadParams]],
+                   cfg: ClosedLoopConfig, cat: pd.DataFrame) -> pd.DataFrame | None:
+    """The firmware PID and MPPI (:data:`SMOOTH_MODELS`) on the smooth curves behind the held-out streams.
+
+    One batch per controller of the flights of :data:`SMOOTH_FAMILIES`; None where none is held out.
+    """
+    curved = [(f, e) for f, e in zip(test, test_effects, strict=True) if f.family in SMOOTH_FAMILIES]
+    if not curved:
+        return None
+    flights_c, effects_c = [f for f, _ in curved], [e for _, e in curved]
+    refs = [smooth_reference(f, cfg.margin_s) for f in flights_c]
+    pid_tracks = replay(flights_c, WORLD, effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
+    rows = [flight_rows(pid_tracks, "firmware-pid", "test", cat)]
+    for name in SMOOTH_MODELS:
+        model, params = models[name]
+        tr = replay(flights_c, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
+                    effects=effects_c, margin_s=cfg.margin_s, seed=cfg.seed, references=refs)
+        rows.append(flight_rows(tr, name, "test", cat))
+    progress_line(f"closed loop: the firmware PID and MPPI flew the smooth curves of {len(curved)} held-out flights")
+    return pd.concat(rows, ignore_index=True)
 
 
 PAIRED_COLUMNS = ["controller", "flights", "crashes", "n_paired", "pid_error_m", "error_m", "ratio", "diff_m",

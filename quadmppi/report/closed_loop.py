@@ -13,7 +13,8 @@ SERIES_STYLE = {"real": ("k", "real Crazyflie"), "firmware-pid": ("C0", "firmwar
                 "mppi-analytical": ("C2", "MPPI · analytical, nanobench"),
                 "mppi-calibrated": ("C1", "MPPI · calibrated analytical, nanobench"),
                 "mppi-real-fitted": ("C4", "MPPI · physics fitted on real flights, nanobench"),
-                "mppi-real-residual": ("C3", "MPPI · residual learned on real flights, nanobench")}
+                "mppi-real-residual": ("C3", "MPPI · residual learned on real flights, nanobench"),
+                "mppi-sim-residual": ("C5", "MPPI · residual trained on nanobench's flights, nanobench")}
 MODEL_LABELS = {"mppi-analytical": "analytical (nominal CF2X)", "mppi-calibrated": "analytical (calibrated)",
                 "mppi-real-fitted": "physics fitted on the real flights", "mppi-real-residual":
                 "fitted physics + residual learned on the real flights",

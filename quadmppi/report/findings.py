@@ -158,8 +158,9 @@ def generalisation_ratios(gen_table: pd.DataFrame, model: str = "analytical") ->
 def slow_family(slow_episodes: pd.DataFrame | None) -> pd.DataFrame:
     """The slow, smooth family (``results/slow_episodes.parquet``): every MPPI row against the PID, paired.
 
-    Per world and model: the episodes paired, both mean position errors, MPPI ÷ PID with its 95 % interval, the share of
-    episodes where MPPI's error is at or below the PID's, both crash rates.
+    Per world and model: the episodes paired, both mean position errors, MPPI ÷ PID with its 95 % interval (as text;
+    ``ratio`` and the interval's low end ``ratio_lo`` as numbers, for :func:`slow_sentence`), the share of episodes
+    where MPPI's error is at or below the PID's, both crash rates.
     """
     rows: list[dict] = []
     if slow_episodes is None or not len(slow_episodes):
@@ -173,7 +174,7 @@ def slow_family(slow_episodes: pd.DataFrame | None) -> pd.DataFrame:
             mp = g[g.model == m].set_index("episode").reindex(pid.index)
             rows.append({"world": ph, "controller · model": setup_label(m), "paired episodes": r.n,
                          "PID (m)": r.mean_a, "MPPI (m)": r.mean_b, "MPPI ÷ PID [95 % CI]": ratio_text(r),
-                         "ratio": 1 - r.rel_improvement, "ratio_lo": 1 - r.rel_ci[1], "ratio_hi": 1 - r.rel_ci[0],
+                         "ratio": 1 - r.rel_improvement, "ratio_lo": 1 - r.rel_ci[1],
                          "MPPI ≤ PID (share of episodes)": float(np.mean(mp["pos_err"] <= pid["pos_err"])),
                          "MPPI crash rate": float(mp["crashed"].mean()),
                          "PID crash rate": float(pid["crashed"].mean())})

@@ -1,1 +1,0 @@
-"""The experiment nanobench_residual (see its README.md)."""
