@@ -10,11 +10,11 @@
    nominal CF2X and with the calibrated one, and with the models learned from the real flights by notebook 05 (the
    fitted physics and the residual network on it, ``quadmppi.real.rpm_model``), and with the residual network our
    pipeline trained on the calibrated world's simulated flights (notebooks 01 and 02 for ``nanobench``), beside the
-   firmware PID flown in the same batch (the same gusts and noise) and the real firmware's measured error; paired
-   comparisons over the same flights. What each model
-   predicts a command does (``command_response``) explains the rows. The same on the smooth curves behind the
-   held-out streams that sample one (``quadmppi.real.replay.smooth_reference``), MPPI with both analytical models
-   beside the firmware PID flying the same curves.
+   firmware PID flown in a batch of the same flights (so each pair meets the same gusts and noise) and the real
+   firmware's measured error; paired comparisons over the same flights. What each model predicts a command does
+   (``command_response``) explains the rows. The same on the smooth curves behind the held-out streams that sample
+   one (``quadmppi.real.replay.smooth_reference``), MPPI with both analytical models beside the firmware PID flying
+   the same curves.
 """
 
 from __future__ import annotations
