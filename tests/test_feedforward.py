@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 import torch
 
 from quadmppi.control import quad_mppi
-from quadmppi.control.feedforward import feedforward_rpm, mix, wrench_matrix
+from quadmppi.control.feedforward import FlatPlan, feedforward_rpm, mix, within_thrust, wrench_matrix
 from quadmppi.control.mppi import MPPIConfig
 from quadmppi.core.errors import ConfigError
 from quadmppi.core.params import DT_CTRL, cf2x
@@ -162,3 +162,56 @@ def test_rate_cost_makes_the_commands_smoother():
 def test_new_options_are_checked(kw, match):
     with pytest.raises(ConfigError, match=match):
         MPPIConfig(**kw)
+
+
+def test_a_reference_beyond_the_thrust_is_planned_altitude_first():
+    # 25 m/s² sideways at constant height needs ‖(25, 0, g)‖ = 26.9 m/s² of thrust; the CF2X gives 2.25·g = 22.05:
+    # the plan keeps g vertically and √((2.25 g)² − g²) = g·√(2.25² − 1) = 19.75 m/s² sideways (g = 9.8), on full motors
+    s = within_thrust(ConstAcc((25.0, 0.0, 0.0)).sample(np.array([0.3])), P)
+    want = P.gravity * np.sqrt(P.thrust2weight**2 - 1)
+    np.testing.assert_allclose(s.acc[0], [want, 0.0, 0.0], rtol=1e-12)
+    assert abs(want - 19.75) < 0.01
+    rpm = feedforward_rpm([ConstAcc((25.0, 0.0, 0.0))], np.array([0.3]), P)[0, 0]
+    np.testing.assert_allclose(rpm, P.max_rpm, rtol=1e-9)  # the whole thrust, no torque left over
+    f, _ = motor_wrench(P, rpm[None])
+    tilt = np.degrees(np.arccos(P.weight / f[0]))  # the tilt whose vertical thrust still carries the weight
+    np.testing.assert_allclose(tilt, np.degrees(np.arccos(1 / P.thrust2weight)), rtol=1e-9)
+    # MPPI's re-solved plan follows the same cut: full motors, the reference attitude at that tilt
+    plan = FlatPlan([ConstAcc((25.0, 0.0, 0.0))], np.arange(6) * DT_CTRL, P)
+    ref, ff = plan.window(1, 3, np.array([0]), np.zeros((1, 3)), np.zeros((1, 3)))
+    np.testing.assert_allclose(ff, P.max_rpm, rtol=1e-9)
+    np.testing.assert_allclose(np.abs(ref[0, :, 3:5]).max(), np.arctan2(want, P.gravity), rtol=1e-9)
+    # a climb beyond the thrust keeps the vertical demand at the limit and asks nothing sideways
+    up = within_thrust(ConstAcc((3.0, 0.0, 15.0)).sample(np.array([0.3])), P)
+    np.testing.assert_allclose(up.acc[0], [0.0, 0.0, P.thrust2weight * P.gravity - P.gravity], rtol=1e-12)
+
+
+def test_a_reference_within_the_thrust_is_planned_as_it_is():
+    s = ConstAcc((15.0, -4.0, 1.0)).sample(np.array([0.1, 0.7]))  # ‖(15, −4, 10.8)‖ = 18.9 < 22.1 m/s²
+    assert within_thrust(s, P) is s
+    near = ConstAcc((19.7, 0.0, 0.0)).sample(np.array([0.1]))  # just inside: untouched, not rounded
+    assert within_thrust(near, P) is near
+
+
+def test_every_reference_the_default_worlds_fly_is_within_their_thrust():
+    # so Table 1, the generalisation and the slow family in the default worlds fly the unlimited plan, bit for bit;
+    # crazyflow's weaker motors (thrust-to-weight 1.46) make two of the evaluation lines too fast
+    from quadmppi.evaluation.runner import eval_tasks
+    from quadmppi.sim import get_physics
+    from quadmppi.sim.physics import PHYSICS_NAMES
+    from quadmppi.tasks.generalisation import gen_tasks, slow_tasks
+    from quadmppi.tasks.trajectories import stack_samples
+
+    sets = [[t.trajectory() for t in eval_tasks(100, low_altitude=low)] for low in (False, True)]
+    sets += [[g.trajectory() for g in draw(60, split)]
+             for draw in (gen_tasks, slow_tasks) for split in ("report", "tune")]
+    for trajs in sets:
+        t = np.arange(0.0, max(tr.duration for tr in trajs) + 1.5, DT_CTRL / 2)
+        s = stack_samples(trajs, t)
+        for name in PHYSICS_NAMES:
+            assert within_thrust(s, get_physics(name).params or P) is s, name
+    crazyflow = replace(P, thrust2weight=1.4594)
+    s = stack_samples(sets[0], np.arange(0.0, 3.0, DT_CTRL / 2))
+    limited = within_thrust(s, crazyflow)
+    over = np.flatnonzero((limited.acc != s.acc).any(axis=(0, 2)))
+    assert 90 in over and len(over) == 2, over

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> None:
     (work / "data").mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     trajectories = [t.trajectory() for t in R.eval_tasks(args.episodes)]
-    rows, fits = [], []
+    rows, fits, flown_episodes = [], [], {}
     for ph in args.worlds:
         params = get_physics(ph).params
         given = Path(args.data) / f"{ph}.parquet" if args.data else None
@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> None:
             res = R.evaluate(ph, controller, trajectories, model=model, mppi_cfg=EXTENDED_MPPI, progress=False,
                              compile=True)
             rows.append(_row(ph, name, res.episodes, res.wall_s))
+            flown_episodes[ph, name] = res.episodes
             _log(t0, rows[-1])
             kept = res.episodes.assign(physics=ph, row=name)
             atomic_write(work / f"{ph}-{name}.parquet", lambda p, d=kept: d.to_parquet(p, index=False))
@@ -79,9 +80,27 @@ def run(args: argparse.Namespace) -> None:
             e = own_controller_episodes(trajectories, fly_own_controller)
             # its commands stay inside crazyflow (our |Δu| is of commands): no chatter figure for this row
             rows.append({**_row(ph, "crazyflow-mellinger", e, time.perf_counter() - t1), "du_mean": float("nan")})
+            flown_episodes[ph, "crazyflow-mellinger"] = e
             _log(t0, rows[-1])
-    atomic_write(out / "lag_survival.csv", lambda p: pd.DataFrame(rows).to_csv(p, index=False))
-    atomic_write(out / "identified.csv", lambda p: pd.DataFrame(fits).to_csv(p, index=False))
+        for r in rows:  # each MPPI row paired with the world's feedback controller (crazyflow: its own)
+            if r["physics"] == ph and r["row"].startswith("mppi"):
+                r |= _paired(flown_episodes, ph, r["row"])
+    table, fitted = pd.DataFrame(rows), pd.DataFrame(fits)
+    if args.merge:  # the other worlds' rows of the files already in --out stay
+        table, fitted = (_merged(out / name, new, args.worlds)
+                         for name, new in (("lag_survival.csv", table), ("identified.csv", fitted)))
+    atomic_write(out / "lag_survival.csv", lambda p: table.to_csv(p, index=False))
+    atomic_write(out / "identified.csv", lambda p: fitted.to_csv(p, index=False))
+
+
+def _merged(path: Path, new: pd.DataFrame, worlds: list[str]) -> pd.DataFrame:
+    """The rows of ``path`` for worlds not in ``worlds``, then ``new`` (a missing file: ``new`` alone)."""
+    import pandas as pd
+
+    if not path.exists():
+        return new
+    old = pd.read_csv(path)
+    return pd.concat([old[~old["physics"].isin(worlds)], new], ignore_index=True)
 
 
 def _row(ph: str, name: str, e: pd.DataFrame, wall_s: float) -> dict:
@@ -90,6 +109,25 @@ def _row(ph: str, name: str, e: pd.DataFrame, wall_s: float) -> dict:
     lo, hi = bootstrap_ci(e.pos_err.to_numpy())
     return {"physics": ph, "row": name, "n_episodes": len(e), "pos_err_mean": e.pos_err.mean(), "pos_err_ci_lo": lo,
             "pos_err_ci_hi": hi, "crashes": int(e.crashed.sum()), "du_mean": e.du_mean.mean(), "wall_s": wall_s}
+
+
+FEEDBACK = {"crazyflow": "crazyflow-mellinger"}
+"""The feedback controller each world's MPPI rows are paired with (default: our PID)."""
+
+
+def _paired(flown: dict, ph: str, name: str) -> dict:
+    """``name``'s paired difference to the world's feedback controller (:data:`FEEDBACK`) over the same episodes.
+
+    Columns paired_with, diff_m (MPPI − feedback, mean over the episodes), diff_lo_m / diff_hi_m (its 95 % bootstrap
+    interval), ratio (MPPI's mean error ÷ the feedback's).
+    """
+    from quadmppi.evaluation.stats import paired_comparison
+
+    peer = FEEDBACK.get(ph, "pid")
+    a, b = flown[ph, peer].sort_values("episode"), flown[ph, name].sort_values("episode")
+    c = paired_comparison(a.pos_err.to_numpy(), b.pos_err.to_numpy())
+    return {"paired_with": peer, "diff_m": c.mean_diff, "diff_lo_m": c.diff_ci[0], "diff_hi_m": c.diff_ci[1],
+            "ratio": c.mean_b / c.mean_a}
 
 
 def _log(t0: float, r: dict) -> None:
@@ -142,6 +180,8 @@ def main() -> None:
     ap.add_argument("--worlds", nargs="+", default=list(WORLDS), help="worlds to fly (default: %(default)s)")
     ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes (Table 1's 100)")
     ap.add_argument("--data-episodes", type=int, default=10, help="dataset episodes the fit uses (27 drones each)")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the rows of the worlds not flown from the CSV files already in --out")
     ap.add_argument("--residual-epochs", type=int, default=60, help="epochs of crazyflow's mlp-residual (0: none)")
     run(ap.parse_args())
 

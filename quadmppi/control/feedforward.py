@@ -9,6 +9,11 @@ flat_body_rates``) and the body torque is τ = J·ω̇_d + ω_d × J·ω_d (Eule
 Control step k acts from t_k to t_{k+1} = t_k + DT_CTRL, so its feed-forward uses the mean
 acceleration of the step (the trajectory's at the midpoint) and the angular acceleration
 (ω_d(t_{k+1}) − ω_d(t_k))/DT_CTRL.
+
+A reference whose thrust m‖a + g·e_z‖ exceeds what the motors give (thrust2weight·m·g) is planned altitude
+first (:func:`within_thrust`): its horizontal acceleration is cut to what the thrust left after the vertical
+demand allows, so the plan never tilts the drone past the angle at which it can hold its height. Positions and
+velocities keep the reference (the cost still pulls toward it); a reference inside the limit is left as it is.
 """
 
 from __future__ import annotations
@@ -48,6 +53,31 @@ def mix(thrust: np.ndarray, torque: np.ndarray, params: QuadParams | None = None
     return np.sqrt(np.clip(w2, p.min_rpm**2, p.max_rpm**2))
 
 
+def within_thrust(s: TrajectorySample, params: QuadParams) -> TrajectorySample:
+    """``s`` with each sample's horizontal acceleration and jerk cut to what the motors' thrust allows.
+
+    The demanded specific thrust is a + g·e_z; where its norm exceeds thrust2weight·g (m/s²), the vertical part
+    a_z + g is kept (altitude first, within the limit) and the horizontal acceleration scaled by
+    c = √((thrust2weight·g)² − (a_z + g)²) / ‖a_xy‖ (0 where the vertical demand alone is over the limit), its
+    jerk by the same c (the cut's own rate ignored). Positions, velocities and heading are unchanged. A sample
+    set inside the limit everywhere is returned as it is (the same object): the plan of a feasible reference is
+    bit for bit the unlimited one.
+    """
+    limit = params.thrust2weight * params.gravity
+    vertical = s.acc[..., 2] + params.gravity
+    horizontal = np.linalg.norm(s.acc[..., :2], axis=-1)
+    over = horizontal**2 + vertical**2 > limit**2
+    if not over.any():
+        return s
+    room = np.sqrt(np.maximum(limit**2 - np.minimum(vertical, limit) ** 2, 0.0))
+    cut = np.where(over, room / np.where(over, horizontal, 1.0), 1.0)[..., None]
+    acc, jerk = s.acc.copy(), s.jerk.copy()
+    acc[..., :2] *= cut
+    jerk[..., :2] *= cut
+    acc[..., 2] = np.where(over, np.minimum(vertical, limit) - params.gravity, s.acc[..., 2])
+    return TrajectorySample(s.pos, s.vel, acc, jerk, s.yaw, s.yaw_rate)
+
+
 def _wrench_rpm(mid: TrajectorySample, start: TrajectorySample, end: TrajectorySample, p: QuadParams,
                 acc_offset: np.ndarray | None = None, ang_acc_offset: np.ndarray | None = None) -> np.ndarray:
     """Motor speeds (…, 4) of the steps whose midpoint, start and end samples are given (see the module).
@@ -78,11 +108,13 @@ def feedforward_rpm(trajectories: Sequence[Trajectory], t: np.ndarray, params: Q
     """Feed-forward motor speeds (M, N, 4) (RPM) for the control steps starting at times t (M,) (s).
 
     N trajectories, one per drone; step k is the command held from t[k] to t[k] + DT_CTRL. A
-    reference at rest gives HOVER_RPM on every motor.
+    reference at rest gives HOVER_RPM on every motor; one beyond the motors' thrust is planned altitude first
+    (:func:`within_thrust`).
     """
     p = params or cf2x()
     t = _check_times(t)
-    return _wrench_rpm(*(stack_samples(trajectories, t + d) for d in (0.5 * DT_CTRL, 0.0, DT_CTRL)), p)
+    return _wrench_rpm(*(within_thrust(stack_samples(trajectories, t + d), p) for d in (0.5 * DT_CTRL, 0.0, DT_CTRL)),
+                       p)
 
 
 class FlatPlan:
@@ -90,9 +122,10 @@ class FlatPlan:
 
     With an estimated unmodelled acceleration a_d (world) the attitude that tracks the path is the one
     whose thrust gives a − a_d, not a: :meth:`window` recomputes the reference attitude, body rates and
-    feed-forward RPM of a horizon from the flat outputs with that offset (zero offsets: exactly
-    :func:`~quadmppi.tasks.trajectories.reference` and :func:`feedforward_rpm`). Positions and
-    velocities, and so every metric, keep the original reference.
+    feed-forward RPM of a horizon from the flat outputs with that offset (zero offsets and a reference within
+    the thrust: exactly :func:`~quadmppi.tasks.trajectories.reference` and :func:`feedforward_rpm`). Positions and
+    velocities, and so every metric, keep the original reference; the acceleration the attitude and
+    feed-forward follow is the reference's within the motors' thrust (:func:`within_thrust`).
 
     Args:
         trajectories: N trajectories, one per drone.
@@ -103,7 +136,8 @@ class FlatPlan:
     def __init__(self, trajectories: Sequence[Trajectory], t: np.ndarray, params: QuadParams | None = None) -> None:
         self.p = params or cf2x()
         t = _check_times(t)
-        self.at, self.mid, self.end = (stack_samples(trajectories, t + d) for d in (0.0, 0.5 * DT_CTRL, DT_CTRL))
+        self.at, self.mid, self.end = (within_thrust(stack_samples(trajectories, t + d), self.p)
+                                       for d in (0.0, 0.5 * DT_CTRL, DT_CTRL))
         self.M = len(t)
 
     def window(self, k: int, T: int, sel: np.ndarray, acc_offset: np.ndarray, ang_acc_offset: np.ndarray
