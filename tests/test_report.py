@@ -317,3 +317,28 @@ def test_slow_family_pairs_every_mppi_row_with_the_pid_and_names_the_best_model(
     assert "above the PID's on `realistic` (0.900× [" in findings.slow_sentence(worse)  # its interval's text
     assert "not significant" in findings.slow_sentence(worse.assign(ratio_lo=[0.7, 0.95]))
     assert findings.slow_family(None).empty
+
+
+def test_the_lagged_worlds_table_shows_each_mppi_row_against_its_worlds_feedback_controller():
+    from quadmppi.report import findings
+
+    rows = [("crazyflow", "pid", 26, 0.238, None, np.nan, np.nan, np.nan, np.nan),
+            ("crazyflow", "mppi-analytical", 100, 0.795, "crazyflow-mellinger", 0.69, 0.62, 0.75, 7.3),
+            ("crazyflow", "mppi-identified", 0, 0.0527, "crazyflow-mellinger", -0.0561, -0.0814, -0.0327, 0.484),
+            ("crazyflow", "crazyflow-mellinger", 10, 0.109, None, np.nan, np.nan, np.nan, np.nan),
+            ("realistic", "pid", 25, 0.278, None, np.nan, np.nan, np.nan, np.nan),
+            ("realistic", "mppi-analytical", 100, 0.853, "pid", 0.57, 0.47, 0.69, 3.1),
+            ("realistic", "mppi-identified", 0, 0.0578, "pid", -0.22, -0.29, -0.15, 0.21)]
+    lagged = pd.DataFrame(rows, columns=["physics", "row", "crashes", "pos_err_mean", "paired_with", "diff_m",
+                                         "diff_lo_m", "diff_hi_m", "ratio"]).assign(
+        n_episodes=100, pos_err_ci_lo=0.0, pos_err_ci_hi=1.0, du_mean=1.0)
+    table = findings.lag_survival_table(lagged)
+    assert list(table["paired with"])[:4] == ["", "crazyflow's own Mellinger", "crazyflow's own Mellinger", ""]
+    assert list(table["its 95 % CI"])[2] == "[-0.0814, -0.0327]" and list(table["its 95 % CI"])[0] == "—"
+    text = findings.lag_survival_conclusion(lagged)
+    assert "on `crazyflow` the nominal model crashes 100 of 100 episodes, the identified one 0 (0.0527 m)" in text
+    assert "against crazyflow's own Mellinger 0.484× its error, paired -0.0561 m [-0.0814, -0.0327]" in text
+    assert text.count("paired") == 1  # the PID pairing of realistic is the table's, not the sentence's
+    unpaired = lagged.drop(columns=["paired_with", "diff_m", "diff_lo_m", "diff_hi_m", "ratio"])  # an older run's file
+    assert "MPPI − it (m)" not in findings.lag_survival_table(unpaired)
+    assert "against" not in findings.lag_survival_conclusion(unpaired)

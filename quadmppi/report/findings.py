@@ -354,26 +354,40 @@ def lag_survival_table(lagged: pd.DataFrame) -> pd.DataFrame:
     """experiments/lag_survival's rows for the page.
 
     Its worlds are marked as a recorded run: its realistic rows are not this build's Table 1, so the page's row
-    check must not pair them.
+    check must not pair them. An MPPI row's paired difference to its world's feedback controller (the PID; on
+    crazyflow its own Mellinger) is shown where the run wrote one.
     """
-    return pd.DataFrame({"world": lagged.physics + " (recorded run)",
-                         "controller · model": lagged.row.map(LAG_ROWS).fillna(lagged.row),
-                         "episodes": lagged.n_episodes, "position error (m)": lagged.pos_err_mean,
-                         "95 % CI low": lagged.pos_err_ci_lo, "95 % CI high": lagged.pos_err_ci_hi,
-                         "crash rate": lagged.crashes / lagged.n_episodes, "|Δu| (RPM/step)": lagged.du_mean})
+    out = pd.DataFrame({"world": lagged.physics + " (recorded run)",
+                        "controller · model": lagged.row.map(LAG_ROWS).fillna(lagged.row),
+                        "episodes": lagged.n_episodes, "position error (m)": lagged.pos_err_mean,
+                        "95 % CI low": lagged.pos_err_ci_lo, "95 % CI high": lagged.pos_err_ci_hi,
+                        "crash rate": lagged.crashes / lagged.n_episodes, "|Δu| (RPM/step)": lagged.du_mean})
+    if "diff_m" in lagged:
+        out["paired with"] = lagged.paired_with.map(LAG_ROWS).fillna("")
+        out["MPPI − it (m)"] = lagged.diff_m
+        out["its 95 % CI"] = [f"[{fmt_number(lo)}, {fmt_number(hi)}]" if np.isfinite(lo) else MISSING
+                              for lo, hi in zip(lagged.diff_lo_m, lagged.diff_hi_m, strict=True)]
+    return out
 
 
 def lag_survival_conclusion(lagged: pd.DataFrame) -> str:
-    """Per world: the nominal model's crashes against the identified one's and the PID's."""
+    """Per world: the nominal model's crashes against the identified one's and the PID's.
+
+    Where the run paired the identified one with a feedback controller other than the PID: that comparison too.
+    """
     parts = []
     for ph, g in lagged.groupby("physics", sort=False):
         r = g.set_index("row")
         if not {"mppi-analytical", "mppi-identified", "pid"} <= set(r.index):
             continue
         n, i = r.loc["mppi-analytical"], r.loc["mppi-identified"]
-        parts.append(f"on `{ph}` the nominal model crashes {int(n.crashes)} of {int(n.n_episodes)} episodes, the "
-                     f"identified one {int(i.crashes)} ({fmt_number(i.pos_err_mean)} m), the PID "
-                     f"{int(r.loc['pid'].crashes)}")
+        text = (f"on `{ph}` the nominal model crashes {int(n.crashes)} of {int(n.n_episodes)} episodes, the "
+                f"identified one {int(i.crashes)} ({fmt_number(i.pos_err_mean)} m), the PID "
+                f"{int(r.loc['pid'].crashes)}")
+        if "diff_m" in r and np.isfinite(i.diff_m) and i.paired_with != "pid":
+            text += (f"; against {LAG_ROWS.get(i.paired_with, i.paired_with)} {fmt_number(i.ratio)}× its error, "
+                     f"paired {fmt_number(i.diff_m)} m [{fmt_number(i.diff_lo_m)}, {fmt_number(i.diff_hi_m)}]")
+        parts.append(text)
     return ("; ".join(parts) + ".") if parts else "no lagged world was flown."
 
 
