@@ -295,7 +295,7 @@ $(BUILD)/05_real_flights.done: notebooks/05_real_flights.ipynb $(REAL_SRC) $(cal
 # 02 trained in nanobench; quadmppi/evaluation/closed_loop.py)
 CLOSED_SRC := $(REAL_SRC) $(wildcard $(Q)/control/*.py) $(Q)/evaluation/closed_loop.py $(Q)/evaluation/stats.py \
 	$(Q)/report/closed_loop.py
-P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p models_dir $(MODELS) \
+P06 := -p per_family $(REAL_PER_FAMILY) -p n_boot $(CLOSED_BOOT) -p K $(CLOSED_K) -p models_dir $(MODELS) -p data_dir $(DATA) \
 	-p results_dir $(RESULTS)
 A06 := $(foreach f,calibration calibration_scores replay_metrics replay_check mppi_metrics mppi_paired smooth_metrics \
 	smooth_paired model_response trace,\

@@ -6,6 +6,7 @@ The whole study runs in `make smoke`; here its parts that decide what a row mean
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from quadmppi.core.params import cf2x
 from quadmppi.evaluation.closed_loop import SIM_RESIDUAL, calibrated_params, mppi_models, paired_with_pid
@@ -51,3 +52,30 @@ def test_a_controller_that_crashed_everywhere_has_no_pair():
     rows = pd.concat([_rows("firmware-pid", [0.4, 0.3]), _rows("mppi-real-fitted", [1.0, 1.0], [True, True])])
     out = paired_with_pid(rows, ["mppi-real-fitted"], seed=0).iloc[0]
     assert (out.crashes, out.n_paired) == (2, 0) and pd.isna(out.ratio) and out.pid_error_m == pytest.approx(0.35)
+
+
+def test_the_nanobench_network_is_loaded_only_with_the_dataset_it_was_trained_on(tmp_path):
+    import json
+
+    from quadmppi.core.errors import ConfigError
+    from quadmppi.data.dataset import Dataset
+    from quadmppi.evaluation.closed_loop import SIM_RESIDUAL_CHECKPOINT, load_sim_residual
+    from quadmppi.learning.checkpoints import save_model
+    from quadmppi.learning.training import TrainConfig
+    from quadmppi.models.learned import build_learned
+
+    models, data = tmp_path / "models", tmp_path / "data"
+    models.mkdir(), data.mkdir()
+    assert load_sim_residual(models, data) is None  # no checkpoint: the row is left out
+    net = build_learned("mlp-residual")
+    ds = Dataset(pd.DataFrame(), {"hash": "a" * 64, "config": {"physics": "nanobench"}})
+    save_model(models / SIM_RESIDUAL_CHECKPOINT, net, ds, TrainConfig())
+    with pytest.raises(ConfigError, match="nanobench.json is missing"):  # it cannot be checked
+        load_sim_residual(models, data)
+    (data / "nanobench.json").write_text(json.dumps({"hash": "b" * 64}))
+    with pytest.raises(ConfigError, match="retrain it"):  # trained on another dataset
+        load_sim_residual(models, data)
+    (data / "nanobench.json").write_text(json.dumps({"hash": "a" * 64}))
+    loaded = load_sim_residual(models, data)
+    weights = net.state_dict()
+    assert all(torch.equal(v, weights[k]) for k, v in loaded.state_dict().items())

@@ -57,7 +57,8 @@ MELLINGER = "mellinger"
 LITERATURE_WORLD = "realistic"
 SIM_RESIDUAL = "mppi-sim-residual"
 """The row of MPPI with the residual network trained on the calibrated world's simulated flights."""
-SIM_RESIDUAL_CHECKPOINT = "nanobench-mlp-residual.pt"
+SIM_RESIDUAL_MODEL = "mlp-residual"
+SIM_RESIDUAL_CHECKPOINT = f"{WORLD}-{SIM_RESIDUAL_MODEL}.pt"
 """That network's checkpoint in the models folder (notebook 02's ``<physics>-<model>.pt``)."""
 SMOOTH_MODELS = ("mppi-analytical", "mppi-calibrated")
 """MPPI's models flown on the smooth curves (the ones that fly the logged streams)."""
@@ -152,6 +153,19 @@ def mppi_controller(model: DynamicsModel, params: QuadParams, K: int, compile: b
     return lambda: MPPITracker(model, cfg, params=params, compile=compile)
 
 
+def load_sim_residual(models_dir: str | Path, data_dir: str | Path) -> DynamicsModel | None:
+    """Notebook 02's network of the ``nanobench`` world (:data:`SIM_RESIDUAL_CHECKPOINT`), None where it is missing.
+
+    Checked against the dataset it was trained on (``learning.checkpoints.get_model``): a checkpoint of another
+    ``data_dir/nanobench.json`` hash, or one whose metadata is missing, is a ConfigError, not a silent row.
+    """
+    from quadmppi.learning.checkpoints import get_model
+
+    if not (Path(models_dir) / SIM_RESIDUAL_CHECKPOINT).exists():
+        return None
+    return get_model(WORLD, SIM_RESIDUAL_MODEL, models_dir, data_dir)
+
+
 def mppi_models(values: dict[str, float], residual: RealResidual | None, sim_residual: DynamicsModel | None = None
                 ) -> dict[str, tuple[DynamicsModel, QuadParams]]:
     """MPPI's models in the study, by row name: (model, the drone MPPI assumes with it).
@@ -185,7 +199,7 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     """The whole study (see the module docstring).
 
     ``residual``: notebook 05's network learned on the real flights; ``sim_residual``: notebook 02's network of the
-    ``nanobench`` world (:data:`SIM_RESIDUAL_CHECKPOINT`); None leaves its rows out.
+    ``nanobench`` world (:func:`load_sim_residual`); None leaves its rows out.
     """
     cfg = cfg or ClosedLoopConfig()
     cat = flight_data.catalogue().set_index("flight")
@@ -204,13 +218,48 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
     progress_line(f"closed loop: calibrated on {len(train)} training flights")
 
     t0 = time.perf_counter()
+    real, sim, pid_tracks, metrics, check = _replays(train, test, values, cfg, cat)
+    timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
+    progress_line(f"closed loop: {len(train) + len(test)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
+
+    t0 = time.perf_counter()
+    test_effects = [nanobench_effects(values, f, cfg.margin_s) for f in test]
+    models = mppi_models(values, residual, sim_residual)
+    tracks: dict[str, list[Track]] = {}
+    rows = [real[real["split"] == "test"], sim[sim["split"] == "test"]]
+    for name, (model, params) in models.items():
+        tracks[name] = replay(test, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
+                              effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
+        rows.append(flight_rows(tracks[name], name, "test", cat))
+        progress_line(f"closed loop: {name} flew {len(test)} held-out flights")
+    mppi = pd.concat(rows, ignore_index=True)
+    timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
+    paired_df = paired_with_pid(mppi, list(tracks), cfg.seed)
+
+    t0 = time.perf_counter()
+    curves = _smooth_curves(test, test_effects, models, cfg, cat)
+    smooth = mppi[:0] if curves is None else curves
+    smooth_paired = paired_with_pid(smooth, list(SMOOTH_MODELS) if curves is not None else [], cfg.seed)
+    timings.append({"step": "smooth", "wall_s": time.perf_counter() - t0})
+    response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
+    trace = _shown_flight(test, tracks, pid_tracks, cfg)
+    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, smooth, smooth_paired, response, trace,
+                            pd.DataFrame(timings))
+
+
+def _replays(train: list, test: list, values: dict[str, float], cfg: ClosedLoopConfig, cat: pd.DataFrame
+             ) -> tuple[pd.DataFrame, pd.DataFrame, list[Track], pd.DataFrame, pd.DataFrame]:
+    """The real flights' rows and the firmware controllers' replays in the calibrated and the literature world.
+
+    Returns (real rows, the calibrated world's PID rows, its held-out tracks, every replay's rows, the replay check).
+    Each split flies in a batch of its own: the held-out batch is the firmware PID every MPPI row is paired with
+    (each MPPI row flies the same flights in a batch of the same size, so a pair meets the same gusts and noise).
+    """
     every = train + test
     split = ["train"] * len(train) + ["test"] * len(test)
     real = flight_rows([real_track(f, cfg.margin_s) for f in every], "real firmware", split, cat)
     train_effects = [nanobench_effects(values, f, cfg.margin_s) for f in train]
     test_effects = [nanobench_effects(values, f, cfg.margin_s) for f in test]
-    # each split in a batch of its own: the held-out batch is the firmware PID every MPPI row is paired with (each
-    # MPPI row flies the same flights in a batch of the same size, so a pair meets the same gusts and noise)
     sim_train = replay(train, WORLD, effects=train_effects, margin_s=cfg.margin_s, seed=cfg.seed)
     pid_tracks = replay(test, WORLD, effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
     sim = flight_rows(sim_train + pid_tracks, "firmware-pid", split, cat)
@@ -225,41 +274,19 @@ def run_closed_loop(cfg: ClosedLoopConfig | None = None, residual: RealResidual 
             checks.append(replay_check(r, m).assign(world=world, split=part, controller=FLOWN_BY))
     mellinger_metrics, mellinger_checks = _mellinger_replays(values, cfg, cat)
     metrics = pd.concat([metrics, *mellinger_metrics], ignore_index=True)
-    check = pd.concat(checks + mellinger_checks, ignore_index=True)
-    timings.append({"step": "replay", "wall_s": time.perf_counter() - t0})
-    progress_line(f"closed loop: {len(every)} flights replayed in {WORLD} and {LITERATURE_WORLD}")
+    return real, sim, pid_tracks, metrics, pd.concat(checks + mellinger_checks, ignore_index=True)
 
-    t0 = time.perf_counter()
-    rows = [real[real["split"] == "test"], sim[sim["split"] == "test"]]
-    tracks: dict[str, list[Track]] = {}
-    models = mppi_models(values, residual, sim_residual)
-    for name, (model, params) in models.items():
-        tr = replay(test, WORLD, controller=mppi_controller(model, params, cfg.K, cfg.compile, cfg.seed),
-                    effects=test_effects, margin_s=cfg.margin_s, seed=cfg.seed)
-        tracks[name] = tr
-        rows.append(flight_rows(tr, name, "test", cat))
-        progress_line(f"closed loop: {name} flew {len(test)} held-out flights")
-    mppi = pd.concat(rows, ignore_index=True)
-    timings.append({"step": "mppi", "wall_s": time.perf_counter() - t0})
-    paired_df = paired_with_pid(mppi, list(tracks), cfg.seed)
 
-    t0 = time.perf_counter()
-    curves = _smooth_curves(test, test_effects, models, cfg, cat)
-    smooth = mppi[:0] if curves is None else curves
-    smooth_paired = paired_with_pid(smooth, list(SMOOTH_MODELS) if curves is not None else [], cfg.seed)
-    timings.append({"step": "smooth", "wall_s": time.perf_counter() - t0})
-    response = command_response({name: (model, params.hover_rpm) for name, (model, params) in models.items()})
-
-    # the figure's flight: the first one that no controller crashed, of those that flew at least one flight
+def _shown_flight(test: list, tracks: dict[str, list[Track]], pid_tracks: list[Track], cfg: ClosedLoopConfig
+                  ) -> pd.DataFrame:
+    """The figure's flight: the first held-out one that no controller crashed, of those that flew at least one."""
     flying = {name: trs for name, trs in tracks.items() if not all(t.crashed for t in trs)}
     crashed = {t.flight for trs in flying.values() for t in trs if t.crashed}
     shown = next((f for f in test if f.name not in crashed), test[0])
     pick = {"real": real_track(shown, cfg.margin_s),
             "firmware-pid": next(t for t in pid_tracks if t.flight == shown.name),
             **{name: next(t for t in trs if t.flight == shown.name) for name, trs in flying.items()}}
-    trace = _trace(pick).assign(flight=shown.name)
-    return ClosedLoopResult(table, scores, metrics, check, mppi, paired_df, smooth, smooth_paired, response, trace,
-                            pd.DataFrame(timings))
+    return _trace(pick).assign(flight=shown.name)
 
 
 def _calibration(train: list, cfg: ClosedLoopConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
